@@ -1,0 +1,114 @@
+"""Road elevation profile z(s): hills, crests and dips, speed bumps, roughness.
+
+The profile is a function of the arc length ``s`` [m] along the road centreline only (roads are
+laterally level). It is tabulated once on a fine grid and then interpolated, so queries are
+vectorised and cheap.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MAX_GRADE = 0.08  # +-8 %
+TABLE_STEP_M = 0.05
+
+
+@dataclass(frozen=True)
+class Hill:
+    """A sinusoidal grade component: ``dz/ds = grade * sin(2 pi s / wavelength + phase)``."""
+
+    grade: float  # peak grade [-], |grade| <= 0.08
+    wavelength_m: float
+    phase_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class Feature:
+    """A crest (``height_m > 0``) or dip (< 0): raised cosine from ``s_m`` over ``length_m``."""
+
+    s_m: float
+    length_m: float
+    height_m: float
+
+
+@dataclass(frozen=True)
+class Bump:
+    """A speed bump: raised cosine of ``height_m`` [m] over ``length_m`` [m] starting at ``s_m``."""
+
+    s_m: float
+    height_m: float = 0.07
+    length_m: float = 0.9
+
+
+@dataclass(frozen=True)
+class ElevationConfig:
+    hills: tuple[Hill, ...] = ()
+    features: tuple[Feature, ...] = ()
+    bumps: tuple[Bump, ...] = ()
+    #: ISO 8608 roughness coefficient Gd(n0) [m^3] (class A ~ 16e-6, B ~ 64e-6, C ~ 256e-6); 0 = smooth.
+    roughness_m3: float = 0.0
+    seed: int = 0
+
+
+class ElevationProfile:
+    """Tabulated z(s) [m] and grade dz/ds [-] for ``s`` in ``[0, length_m]``."""
+
+    def __init__(self, config: ElevationConfig, length_m: float):
+        if length_m <= 0:
+            raise ValueError(f"road length must be > 0 m, got {length_m}")
+        self.config = config
+        self.s = np.arange(0.0, length_m + 20.0 + TABLE_STEP_M, TABLE_STEP_M)
+        grade = np.zeros_like(self.s)
+        for hill in config.hills:
+            if abs(hill.grade) > MAX_GRADE + 1e-9:
+                raise ValueError(f"hill grade must be within +-{MAX_GRADE}, got {hill.grade}")
+            if hill.wavelength_m <= 0:
+                raise ValueError(f"hill wavelength_m must be > 0, got {hill.wavelength_m}")
+            grade += hill.grade * np.sin(2 * np.pi * self.s / hill.wavelength_m + hill.phase_rad)
+        grade = np.clip(grade, -MAX_GRADE, MAX_GRADE)
+        z = np.concatenate([[0.0], np.cumsum(0.5 * (grade[1:] + grade[:-1]) * TABLE_STEP_M)])
+        for f in config.features:
+            if f.length_m <= 0:
+                raise ValueError(f"feature length_m must be > 0, got {f.length_m}")
+            z += _raised_cosine(self.s, f.s_m, f.length_m, f.height_m)
+        self.z_smooth = z.copy()  # without bumps and roughness: the "road shape" a driver sees
+        for b in config.bumps:
+            if not (0 < b.height_m <= 0.25 and 0 < b.length_m <= 10):
+                raise ValueError(f"bump height_m must be in (0, 0.25] and length_m in (0, 10], got {b}")
+            z += _raised_cosine(self.s, b.s_m, b.length_m, b.height_m)
+        if config.roughness_m3 < 0:
+            raise ValueError(f"roughness_m3 must be >= 0, got {config.roughness_m3}")
+        if config.roughness_m3 > 0:
+            z += iso8608_profile(self.s, config.roughness_m3, np.random.default_rng(config.seed))
+        self.z_table = z
+        self.grade_table = np.gradient(z, TABLE_STEP_M)
+
+    def z(self, s):
+        """Elevation [m] at arc length ``s`` [m] (array or float)."""
+        return np.interp(s, self.s, self.z_table)
+
+    def grade(self, s):
+        """Slope dz/ds [-] at ``s``."""
+        return np.interp(s, self.s, self.grade_table)
+
+
+def _raised_cosine(s: np.ndarray, s0: float, length: float, height: float) -> np.ndarray:
+    x = (s - s0) / length
+    inside = (x >= 0) & (x <= 1)
+    return np.where(inside, height * 0.5 * (1 - np.cos(2 * np.pi * np.clip(x, 0, 1))), 0.0)
+
+
+def iso8608_profile(s: np.ndarray, gd_n0: float, rng: np.random.Generator,
+                    n_min: float = 0.011, n_max: float = 2.83, count: int = 200) -> np.ndarray:
+    """Random road profile [m] with ISO 8608 PSD ``Gd(n) = gd_n0 (n / 0.1)^-2``.
+
+    A sum of ``count`` sinusoids at log-spaced spatial frequencies ``n`` [cycles/m] with random
+    phases; amplitude ``sqrt(2 Gd(n) dn)``.
+    """
+    edges = np.geomspace(n_min, n_max, count + 1)
+    n = np.sqrt(edges[1:] * edges[:-1])
+    dn = np.diff(edges)
+    amp = np.sqrt(2 * gd_n0 * (n / 0.1) ** -2 * dn)
+    phase = rng.uniform(0, 2 * np.pi, count)
+    return (amp[None, :] * np.sin(2 * np.pi * s[:, None] * n[None, :] + phase[None, :])).sum(axis=1)
