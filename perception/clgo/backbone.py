@@ -1,0 +1,42 @@
+"""ResNet-style backbone trained from scratch: channels 16/32/64/128, blocks 1/2/2/2 (LSTR's)."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.down = None
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = torch.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return torch.relu(y + (x if self.down is None else self.down(x)))
+
+
+class Backbone(nn.Module):
+    """``[B, 3, H, W]`` -> ``[B, 128, H/32, W/32]`` (stem stride 4, then strides 1, 2, 2, 2)."""
+
+    def __init__(self, channels=(16, 32, 64, 128), blocks=(1, 2, 2, 2)):
+        super().__init__()
+        c0 = channels[0]
+        self.stem = nn.Sequential(nn.Conv2d(3, c0, 7, 2, 3, bias=False), nn.BatchNorm2d(c0), nn.ReLU(inplace=True),
+                                  nn.MaxPool2d(3, 2, 1))
+        layers, cin = [], c0
+        for i, (c, n) in enumerate(zip(channels, blocks)):
+            for j in range(n):
+                layers.append(BasicBlock(cin, c, 2 if (j == 0 and i > 0) else 1))
+                cin = c
+        self.layers = nn.Sequential(*layers)
+        self.out_channels = cin
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.layers(self.stem(x))

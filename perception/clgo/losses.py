@@ -1,0 +1,104 @@
+"""CLGo losses: L_cam, L_3D (class + points + bounds), and the geometry constraints L_grd, L_img.
+
+Each term is a method returning a dict (DETR's criterion); :data:`WEIGHTS` decides what is summed.
+Units: points [m]; bounds in Y / 100 m; image points in u/W*10, v/H*10; pose: h [m], phi [rad].
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from clgo_env import geometry
+
+from .matcher import HungarianMatcher
+from .model import LaneOutput, lane_points
+
+A_CLS, A_PTS, A_BND = 1.0, 5.0, 5.0
+#: weights of the summed terms (anything else in the dict is logged only)
+WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 1.0, "cam_phi": 10.0, "grd": 1.0, "img": A_PTS}
+NO_LANE_WEIGHT = 0.4
+MIN_RAY_DEPTH = 0.5  # [m] points closer than this below the camera height are left out of L_grd
+
+
+class SetCriterion(nn.Module):
+    def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None):
+        super().__init__()
+        self.K = K
+        self.matcher = matcher or HungarianMatcher(A_CLS, A_PTS, A_BND)
+        self.register_buffer("cls_weight", torch.tensor([NO_LANE_WEIGHT, 1.0]), persistent=False)
+
+    @staticmethod
+    def _gather(out: LaneOutput, targets: dict, indices):
+        b_idx = torch.cat([torch.full_like(q, b) for b, (q, _) in enumerate(indices)])
+        q_idx = torch.cat([q for q, _ in indices])
+        g_idx = torch.cat([g for _, g in indices])
+        return b_idx, q_idx, g_idx
+
+    def lane_losses(self, out: LaneOutput, targets: dict, indices) -> dict:
+        """L_3D: classification over all queries, points and bounds over matched ones."""
+        b, q, g = self._gather(out, targets, indices)
+        n_lanes = max(1, len(b))
+        cls_t = torch.zeros(out.logits.shape[:2], dtype=torch.long, device=out.logits.device)
+        cls_t[b, q] = 1
+        loss_cls = F.cross_entropy(out.logits.flatten(0, 1), cls_t.flatten(), weight=self.cls_weight)
+        X, Z = lane_points(out, targets["y"])
+        valid = targets["valid"][b, g].float()
+        nv = valid.sum(-1).clamp(min=1)
+        d = (X[b, q] - targets["xz"][b, g, :, 0]).abs() + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
+        loss_pts = ((d * valid).sum(-1) / nv).sum() / n_lanes
+        loss_bnd = (out.bounds[b, q] - targets["bounds"][b, g]).abs().sum(-1).sum() / n_lanes
+        return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd}
+
+    def pose_losses(self, h, phi, targets: dict) -> dict:
+        eh = (h - targets["h"]).abs()
+        ep = (phi - targets["phi"]).abs()
+        return {"cam_h": eh.mean(), "cam_phi": ep.mean(), "err_h_m": eh.mean().detach(),
+                "err_phi_deg": torch.rad2deg(ep).mean().detach()}
+
+    def geometry_losses(self, out: LaneOutput, h, phi, targets: dict, indices) -> dict:
+        """L_grd (flat ground via the exact G) and L_img (image via H o G), predicted pose vs GT pose."""
+        b, q, g = self._gather(out, targets, indices)
+        n_lanes = max(1, len(b))
+        if len(b) == 0:
+            zero = h.sum() * 0
+            return {"grd": zero, "img": zero}
+        X, Z = lane_points(out, targets["y"])
+        Y = targets["y"].expand(len(b), -1)
+        pred = torch.stack([X[b, q], Y, Z[b, q]], -1)  # [L, K, 3]
+        gt = torch.stack([targets["xz"][b, g, :, 0], Y, targets["xz"][b, g, :, 1]], -1)
+        hp, pp = h[b][:, None], phi[b][:, None]
+        hg, pg = targets["h"][b][:, None], targets["phi"][b][:, None]
+        _, czp = geometry.camera_centre(hp, pp)
+        _, czg = geometry.camera_centre(hg, pg)
+        valid = targets["valid"][b, g] & ((czg - gt[..., 2]) > MIN_RAY_DEPTH) & ((czp - pred[..., 2]) > MIN_RAY_DEPTH)
+        valid = valid.float()
+        nv = valid.sum(-1).clamp(min=1)
+        # clamp Z into the safe range so masked-out points cannot produce inf/nan gradients
+        pred_safe = torch.cat([pred[..., :2], torch.minimum(pred[..., 2:], czp[..., None] - MIN_RAY_DEPTH)], -1)
+        gp = geometry.flat_ground(pred_safe, hp, pp)
+        with torch.no_grad():
+            gg = geometry.flat_ground(gt, hg, pg)
+        gg = torch.where(valid[..., None] > 0, gg, gp.detach())
+        loss_grd = (((gp - gg).abs().sum(-1) * valid).sum(-1) / nv).sum() / n_lanes
+        Hp = geometry.homography_ground_to_image(h[b], phi[b], self.K)
+        Hg = geometry.homography_ground_to_image(targets["h"][b], targets["phi"][b], self.K)
+        up = geometry.apply_homography(Hp, gp)
+        ug = geometry.apply_homography(Hg, gg)
+        scale = torch.tensor([10.0 / self.K.width, 10.0 / self.K.height], dtype=up.dtype, device=up.device)
+        loss_img = ((((up - ug) * scale).abs().sum(-1) * valid).sum(-1) / nv).sum() / n_lanes
+        return {"grd": loss_grd, "img": loss_img}
+
+    def stage1(self, out: LaneOutput, h, phi, targets: dict) -> dict:
+        idx = self.matcher(out, targets)
+        losses = self.lane_losses(out, targets, idx)
+        losses.update(self.pose_losses(h, phi, targets))
+        losses.update(self.geometry_losses(out, h, phi, targets, idx))
+        return losses
+
+    def stage2(self, out: LaneOutput, targets: dict) -> dict:
+        return self.lane_losses(out, targets, self.matcher(out, targets))
+
+
+def total(losses: dict, weights: dict = WEIGHTS) -> torch.Tensor:
+    return sum(weights[k] * v for k, v in losses.items() if k in weights)

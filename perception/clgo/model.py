@@ -1,0 +1,196 @@
+"""CLGo (Liu et al., AAAI 2022): stage 1 predicts the camera pose (+ auxiliary 3D lanes) from the
+frame; IPM warps the frame to a top view with a pose; stage 2 predicts 3D lanes from the top view.
+
+Lane parametrisation per query: ``X(Y) = sum_r a_r y^r``, ``Z(Y) = sum_r b_r y^r`` with the
+normalised ``y = Y / Y_SCALE`` (r = 0..3), bounds ``t1 <= t2`` (normalised), and a lane logit.
+:func:`lane_points` evaluates them; :meth:`LaneOutput.coefficients_metric` gives the coefficients
+for ``Y`` in metres.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, asdict
+
+import torch
+from torch import nn
+
+from clgo_env import geometry
+
+from .backbone import Backbone
+from .transformer import FCHead, LaneTransformer
+
+Y_SCALE = 100.0  # [m] lane polynomials take y = Y / Y_SCALE
+X_SCALE = 10.0  # [m] predicted X coefficients are in units of X_SCALE
+H_RANGE = (1.0, 2.2)  # [m] output range of the height head
+PITCH_RANGE = (-0.1745, 0.3491)  # [rad] (-10 deg, 20 deg) output range of the pitch head
+
+
+@dataclass(frozen=True)
+class CLGoConfig:
+    image_size: tuple[int, int] = geometry.DEFAULT_SIZE  # (H, W)
+    top_size: tuple[int, int] = (208, 108)
+    x_range: tuple[float, float] = (-10.0, 10.0)
+    y_range: tuple[float, float] = (1.0, 101.0)
+    channels: tuple[int, ...] = (16, 32, 64, 128)
+    blocks: tuple[int, ...] = (1, 2, 2, 2)
+    d_model: int = 32
+    nhead: int = 2
+    dim_ff: int = 128
+    enc_layers: int = 2
+    dec_layers: int = 2
+    n_queries: int = 7
+    degree: int = 3
+    head: str = "transformer"  # transformer | fc   (the paper's head ablation)
+    ipm_on: str = "image"  # image | features       (the paper's "Feat." variant shares the backbone)
+
+    def __post_init__(self):
+        if self.head not in ("transformer", "fc"):
+            raise ValueError(f"head must be 'transformer' or 'fc', got {self.head!r}")
+        if self.ipm_on not in ("image", "features"):
+            raise ValueError(f"ipm_on must be 'image' or 'features', got {self.ipm_on!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def intrinsics(self) -> geometry.Intrinsics:
+        return geometry.Intrinsics.apollo(*self.image_size)
+
+    @property
+    def top_view(self) -> geometry.TopView:
+        return geometry.TopView(self.x_range, self.y_range, *self.top_size)
+
+
+@dataclass
+class LaneOutput:
+    logits: torch.Tensor  # [B, M, 2] (no-lane, lane)
+    x_coef: torch.Tensor  # [B, M, R+1] (normalised units)
+    z_coef: torch.Tensor  # [B, M, R+1]
+    bounds: torch.Tensor  # [B, M, 2] normalised (t1, t2)
+
+    @property
+    def prob(self) -> torch.Tensor:
+        return self.logits.softmax(-1)[..., 1]
+
+    def coefficients_metric(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Coefficients ``a_r``, ``b_r`` of ``X(Y), Z(Y)`` for ``Y`` in metres ``[B, M, R+1]``."""
+        r = torch.arange(self.x_coef.shape[-1], device=self.x_coef.device, dtype=self.x_coef.dtype)
+        s = Y_SCALE ** -r
+        return self.x_coef * X_SCALE * s, self.z_coef * s
+
+
+def lane_points(out: LaneOutput, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """X and Z [m] of every query at ``Y`` [m]: ``y [K]`` or ``[B, M, K]`` -> ``[B, M, K]`` each."""
+    yn = y / Y_SCALE
+    R = out.x_coef.shape[-1]
+    powers = torch.stack([yn ** r for r in range(R)], dim=-1)  # [..., K, R]
+    if powers.dim() == 2:
+        powers = powers[None, None]
+    X = (powers * out.x_coef[..., None, :]).sum(-1) * X_SCALE
+    Z = (powers * out.z_coef[..., None, :]).sum(-1)
+    return X, Z
+
+
+class LaneHead(nn.Module):
+    def __init__(self, d: int, degree: int):
+        super().__init__()
+        self.cls = nn.Linear(d, 2)
+        self.reg = nn.Sequential(nn.Linear(d, d), nn.ReLU(inplace=True), nn.Linear(d, d), nn.ReLU(inplace=True),
+                                 nn.Linear(d, 2 * (degree + 1) + 2))
+        self.degree = degree
+
+    def forward(self, q: torch.Tensor) -> LaneOutput:
+        r = self.reg(q)
+        n = self.degree + 1
+        t = torch.sigmoid(r[..., 2 * n:]) * 1.05
+        bounds = torch.stack([torch.minimum(t[..., 0], t[..., 1]), torch.maximum(t[..., 0], t[..., 1])], -1)
+        return LaneOutput(self.cls(q), r[..., :n], r[..., n:2 * n], bounds)
+
+
+class PoseHead(nn.Module):
+    """Pooled encoder tokens -> (h [m], phi [rad]), each squashed into its physical range."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(d, d), nn.ReLU(inplace=True), nn.Linear(d, d), nn.ReLU(inplace=True),
+                                 nn.Linear(d, 2))
+
+    def forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        o = torch.sigmoid(self.mlp(q))
+        h = H_RANGE[0] + (H_RANGE[1] - H_RANGE[0]) * o[..., 0]
+        phi = PITCH_RANGE[0] + (PITCH_RANGE[1] - PITCH_RANGE[0]) * o[..., 1]
+        return h, phi
+
+
+class Stage(nn.Module):
+    """Backbone (optional) + transformer (or FC) + lane head (+ pose head for stage 1).
+
+    With a pose head, one extra decoder query is reserved for the pose."""
+
+    def __init__(self, cfg: CLGoConfig, with_pose: bool, backbone: bool = True):
+        super().__init__()
+        self.backbone = Backbone(cfg.channels, cfg.blocks) if backbone else None
+        cin = cfg.channels[-1]
+        nq = cfg.n_queries + (1 if with_pose else 0)
+        if cfg.head == "transformer":
+            self.body = LaneTransformer(cin, cfg.d_model, cfg.nhead, cfg.dim_ff, cfg.enc_layers, cfg.dec_layers, nq)
+        else:
+            self.body = FCHead(cin, cfg.d_model, nq)
+        self.lanes = LaneHead(cfg.d_model, cfg.degree)
+        self.pose = PoseHead(cfg.d_model) if with_pose else None
+        self.n_queries = cfg.n_queries
+
+    def forward(self, x: torch.Tensor, features: torch.Tensor | None = None):
+        feat = self.backbone(x) if features is None else features
+        q = self.body(feat)
+        lanes = self.lanes(q[:, : self.n_queries])
+        pose = self.pose(q[:, self.n_queries]) if self.pose is not None else None
+        return lanes, pose, feat
+
+
+@dataclass
+class CLGoOutput:
+    stage1: LaneOutput
+    height: torch.Tensor  # [B] m
+    pitch: torch.Tensor  # [B] rad
+    stage2: LaneOutput | None
+    top_view: torch.Tensor | None  # [B, 3, 208, 108] the IPM stage 2 saw (image variant)
+
+
+class CLGo(nn.Module):
+    """``forward(images [B,3,H,W] float in [0,1]-normalised, pose=None)``.
+
+    Stage 2 runs on the IPM made with ``pose = (h [B], phi [B])`` when given (the ``gt``,
+    ``fixed`` or ``tracked`` sources), else with stage 1's own estimate (``predicted``)."""
+
+    MEAN = (0.45, 0.45, 0.45)
+    STD = (0.25, 0.25, 0.25)
+
+    def __init__(self, cfg: CLGoConfig = CLGoConfig()):
+        super().__init__()
+        self.cfg = cfg
+        self.K = cfg.intrinsics
+        self.top = cfg.top_view
+        self.stage1 = Stage(cfg, with_pose=True)
+        self.stage2 = Stage(cfg, with_pose=False, backbone=(cfg.ipm_on == "image"))
+        self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
+
+    def normalise(self, images_uint8: torch.Tensor) -> torch.Tensor:
+        """``[B, 3, H, W]`` uint8 -> normalised float."""
+        return (images_uint8.float() / 255.0 - self.mean) / self.std
+
+    def forward(self, images: torch.Tensor, pose: tuple[torch.Tensor, torch.Tensor] | None = None,
+                run_stage2: bool = True) -> CLGoOutput:
+        lanes1, (h, phi), feat = self.stage1(images)
+        if not run_stage2:
+            return CLGoOutput(lanes1, h, phi, None, None)
+        ph, pphi = (h, phi) if pose is None else pose
+        if self.cfg.ipm_on == "image":
+            top = geometry.ipm_warp(images, ph, pphi, self.K, self.top)
+            lanes2, _, _ = self.stage2(top)
+        else:
+            top_feat_view = geometry.TopView(self.top.x_range, self.top.y_range,
+                                             max(1, self.top.height // 16), max(1, self.top.width // 16))
+            top = None
+            lanes2, _, _ = self.stage2(None, features=geometry.ipm_warp(feat, ph, pphi, self.K, top_feat_view))
+        return CLGoOutput(lanes1, h, phi, lanes2, top)
