@@ -82,11 +82,11 @@ class Intrinsics:
         return cls(fx * sx, fy * sy, cx * sx, cy * sy, int(height), int(width))
 
 
-def validate_size(height: int, width: int, name: str = "size") -> None:
+def validate_size(height: int, width: int, name: str = "size", minimum: int = 16) -> None:
     """Raise ``ValueError`` unless ``height`` x ``width`` is a usable image size."""
     for label, v in (("height", height), ("width", width)):
-        if not isinstance(v, (int, np.integer)) or not 16 <= v <= 8192:
-            raise ValueError(f"{name}: {label} must be an integer in [16, 8192] px, got {v!r}")
+        if not isinstance(v, (int, np.integer)) or not minimum <= v <= 8192:
+            raise ValueError(f"{name}: {label} must be an integer in [{minimum}, 8192] px, got {v!r}")
 
 
 def validate_pose(h: float, phi: float) -> None:
@@ -203,7 +203,7 @@ class TopView:
     width: int = 108
 
     def __post_init__(self):
-        validate_size(self.height, self.width, "top view")
+        validate_size(self.height, self.width, "top view", minimum=1)
         if not (self.x_range[0] < self.x_range[1] and 0 < self.y_range[0] < self.y_range[1]):
             raise ValueError(f"top view ranges must be increasing with y > 0, got {self.x_range}, {self.y_range}")
 

@@ -1,0 +1,81 @@
+import json
+
+import numpy as np
+import pytest
+
+from clgo_env import dataset
+from clgo_env.road import Piece, Road, RoadConfig
+
+
+def test_export_format_reader_and_resume(tmp_path):
+    path = dataset.export(tmp_path, "balanced", 3, seed=1, progress=False)
+    recs = [json.loads(l) for l in path.read_text().splitlines()]
+    assert len(recs) == 3
+    for r in recs:
+        for k in ("raw_file", "cam_height", "cam_pitch", "laneLines", "laneLines_visibility",
+                  "centerLines", "centerLines_visibility"):
+            assert k in r
+        assert 1.4 <= r["cam_height"] <= 1.8 and 0 <= r["cam_pitch"] <= np.radians(10) + 1e-9
+        for l, v in zip(r["laneLines"], r["laneLines_visibility"]):
+            assert len(l) == len(v) and len(l[0]) == 3
+            y = np.array(l)[:, 1]
+            assert y.max() >= 105
+    ds = dataset.ApolloDataset(tmp_path, "balanced", "test")
+    f = ds[0]
+    assert f.image.shape == (360, 480, 3)
+    # interrupted export: a torn last line is dropped and the export resumes to the same content
+    full = path.read_text()
+    lines = full.splitlines(keepends=True)
+    path.unlink()
+    partial = path.with_suffix(".json.partial")
+    partial.write_text(lines[0] + lines[1][:50])
+    dataset.export(tmp_path, "balanced", 3, seed=1, progress=False)
+    assert path.read_text() == full
+    assert not partial.exists()
+
+
+def test_frames_are_deterministic_and_splits_differ():
+    a = dataset.render_sample("rare", "test", 0, 5)
+    b = dataset.render_sample("rare", "test", 0, 5)
+    assert a.image.tobytes() == b.image.tobytes() and a.record() == b.record()
+    c = dataset.render_sample("rare", "train", 0, 5)
+    assert a.image.tobytes() != c.image.tobytes()
+
+
+def test_real_apollo_layout_is_read_and_resized(tmp_path):
+    import cv2
+    (tmp_path / "images" / "05").mkdir(parents=True)
+    cv2.imwrite(str(tmp_path / "images/05/0000001.jpg"), np.full((1080, 1920, 3), 128, np.uint8))
+    (tmp_path / "data_splits/standard").mkdir(parents=True)
+    rec = {"raw_file": "images/05/0000001.jpg", "cam_height": 1.7, "cam_pitch": 0.03,
+           "laneLines": [[[0, 5, 0], [0, 50, 0]]], "laneLines_visibility": [[1, 1]]}
+    (tmp_path / "data_splits/standard/test.json").write_text(json.dumps(rec) + "\n")
+    f = dataset.ApolloDataset(tmp_path, "standard", "test")[0]
+    assert f.image.shape == (360, 480, 3) and f.cam_height == 1.7
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="split must be one of"):
+        dataset.check_split("sunny")
+    with pytest.raises(ValueError, match="--size"):
+        dataset.parse_size("1080by1920")
+    with pytest.raises(ValueError, match="n_lanes"):
+        RoadConfig(n_lanes=7)
+    with pytest.raises(ValueError, match="pieces must not be empty"):
+        RoadConfig(pieces=())
+    with pytest.raises(ValueError, match="curvature"):
+        RoadConfig(pieces=(Piece(100, 0.5),))
+    assert dataset.main(["export", "--out", "/tmp/x", "--split", "nope"]) == 2
+
+
+def test_lane_lines_sampled_densely_and_hidden_behind_crest():
+    from clgo_env.elevation import ElevationConfig, Feature
+    road = Road(RoadConfig(elevation=ElevationConfig(features=(Feature(40.0, 60.0, 3.0),))))
+    frame = road.frame_at(20.0, 0.0)
+    lines = road.lane_lines(frame, 20.0, (0.05, 1.6), step_m=1.0)
+    pts = lines[1].points
+    assert np.all(np.diff(pts[:, 1]) <= 1.0 + 1e-6) and pts[:, 1].max() >= 105
+    vis = lines[1].visible
+    far = pts[:, 1] > 75  # behind the 3 m crest at 50 m: hidden
+    assert not vis[far & (pts[:, 1] < 95)].any()
+    assert vis[(pts[:, 1] > 5) & (pts[:, 1] < 40)].all()

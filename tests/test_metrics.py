@@ -1,0 +1,119 @@
+"""Hand-worked cases of the Apollo 3D-lane metric (shared/METRIC.md)."""
+import json
+
+import numpy as np
+import pytest
+
+from perception import metrics
+from perception.evaluate import main as evaluate_main
+
+
+def lane(x, y0=0.0, y1=110.0, z=0.0, n=111):
+    y = np.linspace(y0, y1, n)
+    return np.stack([np.full(n, float(x)), y, np.full(n, float(z))], 1).tolist()
+
+
+def frame(gt_lanes, pred_lanes, probs=None, raw="a.jpg"):
+    g = {"raw_file": raw, "cam_height": 1.6, "cam_pitch": 0.02, "laneLines": gt_lanes,
+         "laneLines_visibility": [[1] * len(l) for l in gt_lanes]}
+    p = {"raw_file": raw, "laneLines": pred_lanes, "laneLines_prob": probs or [0.99] * len(pred_lanes)}
+    return g, p
+
+
+def run(gt_lanes, pred_lanes, probs=None):
+    g, p = frame(gt_lanes, pred_lanes, probs)
+    return metrics.evaluate_records([g], [p])["laneLines"]
+
+
+def test_perfect_prediction_scores_100_with_zero_error():
+    gts = [lane(-1.8), lane(1.8), lane(5.4)]
+    r = run(gts, gts)
+    assert r["f_score"] == pytest.approx(1.0, abs=1e-5)
+    assert r["ap"] == pytest.approx(1.0, abs=1e-5)
+    for k in ("x_error_near", "x_error_far", "z_error_near", "z_error_far"):
+        assert r[k] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_lane_shifted_one_metre_matches_with_x_error_one():
+    r = run([lane(0.0)], [lane(1.0)])
+    assert r["recall"] == pytest.approx(1.0, abs=1e-5) and r["precision"] == pytest.approx(1.0, abs=1e-5)
+    assert r["x_error_near"] == pytest.approx(1.0) and r["x_error_far"] == pytest.approx(1.0)
+
+
+def test_lane_shifted_two_metres_is_not_matched():
+    r = run([lane(0.0)], [lane(2.0)])
+    assert r["recall"] == pytest.approx(0.0) and r["precision"] == pytest.approx(0.0)
+
+
+def test_far_gt_lane_counts_in_recall_but_never_matches():
+    r = run([lane(0.0), lane(12.0)], [lane(0.0), lane(12.0)])
+    assert r["n_gt"] == 2
+    assert r["recall"] == pytest.approx(0.5, abs=1e-5)
+
+
+def test_seventy_five_percent_rule_at_its_edge():
+    # GT visible on all 100 samples; prediction within 1.5 m on exactly 75 of them -> recall counts.
+    gt = lane(0.0, 0.0, 110.0)
+    y = np.arange(3, 103, dtype=float)
+    x = np.where(y < 78, 0.5, 3.0)  # samples 3..77 (75 of them) close, the rest 3 m off
+    pred = np.stack([x, y, np.zeros_like(y)], 1).tolist()
+    assert run([gt], [pred])["recall"] == pytest.approx(1.0, abs=1e-5)
+    x74 = np.where(y < 77, 0.5, 3.0)  # 74 close -> fails
+    pred74 = np.stack([x74, y, np.zeros_like(y)], 1).tolist()
+    assert run([gt], [pred74])["recall"] == pytest.approx(0.0, abs=1e-5)
+
+
+def test_lane_ending_before_40m_gets_far_penalty():
+    short = lane(0.0, 0.0, 35.0, n=36)
+    r = run([short], [short])
+    assert r["x_error_near"] == pytest.approx(0.0, abs=1e-9)
+    assert r["x_error_far"] == pytest.approx(1.5) and r["z_error_far"] == pytest.approx(1.5)
+
+
+def test_thresholds_are_strict():
+    # a prediction with probability exactly 0.05 is never counted (prob > threshold)
+    r = run([lane(0.0)], [lane(0.0)], probs=[0.05])
+    assert r["n_pred"] == 0 and r["recall"] == pytest.approx(0.0)
+
+
+def test_empty_prediction_gives_zero_recall():
+    r = run([lane(0.0), lane(3.6)], [])
+    assert r["recall"] == pytest.approx(0.0) and r["n_gt"] == 2
+
+
+def test_z_error_and_pose_error():
+    g, p = frame([lane(0.0)], [lane(0.0, z=0.3)])
+    p.update(cam_height=1.5, cam_pitch=0.02 + np.radians(1.0))
+    out = metrics.evaluate_records([g], [p])
+    assert out["laneLines"]["z_error_near"] == pytest.approx(0.3)
+    assert out["pose"]["height_error_m"] == pytest.approx(0.1)
+    assert out["pose"]["pitch_error_deg"] == pytest.approx(1.0)
+
+
+def test_ap_is_mean_interpolated_precision():
+    R = np.full(19, 0.5)
+    P = np.full(19, 1.0)
+    # (1,0) ... (0.5,1) x19 ... (0,1): precision 1 for r <= 0.5, linear to 0 at r = 1
+    q = np.linspace(0.05, 0.95, 19)
+    expected = np.mean(np.where(q <= 0.5, 1.0, (1 - q) / 0.5))
+    assert metrics.average_precision(R, P) == pytest.approx(expected)
+
+
+def test_cli_errors_and_json(tmp_path, capsys):
+    g, p = frame([lane(0.0)], [lane(0.0)])
+    gt, pr = tmp_path / "gt.json", tmp_path / "pred.json"
+    gt.write_text(json.dumps(g) + "\n")
+    pr.write_text(json.dumps(p) + "\n")
+    assert evaluate_main([str(gt), str(pr), "--json", str(tmp_path / "o.json")]) == 0
+    assert json.loads((tmp_path / "o.json").read_text())["laneLines"]["f_score"] > 0.99
+    pr.write_text(json.dumps(dict(p, raw_file="other.jpg")) + "\n")
+    assert evaluate_main([str(gt), str(pr)]) == 2
+    assert "do not match" in capsys.readouterr().err
+    pr.write_text(json.dumps(dict(p, laneLines=[[[0, 5, 0]]])) + "\n")
+    assert evaluate_main([str(gt), str(pr)]) == 2
+    assert "needs >= 2" in capsys.readouterr().err
+    bad = dict(p)
+    del bad["laneLines_prob"]
+    pr.write_text(json.dumps(bad) + "\n")
+    assert evaluate_main([str(gt), str(pr)]) == 2
+    assert "laneLines_prob" in capsys.readouterr().err
