@@ -12,6 +12,7 @@ optimiser, schedule and data stream position); a CSV log of losses and validatio
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import dataclasses
 import os
@@ -103,6 +104,8 @@ def train(args: Args) -> Path:
     if args.resume and ckpt_path.exists():
         state = checkpoint.load_training(ckpt_path, model, opt, sched)
         step = state["step"]
+        # the schedule follows this invocation's --steps (a run can be extended on resume)
+        sched.milestones = collections.Counter([int(args.lr_drop_at * args.steps)])
     crit = SetCriterion(cfg.intrinsics)
     if args.apollo_dir:
         from clgo_env.dataset import ApolloDataset

@@ -1,0 +1,161 @@
+"""Offline detector benchmark on a deterministic test split, per pose source (the paper's Table 1).
+
+    python -m perception.benchmark --detector NAME --split balanced|rare|visual [--frames N]
+                                   [--pose gt,predicted,fixed] [--seed 0] [--out DIR] [--json OUT]
+                                   [--data APOLLO_DIR] [--predictions PRED.json]
+                                   [--detector-arg key=value ...]
+
+Renders test frames ``0..N-1`` of the split (or reads ``--data``, an Apollo-layout directory),
+runs the detector with each pose source — ``gt`` (the frame's true pose), ``fixed`` (the nominal
+mount calibration, 1.6 m and 5 deg, the middle of Apollo's ranges), ``predicted`` (the detector's
+own estimate) — writes the ground truth and one Apollo-format prediction file per source under
+``--out``, and prints Height [cm], Pitch [deg], F-Score, AP [%], X/Z error near/far [m] per source
+plus the "decrease" row (predicted - gt). ``--predictions`` scores a file made elsewhere instead.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from .detector import FrameInput, GroundTruth, Pose, create, run_detector
+from .io import atomic_write_text
+from .metrics import evaluate_records, fmt, read_records_any
+
+FIXED_POSE = Pose(1.6, math.radians(5.0))
+SOURCES = ("gt", "fixed", "predicted")
+COLUMNS = [("Height", "height_cm"), ("Pitch", "pitch_deg"), ("F-Score", "f_score"), ("AP", "ap"),
+           ("X near", "x_error_near"), ("X far", "x_error_far"), ("Z near", "z_error_near"), ("Z far", "z_error_far")]
+
+
+def load_frames(split: str, frames: int, seed: int = 0, data: Path | None = None):
+    """Yields (frame, record-with-raw_file) pairs of the test split."""
+    if data:
+        from clgo_env.dataset import ApolloDataset
+
+        ds = ApolloDataset(data, split, "test")
+        for i in range(min(frames, len(ds)) if frames else len(ds)):
+            yield ds[i]
+        return
+    from clgo_env.dataset import check_split, render_sample
+
+    check_split(split)
+    for i in range(frames):
+        f = render_sample(split, "test", seed, i)
+        f.raw_file = f"images/{split}_test/{i:06d}.jpg"
+        yield f
+
+
+def prediction_record(raw_file: str, det) -> dict:
+    rec = {"raw_file": raw_file, "laneLines": [np.round(l.points, 4).tolist() for l in det.lanes],
+           "laneLines_prob": [float(l.prob) for l in det.lanes]}
+    if det.pose is not None:
+        rec["cam_height"], rec["cam_pitch"] = float(det.pose.height_m), float(det.pose.pitch_rad)
+    if det.error:
+        rec["error"] = det.error
+    return rec
+
+
+def figures(result: dict) -> dict:
+    r, p = result["laneLines"], result["pose"]
+    return {"height_cm": p["height_error_m"] * 100, "pitch_deg": p["pitch_error_deg"],
+            **{k: r[k] * (100 if k in ("f_score", "ap") else 1) for k in
+               ("f_score", "ap", "x_error_near", "x_error_far", "z_error_near", "z_error_far")},
+            "recall": r["recall"] * 100, "precision": r["precision"] * 100}
+
+
+def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), seed: int = 0, out: Path | None = None,
+        data: Path | None = None, detector_args: dict | None = None, predictions: Path | None = None) -> dict:
+    for s in sources:
+        if s not in SOURCES:
+            raise ValueError(f"--pose: unknown pose source {s!r}; choose from {', '.join(SOURCES)}")
+    gt_records, preds = [], {s: [] for s in sources}
+    errors = {s: 0 for s in sources}
+    det = None if predictions else create(detector, **(detector_args or {}))
+    for f in tqdm(load_frames(split, frames, seed, data), total=frames or None, desc=f"benchmark {split}"):
+        rec = f.record()
+        gt_records.append(rec)
+        if det is None:
+            continue
+        truth = GroundTruth(f.lane_lines, f.lane_visibility, Pose(f.cam_height, f.cam_pitch),
+                            f.centre_lines, f.centre_visibility)
+        for s in sources:
+            det.reset()
+            pose = {"gt": truth.pose, "fixed": FIXED_POSE, "predicted": None}[s]
+            d = run_detector(det, FrameInput(f.image, truth), pose)
+            errors[s] += d.error is not None
+            preds[s].append(prediction_record(f.raw_file, d))
+    results = {}
+    if predictions:
+        results["external"] = figures(evaluate_records(gt_records, read_records_any(predictions), str(predictions)))
+    else:
+        for s in sources:
+            results[s] = figures(evaluate_records(gt_records, preds[s], f"{s} predictions"))
+            results[s]["detector_errors"] = errors[s]
+        if "gt" in results and "predicted" in results:
+            results["decrease"] = {k: results["predicted"][k] - results["gt"][k] for k, _ in
+                                   [(c, None) for _, c in COLUMNS]}
+    if out:
+        out = Path(out)
+        atomic_write_text(out / "gt.json", "".join(json.dumps(r) + "\n" for r in gt_records))
+        for s, recs in preds.items():
+            if recs:
+                atomic_write_text(out / f"pred_{s}.json", "".join(json.dumps(r) + "\n" for r in recs))
+    return {"detector": detector, "split": split, "frames": len(gt_records), "seed": seed, "results": results}
+
+
+def table(summary: dict) -> str:
+    lines = [f"detector {summary['detector']}  split {summary['split']}  frames {summary['frames']}",
+             f"{'pose':<11}" + "".join(f"{n:>10}" for n, _ in COLUMNS)]
+    for src, fig in summary["results"].items():
+        lines.append(f"{src:<11}" + "".join(f"{fmt(fig[k], 1, 2 if k in ('f_score', 'ap', 'height_cm') else 3):>10}"
+                                           for _, k in COLUMNS))
+    return "\n".join(lines)
+
+
+def _kv(items) -> dict:
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise ValueError(f"--detector-arg must be key=value, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m perception.benchmark", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--detector", default="oracle")
+    p.add_argument("--split", default="balanced")
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--pose", default="gt,predicted", help="comma-separated: gt, fixed, predicted")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path)
+    p.add_argument("--json", type=Path)
+    p.add_argument("--data", type=Path, help="an Apollo-layout directory instead of rendering")
+    p.add_argument("--predictions", type=Path, help="score this Apollo-format prediction file")
+    p.add_argument("--detector-arg", action="append", help="key=value passed to the detector")
+    a = p.parse_args(argv)
+    try:
+        summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
+                      a.seed, a.out, a.data, _kv(a.detector_arg), a.predictions)
+    except (ValueError, KeyError, RuntimeError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(table(summary))
+    if a.json:
+        atomic_write_text(a.json, json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+import json
+import math
+
+import numpy as np
+import pytest
+
+from perception import benchmark, detector
+from perception.detector import FrameInput, GroundTruth, Lane3D, Pose, run_detector
+
+
+def truth():
+    y = np.arange(3.0, 80.0)
+    lanes = [np.stack([np.full_like(y, x), y, np.zeros_like(y)], 1) for x in (-1.75, 1.75)]
+    return GroundTruth(lanes, [np.ones(len(y))] * 2, Pose(1.6, math.radians(3)))
+
+
+def test_registry_knows_builtins_and_explains_unknown_names():
+    assert "oracle" in detector.available()
+    with pytest.raises(KeyError, match="unknown detector 'nope'.*oracle"):
+        detector.create("nope")
+    with pytest.raises(RuntimeError, match="could not be imported"):
+        detector.create("no_such_module:Thing")
+    det = detector.create("perception.oracle:OracleDetector")
+    assert det.name == "oracle"
+
+
+def test_oracle_noise_dropout_latency_and_flat_ground():
+    t = truth()
+    img = np.zeros((360, 480, 3), np.uint8)
+    exact = detector.create("oracle")
+    d = run_detector(exact, FrameInput(img, t), None)
+    assert d.error is None and len(d.lanes) == 2 and d.pose == t.pose
+    noisy = detector.create("oracle", pose_noise_pitch_deg=1.0, seed=3)
+    errs = [abs(run_detector(noisy, FrameInput(img, t), None).pose.pitch_rad - t.pose.pitch_rad) for _ in range(50)]
+    assert 0.3 < math.degrees(np.mean(errs)) < 1.3
+    drop = detector.create("oracle", dropout=1.0)
+    assert run_detector(drop, FrameInput(img, t), t.pose).lanes == []
+    # flat-ground lifting with a wrong pitch bends lanes; with the true pose it is exact on flat road
+    flat = detector.create("oracle", flat_ground=True)
+    ok = run_detector(flat, FrameInput(img, t), t.pose).lanes[0].points
+    assert np.allclose(ok[:, 0], -1.75, atol=1e-6)
+    bad = run_detector(flat, FrameInput(img, t), Pose(1.6, math.radians(5))).lanes[0].points
+    assert np.abs(bad[:, 1] - ok[:, 1]).max() > 5
+    late = detector.create("oracle", latency_frames=2)
+    for _ in range(3):
+        run_detector(late, FrameInput(img, t), None)
+
+
+def test_failing_or_nan_detectors_are_recorded_not_raised():
+    class Boom:
+        name, estimates_pose = "boom", True
+        def reset(self): ...
+        def estimate_pose(self, f): raise RuntimeError("kaput")
+        def detect(self, f, p): return []
+
+    class NaN:
+        name, estimates_pose = "nan", True
+        def reset(self): ...
+        def estimate_pose(self, f): return Pose(float("nan"), 0.0)
+        def detect(self, f, p): return [Lane3D(np.full((3, 3), np.nan))]
+
+    img = np.zeros((360, 480, 3), np.uint8)
+    d = run_detector(Boom(), FrameInput(img), None)
+    assert d.lanes == [] and "kaput" in d.error
+    assert "non-finite" in run_detector(NaN(), FrameInput(img), None).error
+    assert "NaN" in run_detector(NaN(), FrameInput(img), Pose(1.6, 0.0)).error
+
+
+def test_offline_benchmark_with_oracle(tmp_path):
+    s = benchmark.run("oracle", "balanced", 6, ("gt", "fixed", "predicted"), out=tmp_path,
+                      detector_args={"flat_ground": True})
+    r = s["results"]
+    assert r["gt"]["height_cm"] == 0 and r["fixed"]["pitch_deg"] > 0.5
+    assert r["gt"]["f_score"] > r["fixed"]["f_score"]
+    assert "decrease" in r
+    assert len((tmp_path / "pred_fixed.json").read_text().splitlines()) == 6
+    ext = benchmark.run("oracle", "balanced", 6, ("gt",), predictions=tmp_path / "pred_fixed.json")
+    assert ext["results"]["external"]["f_score"] == pytest.approx(r["fixed"]["f_score"])
+    assert benchmark.main(["--split", "balanced", "--frames", "1", "--pose", "sideways"]) == 2
