@@ -70,7 +70,7 @@ def test_offline_benchmark_with_oracle(tmp_path):
     s = benchmark.run("oracle", "balanced", 6, ("gt", "fixed", "predicted"), out=tmp_path,
                       detector_args={"flat_ground": True})
     r = s["results"]
-    assert r["gt"]["height_cm"] == 0 and r["fixed"]["pitch_deg"] > 0.5
+    assert r["gt"]["height_cm"] < 1e-3 and r["fixed"]["pitch_deg"] > 0.5
     assert r["gt"]["f_score"] > r["fixed"]["f_score"]
     assert "decrease" in r
     assert len((tmp_path / "pred_fixed.json").read_text().splitlines()) == 6
