@@ -1,0 +1,214 @@
+"""The ego vehicle: planar motion from highway-env's dynamic bicycle model, pitch and heave from a
+pymunk side-view model (chassis, two wheels, damped suspension springs, tyre springs on z(s)).
+
+Side-view frame (pymunk): x forward [m], y up [m], angle CCW = nose up. The road is moved under a
+chassis that stays at x = 0; each wheel's tyre spring is anchored to a kinematic contact body that
+follows the road height under that wheel. Longitudinal acceleration ``a`` enters as the inertial
+force ``-m a`` at the centre of gravity reacted at the tyre contacts, i.e. the pitch moment
+``m a h_cg`` on the chassis, so braking dips the nose and acceleration lifts it.
+
+Camera pose (DESIGN.md): relative to the plane through the two wheel contacts. ``pitch`` =
+mount pitch minus the chassis pitch relative to that plane (positive = looking down); ``height``
+is such that the camera centre is at ``(0, h sin(phi), h cos(phi))`` in the ego ground frame, i.e.
+``h = perpendicular distance / cos(phi)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+from highway_env.vehicle.dynamics import BicycleVehicle
+
+from .road import EgoFrame, Road
+
+G = 9.81
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """A mid-size saloon."""
+
+    mass_kg: float = 1500.0  # total
+    sprung_fraction: float = 0.9  # chassis share of the mass
+    inertia_yaw_kgm2: float = 2500.0
+    inertia_pitch_kgm2: float = 2100.0
+    l_front_m: float = 1.2  # CG to front axle
+    l_rear_m: float = 1.6  # CG to rear axle
+    cornering_stiffness_npr: float = 80000.0  # per tyre [N/rad]
+    cg_height_m: float = 0.55  # above the road
+    wheel_radius_m: float = 0.32
+    k_susp_npm: float = 40000.0  # per axle (both sides) [N/m]
+    c_susp_nspm: float = 3800.0  # per axle [N s/m]
+    k_tyre_npm: float = 400000.0  # per axle
+    c_tyre_nspm: float = 800.0
+    max_steer_rad: float = 0.5
+    max_accel_mps2: float = 3.0
+    max_decel_mps2: float = 8.0
+    camera_x_m: float = 0.6  # camera ahead of the CG
+    mount_height_m: float = 1.55  # camera above the road at rest
+    mount_pitch_rad: float = math.radians(2.0)  # at rest, positive = down
+
+    @property
+    def wheelbase_m(self) -> float:
+        return self.l_front_m + self.l_rear_m
+
+
+def _bicycle_class(p: VehicleParams):
+    """highway-env's BicycleVehicle with this vehicle's parameters."""
+    return type("EgoBicycle", (BicycleVehicle,), {
+        "MASS": p.mass_kg, "LENGTH_A": p.l_front_m, "LENGTH_B": p.l_rear_m, "INERTIA_Z": p.inertia_yaw_kgm2,
+        "FRICTION_FRONT": p.cornering_stiffness_npr, "FRICTION_REAR": p.cornering_stiffness_npr,
+        "MAX_SPEED": 45.0, "MIN_SPEED": 0.0, "LENGTH": 4.6, "WIDTH": 1.8,
+        # the env tracks lanes itself (with exact Frenet coordinates); skip highway-env's lane search
+        "on_state_update": lambda self: None,
+    })
+
+
+class PitchModel:
+    """pymunk side view of the sprung chassis on two wheels."""
+
+    SUBSTEP_S = 0.0025
+
+    def __init__(self, p: VehicleParams):
+        self.p = p
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, -G)
+        ms = p.mass_kg * p.sprung_fraction
+        mw = 0.5 * p.mass_kg * (1 - p.sprung_fraction)  # per axle
+        L = p.wheelbase_m
+        self.chassis = pymunk.Body(ms, p.inertia_pitch_kgm2)
+        self.chassis.position = (0.0, p.cg_height_m)
+        self.space.add(self.chassis)
+        self.wheels, self.contacts = [], []
+        for x, load in ((p.l_front_m, ms * G * p.l_rear_m / L), (-p.l_rear_m, ms * G * p.l_front_m / L)):
+            wheel = pymunk.Body(mw, mw * p.wheel_radius_m ** 2 / 2)
+            wheel.position = (x, p.wheel_radius_m)
+            contact = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            contact.position = (x, 0.0)
+            d_s = p.cg_height_m - p.wheel_radius_m
+            susp = pymunk.DampedSpring(self.chassis, wheel, (x, 0.0), (0, 0), d_s + load / p.k_susp_npm,
+                                       p.k_susp_npm, p.c_susp_nspm)
+            tyre = pymunk.DampedSpring(contact, wheel, (0, 0), (0, 0), p.wheel_radius_m + (load + mw * G) / p.k_tyre_npm,
+                                       p.k_tyre_npm, p.c_tyre_nspm)
+            groove = pymunk.GrooveJoint(self.chassis, wheel, (x, -2.0), (x, 0.5), (0, 0))
+            self.space.add(wheel, contact, susp, tyre, groove)
+            if not self.wheels:  # pin the car horizontally at the front axle only (two pins over-constrain pitch)
+                self.space.add(pymunk.GrooveJoint(contact, wheel, (0, -2.0), (0, 2.0), (0, 0)))
+            self.wheels.append(wheel)
+            self.contacts.append(contact)
+        self.ms = ms
+
+    def step(self, dt: float, accel: float, z_front: float, z_rear: float, vz_front: float, vz_rear: float) -> None:
+        """Advance ``dt`` [s] with longitudinal acceleration ``accel`` [m/s^2] and road heights/rates
+        under the front and rear wheels at the *end* of the step (linearly approached)."""
+        n = max(1, int(round(dt / self.SUBSTEP_S)))
+        h = dt / n
+        for i in range(n):
+            for c, z, vz in ((self.contacts[0], z_front, vz_front), (self.contacts[1], z_rear, vz_rear)):
+                target = z - vz * (dt - (i + 1) * h)
+                c.velocity = (0.0, (target - c.position.y) / h)
+            # the inertial force -m a at the CG height, reacted at the tyre contacts: a pitch moment
+            self.chassis.torque = self.ms * accel * self.p.cg_height_m
+            self.space.step(h)
+
+    def place_road(self, z_front: float, z_rear: float) -> None:
+        """Move the car (at rest) onto road heights (z_front, z_rear); settle it with :meth:`step`."""
+        dz = 0.5 * (z_front + z_rear) - 0.5 * (self.contacts[0].position.y + self.contacts[1].position.y)
+        for body in (self.chassis, *self.wheels):
+            body.position = (body.position.x, body.position.y + dz)
+            body.velocity = (0.0, 0.0)
+        self.chassis.angular_velocity = 0.0
+        for c, z in zip(self.contacts, (z_front, z_rear)):
+            c.position = (c.position.x, z)
+            c.velocity = (0.0, 0.0)
+
+    def camera(self) -> tuple[float, float, float, float, float]:
+        """(camera x, camera y) in the side frame, chassis angle, road-plane angle, contact-line height at x=0."""
+        p = self.p
+        cam = self.chassis.local_to_world((p.camera_x_m, p.mount_height_m - p.cg_height_m))
+        (xf, zf), (xr, zr) = self.contacts[0].position, self.contacts[1].position
+        plane = math.atan2(zf - zr, xf - xr)
+        return cam.x, cam.y, self.chassis.angle, plane, zr + (zf - zr) * (cam.x - xr) / (xf - xr)
+
+
+@dataclass
+class VehicleState:
+    s: float  # arc length along the road [m]
+    d: float  # right offset from the road centreline [m]
+    heading_error: float  # vehicle yaw minus road yaw [rad]
+    speed: float  # [m/s]
+    accel: float  # longitudinal acceleration applied [m/s^2]
+    yaw_rate: float  # [rad/s]
+    cam_height: float  # [m]
+    cam_pitch: float  # [rad]
+    frame: EgoFrame  # the ego ground frame under the camera
+
+
+class Vehicle:
+    """Planar bicycle (highway-env) + pitch model (pymunk) on a :class:`Road`."""
+
+    def __init__(self, road: Road, params: VehicleParams = VehicleParams()):
+        self.road, self.p = road, params
+        self._cls = _bicycle_class(params)
+
+    def reset(self, s: float, d: float, speed: float, heading_error: float = 0.0, settle_s: float = 1.0) -> VehicleState:
+        xy = self.road.position(s, d)
+        self.bike = self._cls(self.road.highway_road, xy, float(self.road.yaw(s) + heading_error), speed)
+        self.bike.act({"steering": 0.0, "acceleration": 0.0})
+        self.pitch = PitchModel(self.p)
+        self.s, self.accel = s, 0.0
+        zf, zr = self._wheel_heights(s)
+        self.pitch.place_road(zf, zr)
+        for _ in range(int(settle_s / 0.02)):
+            self.pitch.step(0.02, 0.0, zf, zr, 0.0, 0.0)
+        return self.state()
+
+    def _wheel_heights(self, s: float, heading_error: float = 0.0):
+        c = math.cos(heading_error)
+        return (float(self.road.elevation.z(s + self.p.l_front_m * c)),
+                float(self.road.elevation.z(s - self.p.l_rear_m * c)))
+
+    def step(self, dt: float, steering: float, accel: float) -> VehicleState:
+        """Advance ``dt`` with steering [rad, positive = left] and acceleration [m/s^2] (clipped)."""
+        steering = float(np.clip(steering, -self.p.max_steer_rad, self.p.max_steer_rad))
+        accel = float(np.clip(accel, -self.p.max_decel_mps2, self.p.max_accel_mps2))
+        if self.bike.speed <= 0.0 and accel < 0:
+            accel = 0.0
+        # gravity along a grade slows the car going uphill
+        grade = float(self.road.elevation.grade(self.s))
+        a_eff = accel - G * grade / math.sqrt(1 + grade * grade)
+        self.bike.act({"steering": steering, "acceleration": a_eff})
+        self.bike.step(dt)
+        self.bike.speed = max(0.0, self.bike.speed)
+        self.s, _ = self.road.frenet(self.bike.position, hint_s=self.s)
+        self.accel = accel
+        he = self.bike.heading - float(self.road.yaw(self.s))
+        v = self.bike.speed * math.cos(he)
+        zf, zr = self._wheel_heights(self.s, he)
+        gf = float(self.road.elevation.grade(self.s + self.p.l_front_m))
+        gr = float(self.road.elevation.grade(self.s - self.p.l_rear_m))
+        self.pitch.step(dt, accel, zf, zr, gf * v, gr * v)
+        return self.state()
+
+    def state(self) -> VehicleState:
+        s, d = self.road.frenet(self.bike.position, hint_s=self.s)
+        road_yaw = float(self.road.yaw(s))
+        he = (self.bike.heading - road_yaw + math.pi) % (2 * math.pi) - math.pi
+        cx, cy, chassis, plane, _ = self.pitch.camera()
+        (xf, zf), (xr, zr) = self.pitch.contacts[0].position, self.pitch.contacts[1].position
+        # perpendicular distance of the camera from the contact line
+        nx, nz = -(zf - zr), (xf - xr)
+        norm = math.hypot(nx, nz)
+        perp = ((cx - xr) * nx + (cy - zr) * nz) / norm
+        phi = self.p.mount_pitch_rad - (chassis - plane)
+        h = perp / math.cos(phi)
+        # ego origin: camera centre minus (0, h sin phi, h cos phi) in the plane's axes
+        fwd = -h * math.sin(phi) * math.cos(plane) + h * math.cos(phi) * math.sin(plane)
+        up = -h * math.sin(phi) * math.sin(plane) - h * math.cos(phi) * math.cos(plane)
+        yaw = self.bike.heading
+        px = self.bike.position[0] + (cx + fwd) * math.cos(yaw)
+        py = self.bike.position[1] + (cx + fwd) * math.sin(yaw)
+        frame = EgoFrame(px, py, cy + up, yaw, plane)
+        return VehicleState(s, d, he, float(self.bike.speed), self.accel, float(self.bike.yaw_rate), h, phi, frame)
