@@ -1,0 +1,184 @@
+"""Closed-loop lane keeping with a forward camera that pitches and heaves.
+
+Registered as ``clgo_env/LaneKeeping-v0``::
+
+    env = gymnasium.make("clgo_env/LaneKeeping-v0", scenario="speed_bumps")
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import geometry
+from .dataset import annotate
+from .render import Obstacle, RenderConfig, Renderer
+from .road import Road
+from .scenario import Scenario
+from .vehicle import Vehicle, VehicleParams
+
+SIM_HZ = 100.0
+
+
+class LaneKeepingEnv(gym.Env):
+    """Keep the lane of a 3D road from camera frames while the car pitches over bumps, hills and braking.
+
+    **Action space** ``Box(-1, 1, (2,), float32)``: ``[steering, acceleration]``. Steering x
+    ``max_steer`` (0.5 rad) is the front-wheel angle, positive = left. Acceleration >= 0 scales
+    ``max_accel`` (3 m/s^2), < 0 scales ``max_decel`` (8 m/s^2). With ``control="steering"`` the
+    space is ``(1,)`` and the env follows the scenario's speed profile itself.
+
+    **Observation space** ``Dict``:
+
+    ========  =====================================  =========================
+    key       content                                space
+    ========  =====================================  =========================
+    image     forward camera frame, BGR (OpenCV)     Box(0, 255, (H, W, 3), uint8), 360x480 default
+    speed     ego speed [m/s]                        Box(0, 50, (1,), float32)
+    ========  =====================================  =========================
+
+    **Reward** per step: ``1 - min(1, (e / (w / 2))^2)`` with ``e`` the lateral offset from the
+    ego lane's centre [m] (true Frenet coordinates) and ``w`` the lane width: 1 on the centre line,
+    0 at or beyond a lane line; 0 on the step that leaves the road.
+
+    **Starting state**: the scenario's start position, lane and speed (its profile at t = 0), the
+    suspension settled; a random lateral jitter of up to +-0.1 m from ``np_random``.
+
+    **Episode end**: ``terminated`` when the ego's centre leaves the road (|d| > road half width
+    + 0.5 m); ``truncated`` at the scenario's ``duration_s`` or 150 m before the road ends.
+
+    **info** (ground truth, never used to score perception): ``t`` [s], ``s`` [m],
+    ``lateral_offset`` [m, right positive], ``heading_error`` [rad, positive = left of the road],
+    ``lane_index``, ``speed``, ``accel``, ``yaw_rate``, ``lat_accel`` [m/s^2], ``cam_height`` [m],
+    ``cam_pitch`` [rad, positive = down], ``lane_lines``/``lane_visibility`` and
+    ``centre_lines``/``centre_visibility`` (ego ground frame, Apollo style), ``ego_centre``
+    (the ego lane's centre line in the ego frame), ``target_speed``, ``lane_width``,
+    ``mount_height``, ``mount_pitch``.
+
+    **Arguments**: ``scenario`` (a name, a TOML path or a :class:`Scenario`), ``render_mode``
+    (``"rgb_array"``: the camera view with the true lanes overlaid and a top-down/side debug
+    strip), ``control`` (``"steering+accel"`` or ``"steering"``), ``image_size`` (H, W).
+
+    **Version history**: v0 — initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, scenario: str | Scenario = "flat_straight", render_mode: str | None = None,
+                 control: str = "steering+accel", image_size: tuple[int, int] = geometry.DEFAULT_SIZE,
+                 vehicle: VehicleParams | None = None):
+        if isinstance(scenario, Scenario):
+            self.scenario = scenario
+        else:
+            from scenarios import load
+
+            self.scenario = load(scenario)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if control not in ("steering+accel", "steering"):
+            raise ValueError(f"control must be 'steering+accel' or 'steering', got {control!r}")
+        geometry.validate_size(*image_size, "image_size")
+        self.render_mode, self.control = render_mode, control
+        sc = self.scenario
+        self.params = vehicle or VehicleParams(mount_height_m=sc.mount_height_m, mount_pitch_rad=sc.mount_pitch_rad)
+        self.road = Road(sc.road)
+        self.renderer = Renderer(self.road, sc.appearance, RenderConfig(*image_size), seed=sc.seed)
+        self.K = self.renderer.K
+        self.vehicle = Vehicle(self.road, self.params)
+        self.dt = 1.0 / sc.policy_hz
+        self.n_sub = max(1, int(round(SIM_HZ / sc.policy_hz)))
+        self.metadata = dict(self.metadata, render_fps=int(sc.policy_hz))
+        H, W = image_size
+        self.observation_space = spaces.Dict({
+            "image": spaces.Box(0, 255, (H, W, 3), np.uint8),
+            "speed": spaces.Box(0.0, 50.0, (1,), np.float32),
+        })
+        n_act = 2 if control == "steering+accel" else 1
+        self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
+        self._state = None
+        self._image = None
+        self._info: dict = {}
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        sc = self.scenario
+        self.t = 0.0
+        d0 = float(self.road.lane_offsets()[sc.ego_lane] + sc.start_offset_m + self.np_random.uniform(-0.1, 0.1))
+        self._state = self.vehicle.reset(sc.start_s_m, d0, sc.target_speed(0.0))
+        self._prev_yaw_rate = 0.0
+        self._steer = 0.0
+        obs = self._observe()
+        return obs, dict(self._info)
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != self.action_space.shape or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be {self.action_space.shape[0]} finite numbers, got {action!r}")
+        a = np.clip(a, -1.0, 1.0)
+        p = self.params
+        steer = float(a[0]) * p.max_steer_rad
+        if self.control == "steering+accel":
+            accel = float(a[1]) * (p.max_accel_mps2 if a[1] >= 0 else p.max_decel_mps2)
+        else:
+            accel = speed_control(self._state.speed, self.scenario.target_speed(self.t + self.dt), p)
+        h = self.dt / self.n_sub
+        for _ in range(self.n_sub):
+            self._state = self.vehicle.step(h, steer, accel)
+        self._steer = steer
+        self.t += self.dt
+        st = self._state
+        half = self.road.half_width
+        terminated = bool(abs(st.d) > half + 0.5)
+        truncated = bool(not terminated and (self.t >= self.scenario.duration_s - 1e-9
+                                             or st.s > self.road.length - 150.0))
+        obs = self._observe()
+        e = self._info["lateral_offset"]
+        reward = 0.0 if terminated else 1.0 - min(1.0, (e / (self.road.lane_width / 2)) ** 2)
+        return obs, float(reward), terminated, truncated, dict(self._info)
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._image is None:
+            return None
+        from .debug_view import debug_frame
+
+        return debug_frame(self._image, self._info, self.K, self.road, self.scenario)
+
+    # ------------------------------------------------------------------ internals
+    def traffic(self) -> list[Obstacle]:
+        offs = self.road.lane_offsets()
+        return [Obstacle(v.s_m + v.speed_mps * self.t, float(offs[v.lane])) for v in self.scenario.traffic]
+
+    def _observe(self):
+        st = self._state
+        s_ref = st.s + self.params.camera_x_m
+        out = self.renderer.render(st.frame, s_ref, st.cam_height, st.cam_pitch, self.traffic(), rng=self.np_random)
+        self._image = out.image
+        gt = annotate(self.road, st.frame, s_ref, st.cam_height, st.cam_pitch, self.K, out.image, None)
+        lane = int(np.argmin(np.abs(self.road.lane_offsets() - st.d)))
+        ego_lane = self.scenario.ego_lane
+        yaw_rate = st.yaw_rate
+        self._info = {
+            "t": self.t, "s": st.s, "d": st.d,
+            "lateral_offset": st.d - float(self.road.lane_offsets()[ego_lane]),
+            "heading_error": st.heading_error, "lane_index": lane, "speed": st.speed, "accel": st.accel,
+            "yaw_rate": yaw_rate, "lat_accel": st.speed * yaw_rate,
+            "cam_height": st.cam_height, "cam_pitch": st.cam_pitch,
+            "lane_lines": gt.lane_lines, "lane_visibility": gt.lane_visibility,
+            "centre_lines": gt.centre_lines, "centre_visibility": gt.centre_visibility,
+            "ego_centre": gt.centre_lines[ego_lane], "ego_lane": ego_lane,
+            "target_speed": self.scenario.target_speed(self.t), "lane_width": self.road.lane_width,
+            "mount_height": self.params.mount_height_m, "mount_pitch": self.params.mount_pitch_rad,
+            "steering": self._steer,
+        }
+        return {"image": out.image, "speed": np.array([min(st.speed, 50.0)], np.float32)}
+
+
+def speed_control(speed: float, target: float, p: VehicleParams, gain: float = 1.5) -> float:
+    """Proportional speed keeping [m/s^2], within the vehicle's limits."""
+    return float(np.clip(gain * (target - speed), -p.max_decel_mps2, p.max_accel_mps2))
