@@ -1,0 +1,72 @@
+"""The ego-lane centreline from detected 3D lanes, with a sanity check against the last one."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+Y_GRID = np.arange(3.0, 41.0, 1.0)  # [m] where the centreline is evaluated
+Y_REF = 8.0  # [m] where lanes are classified left/right of the ego
+
+
+@dataclass
+class Centreline:
+    y: np.ndarray  # [K] ego Y [m]
+    x: np.ndarray  # [K] ego X [m] of the lane centre
+    width: float  # estimated lane width [m]
+
+    def x_at(self, y: float) -> float:
+        return float(np.interp(y, self.y, self.x, left=np.nan, right=np.nan)) if not (
+            y < self.y[0] or y > self.y[-1]) else float(_extrap(self.y, self.x, y))
+
+
+def _extrap(y, x, q):
+    if q < y[0]:
+        k = (x[1] - x[0]) / (y[1] - y[0])
+        return x[0] + k * (q - y[0])
+    k = (x[-1] - x[-2]) / (y[-1] - y[-2])
+    return x[-1] + k * (q - y[-1])
+
+
+def _sample(points: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    p = points[np.argsort(points[:, 1], kind="mergesort")]
+    y = p[:, 1]
+    out = np.interp(grid, y, p[:, 0])
+    out[(grid < y[0] - 2.0) | (grid > y[-1] + 2.0)] = np.nan
+    return out
+
+
+def ego_centreline(lanes: list[np.ndarray], default_width: float = 3.5, max_width: float = 5.0) -> Centreline | None:
+    """Centreline between the nearest detected lines left and right of the ego; with only one
+    side seen, offset by half of ``default_width``. ``None`` when nothing usable is there."""
+    left = right = None
+    for pts in lanes:
+        pts = np.asarray(pts, float)
+        if pts.ndim != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
+            continue
+        xs = _sample(pts, Y_GRID)
+        xr = np.interp(Y_REF, Y_GRID, xs)
+        if not np.isfinite(xr):
+            valid = np.flatnonzero(np.isfinite(xs))
+            if valid.size == 0:
+                continue
+            xr = xs[valid[0]]
+        if xr < 0 and (left is None or xr > left[0]):
+            left = (xr, xs)
+        elif xr >= 0 and (right is None or xr < right[0]):
+            right = (xr, xs)
+    if left is None and right is None:
+        return None
+    if left is not None and right is not None and 2.0 < right[0] - left[0] < max_width:
+        x = 0.5 * (left[1] + right[1])
+        width = float(right[0] - left[0])
+        # where only one side reaches, continue from it with the measured width
+        x = np.where(np.isfinite(x), x, np.where(np.isfinite(left[1]), left[1] + width / 2, right[1] - width / 2))
+    else:
+        side, sign = (left, 1) if left is not None and (right is None or -left[0] < right[0]) else (right, -1)
+        width = default_width
+        x = side[1] + sign * width / 2
+    ok = np.isfinite(x)
+    if ok.sum() < 2:
+        return None
+    return Centreline(Y_GRID[ok], x[ok], width)

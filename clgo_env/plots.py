@@ -1,0 +1,84 @@
+"""Plots of evaluation results (matplotlib, Agg): traces per scenario and sweep curves."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    tmp.replace(path)
+
+
+def plot_scenarios(out: Path, results: list[dict]) -> None:
+    """One PNG per scenario: lateral offset, and camera pitch (true, estimated, used) over time."""
+    plt = _plt()
+    by = {}
+    for r in results:
+        if r.get("sweep") or r["episode"] != 0:
+            continue
+        by.setdefault(r["scenario"], []).append(r)
+    for sc, rs in by.items():
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+        for r in rs:
+            tr = r["trace"]
+            label = f"{r['detector']}/{r['pose']}"
+            a1.plot(tr["t"], tr["offset"], lw=1, label=label)
+            t_used = [0.0] + tr["t"][:-1]
+            a2.plot(t_used, np.degrees(tr["pitch_used"]), lw=0.8, label=f"used: {label}")
+        r0 = rs[0]["trace"]
+        a2.plot(r0["t"], np.degrees(r0["pitch_true"]), "k", lw=1.5, label="ground truth")
+        est = [r for r in rs if r["pose"] == "predicted"]
+        if est:
+            a2.plot([0.0] + est[0]["trace"]["t"][:-1], np.degrees(est[0]["trace"]["pitch_est"]), ":", lw=0.8,
+                    label="predicted (raw)")
+        a1.set_ylabel("lateral offset [m]")
+        a2.set_ylabel("camera pitch [deg]")
+        a2.set_xlabel("t [s]")
+        a1.legend(fontsize=7, ncol=2)
+        a2.legend(fontsize=7, ncol=2)
+        a1.set_title(sc)
+        fig.tight_layout()
+        _save(fig, out / f"{sc}.png")
+        plt.close(fig)
+
+
+def plot_sweeps(out: Path, rows: list[dict]) -> None:
+    """Lane-keeping score and pose error against the disturbance, one line per pose source."""
+    from scenarios.sweeps import UNITS
+
+    rows = [r for r in rows if r.get("sweep")]
+    if not rows:
+        return
+    plt = _plt()
+    fam = {}
+    for r in rows:
+        name, _, val = r["sweep"].partition("=")
+        fam.setdefault(name, []).append((float(val), r))
+    for name, items in fam.items():
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+        for pose in sorted({r["pose"] for _, r in items}):
+            pts = sorted((v, r) for v, r in items if r["pose"] == pose)
+            xs = [v for v, _ in pts]
+            a1.plot(xs, [r["composite"] for _, r in pts], "o-", label=pose)
+            a2.plot(xs, [r["pitch_rms_error_deg"] for _, r in pts], "o-", label=pose)
+        a1.set_xlabel(UNITS.get(name, name))
+        a2.set_xlabel(UNITS.get(name, name))
+        a1.set_ylabel("lane-keeping score")
+        a2.set_ylabel("RMS pitch error of the pose used [deg]")
+        a1.legend()
+        fig.tight_layout()
+        _save(fig, out / f"sweep_{name}.png")
+        plt.close(fig)

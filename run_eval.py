@@ -1,0 +1,322 @@
+"""Closed-loop evaluation: scenarios x detectors x pose sources, lane keeping scored on ground truth.
+
+    python run_eval.py [--scenarios NAME|PATH ...] [--detector NAME] [--pose gt fixed predicted tracked]
+                       [--agent pure-pursuit] [--episodes N] [--seed S] [--out DIR] [--workers N]
+                       [--video] [--sweep bump-height|roughness|brake-decel]
+
+Prints one row per scenario x pipeline, writes ``results.json`` and ``results.csv`` (atomically),
+one PNG per scenario (lateral offset and camera pitch over time, per pipeline) under ``plots/``,
+and each episode under ``episodes/`` as soon as it ends: running the same command again with the
+same ``--out`` resumes, skipping the episodes already there. ``--workers N`` runs episodes in N
+processes; the results are identical to a serial run (every episode is seeded on its own).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+DEFAULT_DETECTOR = "clgo"
+POSES = ("gt", "fixed", "predicted", "tracked")
+
+
+@dataclass(frozen=True)
+class Job:
+    scenario: str  # name or path
+    detector: str
+    pose: str
+    episode: int
+    seed: int
+    agent: str = "pure-pursuit"
+    detector_args: tuple = ()
+    max_steps: int = 0  # 0 = the scenario's duration
+    video: bool = False
+    sweep: tuple = ()  # (family, value) when part of a sweep
+
+    @property
+    def key(self) -> str:
+        name = Path(self.scenario).stem
+        sw = f"__{self.sweep[0]}={self.sweep[1]:g}" if self.sweep else ""
+        return f"{name}{sw}__{self.detector.replace(':', '.')}__{self.pose}__{self.agent}__ep{self.episode}"
+
+
+_DETECTORS: dict = {}
+
+
+def make_detector(name: str, args: tuple):
+    from perception.detector import create
+
+    key = (name, args)
+    if key not in _DETECTORS:
+        _DETECTORS[key] = create(name, **dict(args))
+    return _DETECTORS[key]
+
+
+def load_scenario(job: Job):
+    from scenarios import load
+
+    sc = load(job.scenario)
+    if job.sweep:
+        from scenarios.sweeps import apply_sweep
+
+        sc = apply_sweep(sc, *job.sweep)
+    return sc
+
+
+def run_episode(job: Job, out_dir: Path | None = None) -> dict:
+    """One episode; returns its summary and per-step traces (JSON-ready)."""
+    import agents
+    from clgo_env.env import LaneKeepingEnv
+    from clgo_env.scoring import score_episode
+    from perception.metrics import Accumulator
+    from perception.pipeline import PerceptionPipeline
+
+    sc = load_scenario(job)
+    env = LaneKeepingEnv(sc)
+    det = make_detector(job.detector, job.detector_args)
+    pipe = PerceptionPipeline(det, job.pose)
+    agent = agents.create(job.agent, scenario=sc, dt=1.0 / sc.policy_hz)
+    obs, info = env.reset(seed=job.seed)
+    pipe.reset()
+    agent.reset()
+    acc = Accumulator()
+    tr = {k: [] for k in ("t", "offset", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used",
+                          "lat_accel", "speed")}
+    errors, frames = [], []
+    terminated = truncated = False
+    s0, steps = info["s"], 0
+    while not (terminated or truncated):
+        d = pipe(obs, info)
+        if d.error:
+            errors.append({"t": info["t"], "error": d.error})
+        lanes = [l.points for l in d.lanes]
+        acc.add(lanes, [l.prob for l in d.lanes], info["lane_lines"], info["lane_visibility"])
+        pose = d.pose
+        tr["pitch_used"].append(pose.pitch_rad if pose else math.nan)
+        tr["height_used"].append(pose.height_m if pose else math.nan)
+        tr["pitch_est"].append(d.estimated_pose.pitch_rad if d.estimated_pose else math.nan)
+        if job.video:
+            frames.append(_overlay(obs["image"], info, lanes, pose, env.K))
+        action = agent.act(d, obs, info)
+        obs, _, terminated, truncated, info = env.step(action)
+        for k, v in (("t", info["t"]), ("offset", info["lateral_offset"]), ("pitch_true", info["cam_pitch"]),
+                     ("height_true", info["cam_height"]), ("lat_accel", info["lat_accel"]), ("speed", info["speed"])):
+            tr[k].append(float(v))
+        steps += 1
+        if job.max_steps and steps >= job.max_steps:
+            truncated = True
+    expected = sc.route_length_m if not job.max_steps else sc.route_length_m * min(1.0, steps / (sc.duration_s * sc.policy_hz))
+    score = score_episode(tr["t"], tr["offset"], env.road.lane_width, tr["lat_accel"], info["s"] - s0, expected,
+                          terminated, env.dt)
+    pu, pt = np.array(tr["pitch_used"]), np.array(tr["pitch_true"])
+    hu, ht = np.array(tr["height_used"]), np.array(tr["height_true"])
+    # the pose used at step k was estimated from the frame before the k-th physics step
+    pt_prev = np.concatenate([[pt[0]], pt[:-1]]) if len(pt) else pt
+    ht_prev = np.concatenate([[ht[0]], ht[:-1]]) if len(ht) else ht
+    lane_metric = acc.summary()
+    result = {
+        "key": job.key, "scenario": sc.name, "detector": job.detector, "pose": job.pose, "agent": job.agent,
+        "episode": job.episode, "seed": job.seed, "sweep": list(job.sweep) or None,
+        **score.to_dict(),
+        "pitch_rms_error_deg": float(np.degrees(np.sqrt(np.nanmean((pu - pt_prev) ** 2)))) if len(pu) else math.nan,
+        "height_rms_error_m": float(np.sqrt(np.nanmean((hu - ht_prev) ** 2))) if len(hu) else math.nan,
+        "lane_f_score": lane_metric["f_score"] * 100, "lane_x_error_near": lane_metric["x_error_near"],
+        "lane_x_error_far": lane_metric["x_error_far"], "lane_z_error_near": lane_metric["z_error_near"],
+        "lane_z_error_far": lane_metric["z_error_far"],
+        "detector_errors": len(errors), "detector_error_examples": errors[:5], "trace": tr,
+    }
+    if job.video and out_dir is not None and frames:
+        _write_video(out_dir / "videos" / f"{job.key}.mp4", frames, int(sc.policy_hz))
+    return result
+
+
+def _overlay(image, info, lanes, pose, K):
+    import cv2
+
+    from clgo_env import geometry
+
+    img = image.copy()
+    for pts, vis in zip(info["lane_lines"], info["lane_visibility"]):
+        v = np.asarray(vis) > 0
+        if v.sum() >= 2:
+            uv, _ = geometry.project(np.asarray(pts)[v], info["cam_height"], info["cam_pitch"], K)
+            cv2.polylines(img, [np.round(uv * 16).astype(np.int32)], False, (0, 220, 0), 1, cv2.LINE_AA, 4)
+    for pts in lanes:  # detected lanes drawn with the true pose: where they really lie
+        uv, dep = geometry.project(np.asarray(pts), info["cam_height"], info["cam_pitch"], K)
+        uv = uv[dep > 0.5]
+        if len(uv) >= 2:
+            cv2.polylines(img, [np.round(uv * 16).astype(np.int32)], False, (0, 0, 255), 1, cv2.LINE_AA, 4)
+    return img
+
+
+def _write_video(path: Path, frames, fps: int) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.mp4")
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    tmp.replace(path)
+
+
+# ---------------------------------------------------------------------------------------------
+SUMMARY_FIELDS = ("scenario", "sweep", "detector", "pose", "agent", "episodes", "composite", "rms_offset_m",
+                  "max_abs_offset_m", "departures", "time_out_of_lane_s", "route_completion", "pitch_rms_error_deg",
+                  "height_rms_error_m", "lane_f_score", "lane_x_error_near", "lane_x_error_far", "lane_z_error_near",
+                  "lane_z_error_far", "detector_errors")
+
+
+def aggregate(results: list[dict]) -> list[dict]:
+    groups: dict = {}
+    for r in results:
+        sweep = f"{r['sweep'][0]}={r['sweep'][1]:g}" if r.get("sweep") else ""
+        groups.setdefault((r["scenario"], sweep, r["detector"], r["pose"], r["agent"]), []).append(r)
+    rows = []
+    for (sc, sweep, det, pose, agent), rs in groups.items():
+        row = {"scenario": sc, "sweep": sweep, "detector": det, "pose": pose, "agent": agent, "episodes": len(rs)}
+        for k in SUMMARY_FIELDS[6:]:
+            vals = [r[k] for r in rs]
+            row[k] = float(np.sum(vals)) if k in ("departures", "detector_errors") else float(np.nanmean(vals))
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    cols = [("scenario", 17, "s"), ("sweep", 18, "s"), ("detector", 10, "s"), ("pose", 10, "s"),
+            ("composite", 9, ".1f"), ("rms_offset_m", 8, ".3f"), ("max_abs_offset_m", 8, ".3f"), ("departures", 5, ".0f"),
+            ("pitch_rms_error_deg", 8, ".3f"), ("height_rms_error_m", 8, ".3f"), ("lane_f_score", 7, ".1f"),
+            ("lane_x_error_near", 7, ".3f"), ("detector_errors", 6, ".0f")]
+    heads = ["scenario", "sweep", "detector", "pose", "score", "rms[m]", "max[m]", "dep", "pitch°", "h[m]", "F", "Xnear", "err"]
+    if not any(r["sweep"] for r in rows):
+        cols, heads = [c for c in cols if c[0] != "sweep"], [h for h in heads if h != "sweep"]
+    lines = ["".join(f"{h:>{w}} " if i > 3 else f"{h:<{w}} " for i, (h, (_, w, _)) in enumerate(zip(heads, cols)))]
+    for r in rows:
+        lines.append("".join((f"{r[k]:<{w}} " if f == "s" else f"{r[k]:>{w}{f}} ") for k, w, f in cols))
+    return "\n".join(lines)
+
+
+def write_outputs(out: Path, results: list[dict]) -> list[dict]:
+    from perception.io import atomic_write_text
+
+    rows = aggregate(results)
+    slim = [{k: v for k, v in r.items() if k != "trace"} for r in results]
+    atomic_write_text(out / "results.json", json.dumps({"summary": rows, "episodes": slim}, indent=2))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(SUMMARY_FIELDS))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(out / "results.csv", buf.getvalue())
+    from clgo_env.plots import plot_scenarios, plot_sweeps
+
+    plot_scenarios(out / "plots", results)
+    plot_sweeps(out / "plots", rows)
+    return rows
+
+
+def _run_and_store(args):
+    job, out = args
+    from perception.io import atomic_write_text
+
+    path = out / "episodes" / f"{job.key}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    r = run_episode(job, out)
+    atomic_write_text(path, json.dumps(r))
+    return r
+
+
+def build_jobs(a) -> list[Job]:
+    from scenarios import list_scenarios
+
+    det_args = tuple(sorted(_kv(a.detector_arg).items()))
+    names = a.scenarios or list_scenarios()
+    jobs = []
+    if a.sweep:
+        from scenarios.sweeps import SWEEPS
+
+        if a.sweep not in SWEEPS:
+            raise ValueError(f"--sweep must be one of {', '.join(SWEEPS)}, got {a.sweep!r}")
+        base, values = SWEEPS[a.sweep]
+        specs = [(a.scenarios[0] if a.scenarios else base, (a.sweep, v)) for v in values]
+    else:
+        specs = [(n, ()) for n in names]
+    for sc, sw in specs:
+        for pose in a.pose:
+            for ep in range(a.episodes):
+                jobs.append(Job(sc, a.detector, pose, ep, a.seed + ep, a.agent, det_args, a.max_steps, a.video, sw))
+    return jobs
+
+
+def _kv(items) -> dict:
+    out = {}
+    for it in items or []:
+        k, sep, v = it.partition("=")
+        if not sep:
+            raise ValueError(f"--detector-arg must be key=value, got {it!r}")
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="run_eval.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenarios", nargs="*", help="names or TOML paths (default: every built-in)")
+    p.add_argument("--detector", default=DEFAULT_DETECTOR)
+    p.add_argument("--detector-arg", action="append", help="key=value passed to the detector")
+    p.add_argument("--pose", nargs="+", default=list(POSES), choices=POSES)
+    p.add_argument("--agent", default="pure-pursuit")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("results/eval"))
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--video", action="store_true", help="write an MP4 per episode with detected and true lanes")
+    p.add_argument("--sweep", help="bump-height | roughness | brake-decel")
+    p.add_argument("--max-steps", type=int, default=0, help="cap steps per episode (smoke tests)")
+    a = p.parse_args(argv)
+    try:
+        jobs = build_jobs(a)
+        import agents
+        from perception.detector import resolve
+
+        resolve(a.detector)
+        agents.resolve(a.agent)
+        for sc in {j.scenario for j in jobs}:
+            from scenarios import load
+
+            load(sc)
+    except (ValueError, KeyError, RuntimeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    a.out.mkdir(parents=True, exist_ok=True)
+    work = [(j, a.out) for j in jobs]
+    results = []
+    if a.workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(a.workers) as pool:
+            for r in tqdm(pool.imap(_run_and_store, work), total=len(work), desc="episodes"):
+                results.append(r)
+    else:
+        for w in tqdm(work, desc="episodes"):
+            results.append(_run_and_store(w))
+    rows = write_outputs(a.out, results)
+    print(table(rows))
+    print(f"results: {a.out / 'results.json'}  {a.out / 'results.csv'}  plots: {a.out / 'plots'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
