@@ -1,0 +1,95 @@
+"""End to end: oracle perception + agents + run_eval.py."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+import run_eval
+import scenarios
+from agents import create as create_agent
+from agents.centreline import ego_centreline
+from perception.detector import Detection, Lane3D
+
+
+@pytest.mark.parametrize("name", scenarios.list_scenarios())
+def test_oracle_pure_pursuit_keeps_every_lane(name):
+    r = run_eval.run_episode(run_eval.Job(name, "oracle", "gt", 0, 0))
+    assert r["departures"] == 0 and not r["terminated"]
+    assert r["rms_offset_m"] < 0.15
+    assert r["route_completion"] > 0.9
+
+
+class Flaky:
+    """Raises on every third frame, returns NaN lanes on every fifth."""
+    name, estimates_pose = "flaky", True
+
+    def __init__(self):
+        self.n = 0
+
+    def reset(self):
+        self.n = 0
+
+    def estimate_pose(self, frame):
+        return frame.truth.pose
+
+    def detect(self, frame, pose):
+        self.n += 1
+        if self.n % 3 == 0:
+            raise RuntimeError("sensor glitch")
+        if self.n % 5 == 0:
+            return [Lane3D(np.full((4, 3), np.nan))]
+        return [Lane3D(np.asarray(p)[np.asarray(v) > 0]) for p, v in zip(frame.truth.lanes, frame.truth.visibility)
+                if (np.asarray(v) > 0).sum() >= 2]
+
+
+def test_failing_detector_is_recorded_and_the_episode_goes_on():
+    r = run_eval.run_episode(run_eval.Job("flat_straight", "tests.test_closed_loop:Flaky", "predicted", 0, 0,
+                                          max_steps=60))
+    assert r["steps"] == 60 and r["detector_errors"] >= 25
+    assert "sensor glitch" in json.dumps(r["detector_error_examples"]) or "NaN" in json.dumps(r["detector_error_examples"])
+    assert r["departures"] == 0
+
+
+def test_agents_survive_missing_nan_and_jumping_detections():
+    sc = scenarios.load("flat_straight")
+    y = np.arange(3.0, 40.0)
+    good = [Lane3D(np.stack([np.full_like(y, x), y, 0 * y], 1)) for x in (-1.75, 1.75)]
+    jump = [Lane3D(np.stack([np.full_like(y, x), y, 0 * y], 1)) for x in (2.0, 5.5)]
+    obs = {"speed": np.array([20.0], np.float32)}
+    for name in ("pure-pursuit", "stanley"):
+        ag = create_agent(name, scenario=sc)
+        a0 = ag.act(Detection(good, None), obs)
+        assert abs(a0[0]) < 0.05
+        for det in (None, Detection([], None), Detection([Lane3D(np.full((3, 3), np.nan))], None), Detection(jump, None)):
+            a = ag.act(det, obs)
+            assert np.all(np.isfinite(a)) and abs(a[0]) < 0.05  # held, not yanked towards the jump
+        for _ in range(30):
+            a = ag.act(None, obs)
+        assert a[1] < 0  # blind for 1.5 s: slowing down
+
+
+def test_centreline_from_one_side():
+    y = np.arange(3.0, 40.0)
+    c = ego_centreline([np.stack([np.full_like(y, -1.6), y, 0 * y], 1)], default_width=3.5)
+    assert c.x_at(10.0) == pytest.approx(0.15)
+    assert ego_centreline([]) is None
+
+
+def test_run_eval_smoke_resume_and_workers(tmp_path, capsys):
+    args = ["--scenarios", "speed_bumps", "--detector", "oracle", "--pose", "gt", "fixed", "--max-steps", "30"]
+    assert run_eval.main(args + ["--out", str(tmp_path / "a")]) == 0
+    res = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert len(res["summary"]) == 2 and (tmp_path / "a" / "results.csv").exists()
+    assert (tmp_path / "a" / "plots" / "speed_bumps.png").exists()
+    # resume: episode files are reused, not recomputed
+    ep = next((tmp_path / "a" / "episodes").glob("*gt*.json"))
+    stamp = ep.stat().st_mtime_ns
+    assert run_eval.main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert ep.stat().st_mtime_ns == stamp
+    assert run_eval.main(args + ["--out", str(tmp_path / "b"), "--workers", "2"]) == 0
+    one = json.loads((tmp_path / "a" / "results.json").read_text())["summary"]
+    two = json.loads((tmp_path / "b" / "results.json").read_text())["summary"]
+    assert one == two
+    assert run_eval.main(["--scenarios", "nowhere", "--detector", "oracle"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err

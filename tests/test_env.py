@@ -1,0 +1,63 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import clgo_env  # noqa: F401  (registers the env)
+import scenarios
+from clgo_env.env import LaneKeepingEnv
+
+
+@pytest.mark.parametrize("name", scenarios.list_scenarios())
+def test_check_env_every_scenario(name):
+    env = gym.make(clgo_env.ENV_ID, scenario=name)
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_render_rgb_array_and_steering_only_control():
+    env = LaneKeepingEnv("mixed", render_mode="rgb_array", control="steering")
+    assert env.action_space.shape == (1,)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.zeros(1, np.float32))
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[1] == 480 and frame.shape[0] > 360 and frame.dtype == np.uint8
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.array([np.nan], np.float32))
+
+
+def rollout(seed, steps=40):
+    env = LaneKeepingEnv("speed_bumps")
+    obs, info = env.reset(seed=seed)
+    frames, rewards = [obs["image"].tobytes()], []
+    for k in range(steps):
+        obs, r, term, trunc, info = env.step(np.array([0.02 * np.sin(k / 5), 0.1], np.float32))
+        frames.append(obs["image"].tobytes())
+        rewards.append(r)
+    return frames, rewards, info["cam_pitch"]
+
+
+def test_same_seed_same_episode():
+    a, b = rollout(3), rollout(3)
+    assert a[0] == b[0] and a[1] == b[1] and a[2] == b[2]
+    c = rollout(4)
+    assert c[0] != a[0]
+
+
+def test_leaving_the_road_terminates():
+    env = LaneKeepingEnv("flat_straight")
+    env.reset(seed=0)
+    for _ in range(200):
+        _, r, term, trunc, info = env.step(np.array([0.6, 0.0], np.float32))
+        if term:
+            break
+    assert term and r == 0.0 and not trunc
+
+
+def test_async_vector_env():
+    envs = gym.vector.AsyncVectorEnv([lambda: gym.make(clgo_env.ENV_ID, scenario="flat_straight")] * 2)
+    obs, _ = envs.reset(seed=[1, 2])
+    assert obs["image"].shape == (2, 360, 480, 3)
+    obs, r, term, trunc, _ = envs.step(np.zeros((2, 2), np.float32))
+    assert r.shape == (2,)
+    envs.close()
