@@ -26,8 +26,8 @@ class LaneAgent:
     name = "base"
 
     def __init__(self, scenario=None, dt: float = 0.05, hold_s: float = 1.0, slow_after_s: float = 0.5,
-                 slow_factor: float = 0.6, speed_gain: float = 1.5):
-        self.scenario, self.dt = scenario, dt
+                 slow_factor: float = 0.6, speed_gain: float = 1.5, min_prob: float = 0.5):
+        self.scenario, self.dt, self.min_prob = scenario, dt, min_prob
         self.hold_s, self.slow_after_s, self.slow_factor, self.speed_gain = hold_s, slow_after_s, slow_factor, speed_gain
         self.reset()
 
@@ -55,7 +55,7 @@ class LaneAgent:
 
     def act(self, detection, obs: dict, info: dict | None = None) -> np.ndarray:
         speed = float(obs["speed"][0])
-        lanes = [l.points for l in detection.lanes] if detection is not None else []
+        lanes = [l.points for l in detection.lanes if l.prob >= self.min_prob] if detection is not None else []
         c = self.centreline(lanes)
         if c is not None:
             self.last, self.blind_s = c, 0.0

@@ -117,7 +117,10 @@ def sample_road(rng: np.random.Generator, split: str) -> RoadConfig:
         base = [Marking("double", "yellow", 0.12, wear=wear)]
         base += [Marking("dashed", "white", 0.15, wear=wear)] * (n_lanes - 1)
         markings = tuple(base + [Marking("solid", "white", 0.2, wear=wear)])
-    return RoadConfig(pieces=pieces, n_lanes=n_lanes, lane_width_m=float(rng.uniform(3.0, 4.0)),
+    # lane widths: standard highway lanes in the common splits (so that camera height is observable
+    # from the image, as in Apollo), the full 3.0-4.0 m range in the rare split
+    width = float(rng.uniform(3.0, 4.0)) if rare else float(np.clip(rng.normal(3.6, 0.08), 3.0, 4.0))
+    return RoadConfig(pieces=pieces, n_lanes=n_lanes, lane_width_m=width,
                       shoulder_m=float(rng.uniform(0.5, 3.0)), elevation=elev, markings=markings,
                       wear=wear, seed=int(rng.integers(2**31)))
 

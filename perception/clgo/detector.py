@@ -1,0 +1,110 @@
+"""CLGo as a registered detector: ``clgo`` (stage 2 lanes on the IPM of the given pose, stage 1's
+pose estimate) and ``clgo-stage1`` (stage 1's own lanes: pose-free end to end)."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..detector import FrameInput, Lane3D, Pose, register
+from .checkpoint import load_model
+from .model import Y_SCALE, LaneOutput, lane_points
+
+SAMPLE_STEP_M = 1.0
+
+
+def lanes_from_output(out: LaneOutput, b: int, min_prob: float = 0.0) -> list[Lane3D]:
+    """Query polynomials of batch element ``b`` sampled every metre between their bounds."""
+    prob = out.prob[b]
+    lanes = []
+    for m in range(prob.shape[0]):
+        p = float(prob[m])
+        if p < min_prob:
+            continue
+        t1, t2 = (float(v) * Y_SCALE for v in out.bounds[b, m])
+        t1, t2 = max(t1, 1.0), min(max(t2, t1 + 2.0), 150.0)
+        y = torch.arange(t1, t2 + 1e-6, SAMPLE_STEP_M, dtype=out.x_coef.dtype)
+        if y.numel() < 2:
+            y = torch.tensor([t1, t2], dtype=out.x_coef.dtype)
+        sub = LaneOutput(out.logits[b:b + 1, m:m + 1], out.x_coef[b:b + 1, m:m + 1], out.z_coef[b:b + 1, m:m + 1],
+                         out.bounds[b:b + 1, m:m + 1])
+        X, Z = lane_points(sub, y)
+        lanes.append(Lane3D(torch.stack([X[0, 0], y, Z[0, 0]], -1).numpy().astype(np.float64), p))
+    return lanes
+
+
+class CLGoDetector:
+    """Stage 1 estimates (h, phi) and runs once per frame (cached); stage 2 detects lanes on the
+    IPM of whichever pose it is given. Frames must be uint8 HxWx3 at the model's input size."""
+
+    name = "clgo"
+    estimates_pose = True
+
+    def __init__(self, weights: str | None = None, threads: int = 2, min_prob: float = 0.0, stage1_lanes: bool = False):
+        torch.set_num_threads(threads)
+        self.model = load_model(weights)
+        self.min_prob = min_prob
+        self.stage1_lanes = stage1_lanes
+        self.size = tuple(self.model.cfg.image_size)
+        self._cache = None
+
+    def reset(self) -> None:
+        self._cache = None
+
+    def _tensor(self, images: list[np.ndarray]) -> torch.Tensor:
+        for img in images:
+            if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.shape != (*self.size, 3):
+                got = f"{getattr(img, 'dtype', type(img).__name__)} {getattr(img, 'shape', '')}"
+                raise ValueError(f"CLGo expects uint8 frames of shape {(*self.size, 3)} (H, W, 3), got {got}")
+        x = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2)
+        return self.model.normalise(x)
+
+    @torch.inference_mode()
+    def _stage1(self, frame: FrameInput):
+        key = id(frame.image)
+        if self._cache is None or self._cache[0] != key:
+            x = self._tensor([frame.image])
+            out = self.model(x, run_stage2=False)
+            self._cache = (key, x, out)
+        return self._cache[1], self._cache[2]
+
+    def estimate_pose(self, frame: FrameInput) -> Pose:
+        _, out = self._stage1(frame)
+        return Pose(float(out.height[0]), float(out.pitch[0]))
+
+    @torch.inference_mode()
+    def detect(self, frame: FrameInput, pose: Pose) -> list[Lane3D]:
+        x, out = self._stage1(frame)
+        if self.stage1_lanes:
+            return lanes_from_output(out.stage1, 0, self.min_prob)
+        h = torch.tensor([pose.height_m], dtype=x.dtype)
+        phi = torch.tensor([pose.pitch_rad], dtype=x.dtype)
+        from clgo_env import geometry
+
+        top = geometry.ipm_warp(x, h, phi, self.model.K, self.model.top)
+        lanes2, _, _ = self.model.stage2(top)
+        return lanes_from_output(lanes2, 0, self.min_prob)
+
+    @torch.inference_mode()
+    def detect_batch(self, images: list[np.ndarray], poses: list[Pose] | None = None):
+        """Batched: returns (lanes per frame, estimated poses). ``poses=None`` uses the estimates."""
+        x = self._tensor(images)
+        pose = None
+        if poses is not None:
+            pose = (torch.tensor([p.height_m for p in poses], dtype=x.dtype),
+                    torch.tensor([p.pitch_rad for p in poses], dtype=x.dtype))
+        out = self.model(x, pose=pose)
+        lanes_out = out.stage1 if self.stage1_lanes else out.stage2
+        est = [Pose(float(h), float(p)) for h, p in zip(out.height, out.pitch)]
+        return [lanes_from_output(lanes_out, b, self.min_prob) for b in range(len(images))], est
+
+
+@register("clgo")
+def clgo(**kwargs) -> CLGoDetector:
+    return CLGoDetector(**kwargs)
+
+
+@register("clgo-stage1")
+def clgo_stage1(**kwargs) -> CLGoDetector:
+    det = CLGoDetector(stage1_lanes=True, **kwargs)
+    det.name = "clgo-stage1"
+    return det

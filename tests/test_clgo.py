@@ -1,0 +1,134 @@
+"""CLGo: model shapes, matcher, losses (zero for perfect predictions, gradients to the pose),
+checkpoint errors, and the registered detector."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from clgo_env.dataset import render_sample
+from perception.clgo import checkpoint
+from perception.clgo.data import collate, frame_to_sample
+from perception.clgo.losses import SetCriterion, total
+from perception.clgo.matcher import HungarianMatcher
+from perception.clgo.model import CLGo, CLGoConfig, LaneOutput, X_SCALE, Y_SCALE
+
+
+@pytest.fixture(scope="module")
+def batch():
+    return collate([frame_to_sample(render_sample("balanced", "test", 0, i)) for i in range(2)])
+
+
+def perfect_output(batch, M=7):
+    """Queries whose polynomials are the targets: the batch's lane targets are rewritten from them."""
+    g = torch.Generator().manual_seed(1)
+    B = batch["xz"].shape[0]
+    xc = torch.randn(B, M, 4, generator=g) * torch.tensor([0.3, 0.2, 0.1, 0.05])
+    zc = torch.randn(B, M, 4, generator=g) * torch.tensor([0.1, 0.5, 0.3, 0.1])
+    out = LaneOutput(torch.tensor([10.0, -10.0]).repeat(B, M, 1), xc, zc, torch.zeros(B, M, 2))
+    from perception.clgo.model import lane_points
+    X, Z = lane_points(out, batch["y"])
+    for b in range(B):
+        n = int(batch["lane_mask"][b].sum())
+        batch["xz"][b, :n] = torch.stack([X[b, :n], Z[b, :n]], -1)
+        out.logits[b, :n] = torch.tensor([-10.0, 10.0])
+        out.bounds[b, :n] = batch["bounds"][b, :n]
+    return out
+
+
+def test_param_count_and_macs_match_the_paper():
+    from torch.utils.flop_counter import FlopCounterMode
+
+    m = CLGo().eval()
+    params = sum(p.numel() for p in m.parameters()) / 1e6
+    assert abs(params - 1.528) / 1.528 < 0.10
+    with FlopCounterMode(display=False) as fc:
+        m(torch.zeros(1, 3, 360, 480))
+    assert abs(fc.get_total_flops() / 2e9 - 0.497) / 0.497 < 0.10
+    for cfg in (CLGoConfig(head="fc"), CLGoConfig(ipm_on="features")):
+        out = CLGo(cfg).eval()(torch.zeros(1, 3, 360, 480))
+        assert out.stage2.x_coef.shape == (1, 7, 4) and out.height.shape == (1,)
+
+
+def test_perfect_prediction_has_zero_regression_loss(batch):
+    out = perfect_output(batch)
+    crit = SetCriterion(CLGoConfig().intrinsics)
+    l = crit.stage1(out, batch["h"], batch["phi"], batch)
+    for k in ("pts", "bnd", "cam_h", "cam_phi", "grd", "img"):
+        assert float(l[k]) < 1e-4, (k, float(l[k]))
+
+
+def test_matching_is_invariant_to_permuting_queries(batch):
+    out = perfect_output(batch)
+    perm = torch.randperm(7, generator=torch.Generator().manual_seed(0))
+    shuffled = LaneOutput(out.logits[:, perm], out.x_coef[:, perm], out.z_coef[:, perm], out.bounds[:, perm])
+    m = HungarianMatcher()
+    a, b = m(out, batch), m(shuffled, batch)
+    for (qa, ga), (qb, gb) in zip(a, b):
+        assert sorted(zip(gb.tolist(), perm[qb].tolist())) == sorted(zip(ga.tolist(), qa.tolist()))
+    crit = SetCriterion(CLGoConfig().intrinsics)
+    la, lb = crit.stage2(out, batch), crit.stage2(shuffled, batch)
+    assert float(total(la)) == pytest.approx(float(total(lb)), rel=1e-5)
+
+
+def test_gradients_reach_pose_through_geometry_losses(batch):
+    out = perfect_output(batch)
+    h = (batch["h"] + 0.1).requires_grad_(True)
+    phi = (batch["phi"] + 0.02).requires_grad_(True)
+    crit = SetCriterion(CLGoConfig().intrinsics)
+    idx = crit.matcher(out, batch)
+    g = crit.geometry_losses(out, h, phi, batch, idx)
+    for k in ("grd", "img"):
+        gh, gp = torch.autograd.grad(g[k], (h, phi), retain_graph=True)
+        assert gh.abs().sum() > 0 and gp.abs().sum() > 0, k
+
+
+def test_batch_of_one_equals_same_sample_in_batch(batch):
+    torch.manual_seed(0)
+    m = CLGo().eval()
+    with torch.no_grad():
+        x = m.normalise(batch["image"])
+        both = m(x)
+        one = m(x[1:2])
+    assert torch.allclose(both.stage2.x_coef[1], one.stage2.x_coef[0], atol=1e-4)
+    assert torch.allclose(both.height[1], one.height[0], atol=1e-5)
+
+
+def test_checkpoint_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="not found"):
+        checkpoint.load_model(tmp_path / "none.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="corrupt"):
+        checkpoint.load_model(bad)
+    m = CLGo(CLGoConfig(head="fc"))
+    opt = torch.optim.Adam(m.parameters())
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, [10])
+    ck = tmp_path / "ck.pt"
+    checkpoint.save_training(ck, m, opt, sched, 3, {})
+    with pytest.raises(ValueError, match="another CLGo config.*head"):
+        checkpoint.load_model(ck, CLGoConfig())
+    w = checkpoint.export_weights(ck, tmp_path / "w.pt")
+    assert checkpoint.load_model(w).cfg.head == "fc"
+
+
+def test_clgo_detector_interface(tmp_path):
+    from perception.detector import FrameInput, Pose, create, run_detector
+
+    m = CLGo()
+    opt = torch.optim.Adam(m.parameters())
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, [10])
+    checkpoint.save_training(tmp_path / "ck.pt", m, opt, sched, 0, {})
+    det = create("clgo", weights=str(tmp_path / "ck.pt"))
+    f = render_sample("balanced", "test", 0, 0)
+    d = run_detector(det, FrameInput(f.image), None)
+    assert d.error is None and d.estimated_pose is not None and len(d.lanes) == 7
+    assert 1.0 <= d.estimated_pose.height_m <= 2.2
+    d2 = run_detector(det, FrameInput(f.image), Pose(1.6, math.radians(3)))
+    assert d2.pose == Pose(1.6, math.radians(3))
+    bad = run_detector(det, FrameInput(f.image[:100]), None)
+    assert "expects uint8 frames of shape (360, 480, 3)" in bad.error
+    lanes, est = det.detect_batch([f.image, f.image])
+    assert len(lanes) == 2 and len(est) == 2
+    s1 = create("clgo-stage1", weights=str(tmp_path / "ck.pt"))
+    assert run_detector(s1, FrameInput(f.image), None).error is None
