@@ -6,8 +6,8 @@ Pose sources:
 * ``fixed`` — the static mount calibration (height and pitch at rest): a conventionally
   calibrated system that ignores pitch dynamics;
 * ``predicted`` — the detector's own per-frame estimate;
-* ``tracked`` — that estimate smoothed over time by :class:`perception.tracker.PoseTracker` where
-  available; until the tracker module exists it equals ``predicted``.
+* ``tracked`` — that estimate smoothed over time by :class:`perception.tracker.PoseTracker`
+  (a Kalman filter driven by the commanded acceleration, gating outliers).
 """
 from __future__ import annotations
 
@@ -49,6 +49,8 @@ class PerceptionPipeline:
         self.frame_index = 0
 
     def __call__(self, obs: dict, info: dict) -> Detection:
+        if self.frame_index == 0 and self.tracker is not None and "mount_height" in info:
+            self.tracker.set_mount(info["mount_height"], info["mount_pitch"])
         frame = FrameInput(obs["image"], truth_from_info(info), self.frame_index)
         self.frame_index += 1
         src = self.pose_source
