@@ -1,0 +1,83 @@
+"""Env throughput: steps/s with the camera frame rendered and the oracle pipeline, beside
+highway-env's ``lane-keeping-v0`` measured in the same run (median over repeats).
+
+    python benchmarks/env_steps.py [--steps 300] [--repeats 3]
+
+Also prints where the time of one clgo-env step goes (physics, rendering, ground truth, perception
++ agent), from a profile of the same loop.
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import statistics
+import time
+
+import cv2
+import numpy as np
+
+
+def clgo_loop(steps: int, scenario: str = "mixed"):
+    import agents
+    from clgo_env.env import LaneKeepingEnv
+    from perception.detector import create
+    from perception.pipeline import PerceptionPipeline
+
+    env = LaneKeepingEnv(scenario)
+    pipe = PerceptionPipeline(create("oracle"), "gt")
+    agent = agents.create("pure-pursuit", scenario=env.scenario)
+    obs, info = env.reset(seed=0)
+    t = time.perf_counter()
+    for _ in range(steps):
+        action = agent.act(pipe(obs, info), obs, info)
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            obs, info = env.reset(seed=0)
+    return steps / (time.perf_counter() - t)
+
+
+def highway_loop(steps: int):
+    import gymnasium as gym
+    import highway_env  # noqa: F401
+
+    env = gym.make("lane-keeping-v0")
+    env.reset(seed=0)
+    t = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset(seed=0)
+    return steps / (time.perf_counter() - t)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--repeats", type=int, default=3)
+    a = p.parse_args()
+    cv2.setNumThreads(1)
+    ours = [clgo_loop(a.steps) for _ in range(a.repeats)]
+    theirs = [highway_loop(a.steps) for _ in range(a.repeats)]
+    mo, mt = statistics.median(ours), statistics.median(theirs)
+    print(f"{'env':<48}{'median steps/s':>15}{'ratio':>8}")
+    print(f"{'highway-env lane-keeping-v0 (baseline)':<48}{mt:>15.1f}{1.0:>8.2f}")
+    print(f"{'clgo_env LaneKeeping-v0 + render + oracle + PP':<48}{mo:>15.1f}{mo / mt:>8.2f}")
+    prof = cProfile.Profile()
+    prof.enable()
+    clgo_loop(a.steps)
+    prof.disable()
+    st = pstats.Stats(prof)
+    total = sum(v[3] for v in st.stats.values() if v[3] > 0) or 1.0
+    buckets = {"vehicle physics (highway-env + pymunk)": ("vehicle.py", "step"),
+               "rendering (render.py)": ("render.py", "render"), "ground truth (dataset.annotate)": ("dataset.py", "annotate"),
+               "perception + agent": ("pipeline.py", "__call__"), "agent": ("base.py", "act")}
+    tot = next(v[3] for k, v in st.stats.items() if k[2] == "clgo_loop")
+    print("\nwhere one clgo_env step's time goes (cumulative, of the loop):")
+    for name, (file, fn) in buckets.items():
+        cum = sum(v[3] for k, v in st.stats.items() if k[0].endswith(file) and k[2] == fn)
+        print(f"  {name:<42}{100 * cum / tot:>6.1f} %")
+
+
+if __name__ == "__main__":
+    main()
