@@ -94,7 +94,7 @@ def register(name: str):
 
 def _builtins() -> None:
     # importing the modules registers their detectors
-    from . import oracle  # noqa: F401
+    from . import ipm_classic, oracle  # noqa: F401
     try:
         from .clgo import detector as _clgo  # noqa: F401
     except ImportError:  # torch-less installs still get the oracle
