@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 eval: $(STAMP)
-	$(PY) run_eval.py --out results/default
+	$(PY) run_eval.py --out results/default --workers 2
 
 preview: $(STAMP)
 	$(PY) -m clgo_env.preview --out results/preview.png

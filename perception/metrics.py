@@ -101,16 +101,17 @@ def frame_pair_stats(pred_lanes, gt_lanes, gt_visibility=None) -> PairStats:
     errors = np.zeros((G, P, 4))
     for i, (gx, gz, gv) in enumerate(g):
         for j, (px, pz, pv) in enumerate(p):
-            dx, dz = np.abs(gx - px), np.abs(gz - pz)
-            d = np.sqrt(dx ** 2 + dz ** 2)
+            with np.errstate(invalid="ignore"):
+                dx, dz = np.abs(gx - px), np.abs(gz - pz)
+                d = np.sqrt(dx ** 2 + dz ** 2)
             d[~(gv & pv)] = DIST_TH
             n_match[i, j] = np.sum(d < DIST_TH)
             cost[i, j] = int(np.sum(d))
             both = gv & pv
             for r, sl in enumerate((slice(0, NEAR_IDX), slice(NEAR_IDX, None))):
                 nb = both[sl].sum()
-                errors[i, j, r] = (dx[sl] * both[sl]).sum() / nb if nb else DIST_TH
-                errors[i, j, 2 + r] = (dz[sl] * both[sl]).sum() / nb if nb else DIST_TH
+                errors[i, j, r] = np.where(both[sl], dx[sl], 0.0).sum() / nb if nb else DIST_TH
+                errors[i, j, 2 + r] = np.where(both[sl], dz[sl], 0.0).sum() / nb if nb else DIST_TH
     gvc = np.array([v.sum() for _, _, v in g], float)
     pvc = np.array([v.sum() for _, _, v in p], float)
     return PairStats(G, gvc, pvc, n_match, cost, errors)
