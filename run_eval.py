@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from perception.plugins import parse_kwargs
+
 DEFAULT_DETECTOR = "clgo"
 POSES = ("gt", "fixed", "predicted", "tracked")
 
@@ -239,7 +241,7 @@ def _run_and_store(args):
 def build_jobs(a) -> list[Job]:
     from scenarios import list_scenarios
 
-    det_args = tuple(sorted(_kv(a.detector_arg).items()))
+    det_args = tuple(sorted(parse_kwargs(a.detector_arg).items()))
     names = a.scenarios or list_scenarios()
     jobs = []
     if a.sweep:
@@ -256,19 +258,6 @@ def build_jobs(a) -> list[Job]:
             for ep in range(a.episodes):
                 jobs.append(Job(sc, a.detector, pose, ep, a.seed + ep, a.agent, det_args, a.max_steps, a.video, sw))
     return jobs
-
-
-def _kv(items) -> dict:
-    out = {}
-    for it in items or []:
-        k, sep, v = it.partition("=")
-        if not sep:
-            raise ValueError(f"--detector-arg must be key=value, got {it!r}")
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
 
 
 def main(argv=None) -> int:

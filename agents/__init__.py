@@ -7,8 +7,7 @@ Built-ins: ``pure-pursuit``, ``stanley`` (on the detected ego-lane centreline) a
 """
 from __future__ import annotations
 
-import importlib
-from importlib import metadata
+from perception.plugins import entry_point_names, resolve_plugin
 
 from .oracle import OracleAgent
 from .pure_pursuit import PurePursuitAgent
@@ -19,25 +18,11 @@ BUILTIN = {"pure-pursuit": PurePursuitAgent, "stanley": StanleyAgent, "oracle": 
 
 
 def available() -> list[str]:
-    return sorted(set(BUILTIN) | {ep.name for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)})
+    return sorted(set(BUILTIN) | entry_point_names(ENTRY_POINT_GROUP))
 
 
 def resolve(name: str):
-    if name in BUILTIN:
-        return BUILTIN[name]
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name == name:
-            try:
-                return ep.load()
-            except Exception as e:
-                raise RuntimeError(f"agent plug-in {name!r} ({ep.value}) failed to load: {type(e).__name__}: {e}") from e
-    if ":" in name:
-        module, _, attr = name.partition(":")
-        try:
-            return getattr(importlib.import_module(module), attr)
-        except Exception as e:
-            raise RuntimeError(f"agent {name!r} could not be imported: {type(e).__name__}: {e}") from e
-    raise KeyError(f"unknown agent {name!r}; available: {', '.join(available())} (or a package.module:Class path)")
+    return resolve_plugin("agent", ENTRY_POINT_GROUP, name, BUILTIN)
 
 
 def create(name: str, scenario=None, dt: float = 0.05, **kwargs):

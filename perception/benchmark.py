@@ -26,6 +26,7 @@ from tqdm import tqdm
 from .detector import FrameInput, GroundTruth, Pose, create, run_detector
 from .io import atomic_write_text
 from .metrics import evaluate_records, fmt, read_records_any
+from .plugins import parse_kwargs
 
 FIXED_POSE = Pose(1.6, math.radians(5.0))
 SOURCES = ("gt", "fixed", "predicted")
@@ -118,19 +119,6 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _kv(items) -> dict:
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise ValueError(f"--detector-arg must be key=value, got {it!r}")
-        k, v = it.split("=", 1)
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.benchmark", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -147,7 +135,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
-                      a.seed, a.out, a.data, _kv(a.detector_arg), a.predictions)
+                      a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions)
     except (ValueError, KeyError, RuntimeError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

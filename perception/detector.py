@@ -11,13 +11,13 @@ path works without installing. :func:`create` finds them in that order.
 """
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass, field
-from importlib import metadata
 from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
+
+from .plugins import entry_point_names, resolve_plugin
 
 ENTRY_POINT_GROUP = "clgo_env.detectors"
 
@@ -103,31 +103,13 @@ def _builtins() -> None:
 
 def available() -> list[str]:
     _builtins()
-    names = set(_REGISTRY)
-    names.update(ep.name for ep in metadata.entry_points(group=ENTRY_POINT_GROUP))
-    return sorted(names)
+    return sorted(set(_REGISTRY) | entry_point_names(ENTRY_POINT_GROUP))
 
 
 def resolve(name: str) -> Callable[..., Detector]:
     """The factory for ``name``: built-in, entry point, or ``package.module:Class``."""
     _builtins()
-    if name in _REGISTRY:
-        return _REGISTRY[name]
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name == name:
-            try:
-                return ep.load()
-            except Exception as e:
-                raise RuntimeError(f"detector plug-in {name!r} ({ep.value}) failed to load: "
-                                   f"{type(e).__name__}: {e}") from e
-    if ":" in name:
-        module, _, attr = name.partition(":")
-        try:
-            return getattr(importlib.import_module(module), attr)
-        except Exception as e:
-            raise RuntimeError(f"detector {name!r} could not be imported: {type(e).__name__}: {e}") from e
-    raise KeyError(f"unknown detector {name!r}; available: {', '.join(available())} "
-                   f"(or give a package.module:Class path)")
+    return resolve_plugin("detector", ENTRY_POINT_GROUP, name, _REGISTRY)
 
 
 def create(name: str, **kwargs) -> Detector:
