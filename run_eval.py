@@ -17,6 +17,7 @@ import csv
 import io
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -238,6 +239,14 @@ def _run_and_store(args):
     return r
 
 
+def _set_threads(n: int) -> None:
+    """One torch thread pool per process, sized so workers x threads <= cores (oversubscribed
+    OpenMP pools run tens of times slower)."""
+    import torch
+
+    torch.set_num_threads(n)
+
+
 def build_jobs(a) -> list[Job]:
     from scenarios import list_scenarios
 
@@ -295,10 +304,12 @@ def main(argv=None) -> int:
     if a.workers > 1:
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(a.workers) as pool:
+        threads = max(1, (os.cpu_count() or 1) // a.workers)
+        with mp.get_context("spawn").Pool(a.workers, initializer=_set_threads, initargs=(threads,)) as pool:
             for r in tqdm(pool.imap(_run_and_store, work), total=len(work), desc="episodes"):
                 results.append(r)
     else:
+        _set_threads(os.cpu_count() or 1)
         for w in tqdm(work, desc="episodes"):
             results.append(_run_and_store(w))
     rows = write_outputs(a.out, results)

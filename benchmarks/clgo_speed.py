@@ -56,7 +56,6 @@ def main() -> None:
         return lambda: m(xx, pose=(h, phi))
 
     modes = [("fp32", model, x, None)]
-    cl = load_model(a.weights) if a.weights else CLGo().eval()
     try:
         cl = load_model(a.weights)
     except (FileNotFoundError, ValueError):

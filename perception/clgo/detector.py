@@ -39,8 +39,10 @@ class CLGoDetector:
     name = "clgo"
     estimates_pose = True
 
-    def __init__(self, weights: str | None = None, threads: int = 2, min_prob: float = 0.0, stage1_lanes: bool = False):
-        torch.set_num_threads(threads)
+    def __init__(self, weights: str | None = None, threads: int | None = None, min_prob: float = 0.0,
+                 stage1_lanes: bool = False):
+        if threads:  # default: leave torch's thread count to the caller (run_eval sets it per worker)
+            torch.set_num_threads(threads)
         self.model = load_model(weights)
         self.min_prob = min_prob
         self.stage1_lanes = stage1_lanes
