@@ -132,3 +132,31 @@ def test_clgo_detector_interface(tmp_path):
     assert len(lanes) == 2 and len(est) == 2
     s1 = create("clgo-stage1", weights=str(tmp_path / "ck.pt"))
     assert run_detector(s1, FrameInput(f.image), None).error is None
+
+
+def test_training_resumes_exactly(tmp_path):
+    from perception.clgo.train import parse_args, train
+
+    base = ["--batch", "2", "--workers", "0", "--val-frames", "2", "--val-every", "1000", "--ckpt-every", "2",
+            "--separate-steps", "2"]
+    train(parse_args(base + ["--out", str(tmp_path / "a"), "--steps", "3"]))
+    train(parse_args(base + ["--out", str(tmp_path / "b"), "--steps", "3", "--stop-at", "2"]))
+    train(parse_args(base + ["--out", str(tmp_path / "b"), "--steps", "3", "--resume"]))
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert (tmp_path / "a" / "log.csv").exists()
+
+
+def test_every_pose_source_runs_with_clgo(tmp_path):
+    import run_eval
+
+    m = CLGo()
+    opt = torch.optim.Adam(m.parameters())
+    checkpoint.save_training(tmp_path / "ck.pt", m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
+    for pose in ("gt", "fixed", "predicted", "tracked"):
+        r = run_eval.run_episode(run_eval.Job("speed_bumps", "clgo", pose, 0, 0,
+                                              detector_args=(("weights", str(tmp_path / "ck.pt")),), max_steps=4))
+        assert r["steps"] == 4 and r["detector_errors"] == 0
+        assert math.isfinite(r["pitch_rms_error_deg"])

@@ -53,6 +53,8 @@ class Args:
     """train on an Apollo-format directory (data_splits/<split>/train.json) instead of rendering"""
     apollo_split: str = "standard"
     resume: bool = False
+    stop_at: int = 0
+    """stop (after a checkpoint) at this step, as an interruption would; 0 = run to --steps"""
     export: str = ""
     """write the shipped weights from the run's checkpoint to this path and exit"""
 
@@ -114,8 +116,11 @@ def train(args: Args) -> Path:
         stream = _ApolloStream(ds, args.seed, step * args.batch)
     else:
         stream = RenderedStream(args.seed, start=step * args.batch)
+    # its own generator: creating the iterator must not draw from the global RNG (dropout), or a
+    # resumed run would diverge from an uninterrupted one
     loader = torch.utils.data.DataLoader(stream, batch_size=args.batch, collate_fn=collate,
-                                         num_workers=args.workers, prefetch_factor=4 if args.workers else None)
+                                         num_workers=args.workers, prefetch_factor=4 if args.workers else None,
+                                         generator=torch.Generator().manual_seed(args.seed))
     val = validation_set(args.val_frames)
     log_path = out / "log.csv"
     writer, fh = None, None
@@ -123,7 +128,7 @@ def train(args: Args) -> Path:
     model.train()
     bar = tqdm(total=args.steps, initial=step, desc="train clgo")
     for batch in loader:
-        if step >= args.steps:
+        if step >= args.steps or (args.stop_at and step >= args.stop_at):
             break
         joint = step >= args.separate_steps
         images = model.normalise(batch["image"])
@@ -155,7 +160,7 @@ def train(args: Args) -> Path:
             writer.writerow(row)
             fh.flush()
             bar.set_postfix(loss=f"{float(loss):.3f}", h=f"{float(l1['err_h_m']):.3f}", phi=f"{float(l1['err_phi_deg']):.2f}")
-        if step % args.ckpt_every == 0 or step == args.steps:
+        if step % args.ckpt_every == 0 or step == args.steps or step == args.stop_at:
             checkpoint.save_training(ckpt_path, model, opt, sched, step, dataclasses.asdict(args))
     bar.close()
     if fh:
