@@ -78,6 +78,8 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
     gt_records, preds = [], {s: [] for s in sources}
     errors = {s: 0 for s in sources}
     det = None if predictions else create(detector, **(detector_args or {}))
+    if det is not None:
+        det.reset()  # once: frames are independent scenes; a per-frame reset would repeat noise draws
     for f in tqdm(load_frames(split, frames, seed, data), total=frames or None, desc=f"benchmark {split}"):
         rec = f.record()
         gt_records.append(rec)
@@ -86,7 +88,6 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
         truth = GroundTruth(f.lane_lines, f.lane_visibility, Pose(f.cam_height, f.cam_pitch),
                             f.centre_lines, f.centre_visibility)
         for s in sources:
-            det.reset()
             pose = {"gt": truth.pose, "fixed": FIXED_POSE, "predicted": None}[s]
             d = run_detector(det, FrameInput(f.image, truth), pose)
             errors[s] += d.error is not None
