@@ -180,11 +180,15 @@ class CLGo(nn.Module):
         return (images_uint8.float() / 255.0 - self.mean) / self.std
 
     def forward(self, images: torch.Tensor, pose: tuple[torch.Tensor, torch.Tensor] | None = None,
-                run_stage2: bool = True) -> CLGoOutput:
+                run_stage2: bool = True, detach_pose: bool = False) -> CLGoOutput:
+        """``detach_pose``: with stage 1's own pose, stop stage 2's gradient from reaching it."""
         lanes1, (h, phi), feat = self.stage1(images)
         if not run_stage2:
             return CLGoOutput(lanes1, h, phi, None, None)
-        ph, pphi = (h, phi) if pose is None else pose
+        if pose is None:
+            ph, pphi = (h.detach(), phi.detach()) if detach_pose else (h, phi)
+        else:
+            ph, pphi = pose
         if self.cfg.ipm_on == "image":
             top = geometry.ipm_warp(images, ph, pphi, self.K, self.top)
             lanes2, _, _ = self.stage2(top)

@@ -53,6 +53,9 @@ class Args:
     """train on an Apollo-format directory (data_splits/<split>/train.json) instead of rendering"""
     apollo_split: str = "standard"
     resume: bool = False
+    joint_pose_grad: bool = False
+    """in the joint phase, let stage 2's loss reach stage 1's pose through the IPM (it destabilised
+    the pose on the CPU budget: pitch error 0.38 -> 2.6 deg within 500 joint steps)"""
     stop_at: int = 0
     """stop (after a checkpoint) at this step, as an interruption would; 0 = run to --steps"""
     export: str = ""
@@ -133,7 +136,7 @@ def train(args: Args) -> Path:
         joint = step >= args.separate_steps
         images = model.normalise(batch["image"])
         pose = None if joint else (batch["h"], batch["phi"])
-        o = model(images, pose=pose)
+        o = model(images, pose=pose, detach_pose=not args.joint_pose_grad)
         l1 = crit.stage1(o.stage1, o.height, o.pitch, batch)
         l2 = crit.stage2(o.stage2, batch)
         loss = total(l1) + total(l2)
