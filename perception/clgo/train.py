@@ -162,7 +162,7 @@ def train(args: Args) -> Path:
                     writer.writeheader()
             writer.writerow(row)
             fh.flush()
-            bar.set_postfix(loss=f"{float(loss):.3f}", h=f"{float(l1['err_h_m']):.3f}", phi=f"{float(l1['err_phi_deg']):.2f}")
+            bar.set_postfix(loss=f"{loss.item():.3f}", h=f"{float(l1['err_h_m']):.3f}", phi=f"{float(l1['err_phi_deg']):.2f}")
         if step % args.ckpt_every == 0 or step == args.steps or step == args.stop_at:
             checkpoint.save_training(ckpt_path, model, opt, sched, step, dataclasses.asdict(args))
     bar.close()
