@@ -15,7 +15,6 @@ import statistics
 import time
 
 import cv2
-import numpy as np
 
 
 def clgo_loop(steps: int, scenario: str = "mixed"):
@@ -68,7 +67,6 @@ def main() -> None:
     clgo_loop(a.steps)
     prof.disable()
     st = pstats.Stats(prof)
-    total = sum(v[3] for v in st.stats.values() if v[3] > 0) or 1.0
     buckets = {"vehicle physics (highway-env + pymunk)": ("vehicle.py", "step"),
                "rendering (render.py)": ("render.py", "render"), "ground truth (dataset.annotate)": ("dataset.py", "annotate"),
                "perception + agent": ("pipeline.py", "__call__"), "agent": ("base.py", "act")}

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from dataclasses import dataclass, field
@@ -28,7 +27,7 @@ import numpy as np
 
 from . import geometry
 from .appearance import HELD_OUT_LIGHTING, Appearance, random_appearance
-from .elevation import Bump, ElevationConfig, Feature, Hill
+from .elevation import ElevationConfig, Feature, Hill
 from .render import Obstacle, RenderConfig, Renderer
 from .road import Marking, Piece, Road, RoadConfig
 

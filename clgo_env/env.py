@@ -6,9 +6,7 @@ Registered as ``clgo_env/LaneKeeping-v0``::
 """
 from __future__ import annotations
 
-import math
 
-import cv2
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces

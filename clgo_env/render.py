@@ -156,7 +156,6 @@ class Renderer:
         s_mid = 0.5 * (s[:-1] + s[1:])
         ok_seg = ok[:, :-1] & ok[:, 1:]
         runs = _runs(vis_seg)[::-1]  # far first
-        cs, cz = geometry.camera_centre(h, phi)
         obs_depth = [(o, o.s_m - s_ref) for o in obstacles]
 
         for r_i, (a, b) in enumerate(runs):

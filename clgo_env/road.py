@@ -9,7 +9,7 @@ of lane ``k``; line ``n_lanes`` is the right road edge.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from highway_env.road.lane import CircularLane, LineType, StraightLane

@@ -6,7 +6,7 @@ this frozen dataclass, which is all the env needs.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -64,7 +64,6 @@ class IPMClassicDetector:
     def detect(self, frame: FrameInput, pose: Pose) -> list[Lane3D]:
         mask = self.marking_mask(frame.image, pose)
         H, W = mask.shape
-        g2p = TOP.ground_to_pixel()
         p2g = TOP.pixel_to_ground()
         sx, sy = p2g[0, 0], -p2g[1, 1]
         ys, xs = np.nonzero(mask)

@@ -11,9 +11,7 @@ Pose sources:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
-import numpy as np
 
 from .detector import Detection, Detector, FrameInput, GroundTruth, Pose, run_detector
 

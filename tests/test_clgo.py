@@ -2,7 +2,6 @@
 checkpoint errors, and the registered detector."""
 import math
 
-import numpy as np
 import pytest
 import torch
 
@@ -11,7 +10,7 @@ from perception.clgo import checkpoint
 from perception.clgo.data import collate, frame_to_sample
 from perception.clgo.losses import SetCriterion, total
 from perception.clgo.matcher import HungarianMatcher
-from perception.clgo.model import CLGo, CLGoConfig, LaneOutput, X_SCALE, Y_SCALE
+from perception.clgo.model import CLGo, CLGoConfig, LaneOutput
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,5 @@
 """End to end: oracle perception + agents + run_eval.py."""
 import json
-import math
 
 import numpy as np
 import pytest

@@ -47,7 +47,7 @@ def test_missing_measurements_coast_and_reset_clears():
     tr = PoseTracker()
     tr.set_mount(MOUNT_H, MOUNT_P)
     tr.update(Pose(1.6, MOUNT_P + 0.03))
-    first, std0 = tr.estimate().pitch_rad, tr.std()[1]
+    first = tr.estimate().pitch_rad
     for _ in range(20):
         p = tr.update(None)  # no measurement: it coasts, more and more uncertain
     assert p.pitch_rad == pytest.approx(first, abs=1e-3) and 0 < tr.std()[1] < math.radians(5)

@@ -5,7 +5,7 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from torch import nn
 
-from .model import LaneOutput, Y_SCALE, lane_points
+from .model import LaneOutput, lane_points
 
 
 class HungarianMatcher(nn.Module):
