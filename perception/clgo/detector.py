@@ -43,8 +43,9 @@ class CLGoDetector:
                  stage1_lanes: bool = False):
         if threads:  # default: leave torch's thread count to the caller (run_eval sets it per worker)
             torch.set_num_threads(threads)
-        # channels-last is 1.35x faster for this network on the CPU (benchmarks/clgo_speed.py)
-        self.model = load_model(weights).to(memory_format=torch.channels_last)
+        # channels-last would be 1.35x faster (benchmarks/clgo_speed.py) but changes outputs at the
+        # float-rounding level, which a closed loop amplifies: results are quoted for the default layout
+        self.model = load_model(weights)
         self.min_prob = min_prob
         self.stage1_lanes = stage1_lanes
         self.size = tuple(self.model.cfg.image_size)
@@ -59,7 +60,7 @@ class CLGoDetector:
                 got = f"{getattr(img, 'dtype', type(img).__name__)} {getattr(img, 'shape', '')}"
                 raise ValueError(f"CLGo expects uint8 frames of shape {(*self.size, 3)} (H, W, 3), got {got}")
         x = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2)
-        return self.model.normalise(x).contiguous(memory_format=torch.channels_last)
+        return self.model.normalise(x)
 
     @torch.inference_mode()
     def _stage1(self, frame: FrameInput):
