@@ -28,6 +28,13 @@ def bench(fn, frames: int) -> float:
     return frames / (time.perf_counter() - t)
 
 
+def _load(weights: str) -> CLGo:
+    try:
+        return load_model(weights)
+    except (FileNotFoundError, ValueError):
+        return CLGo().eval()  # speed does not depend on the weights
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
@@ -36,10 +43,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
-    try:
-        model = load_model(a.weights)
-    except (FileNotFoundError, ValueError):
-        model = CLGo().eval()  # speed does not depend on the weights
+    model = _load(a.weights)
     x = torch.randn(1, 3, 360, 480)
     h, phi = torch.tensor([1.6]), torch.tensor([0.05])
 
@@ -56,11 +60,7 @@ def main() -> None:
         return lambda: m(xx, pose=(h, phi))
 
     modes = [("fp32", model, x, None)]
-    try:
-        cl = load_model(a.weights)
-    except (FileNotFoundError, ValueError):
-        cl = CLGo().eval()
-    cl = cl.to(memory_format=torch.channels_last)
+    cl = _load(a.weights).to(memory_format=torch.channels_last)
     modes.append(("channels-last", cl, x.contiguous(memory_format=torch.channels_last), None))
     bf16_ok = torch.backends.mkldnn.is_available() and getattr(torch.backends.cpu, "get_cpu_capability", lambda: "")() in (
         "AVX512", "AVX512_BF16", "AMX")

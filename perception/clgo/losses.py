@@ -29,7 +29,7 @@ class SetCriterion(nn.Module):
         self.register_buffer("cls_weight", torch.tensor([NO_LANE_WEIGHT, 1.0]), persistent=False)
 
     @staticmethod
-    def _gather(out: LaneOutput, targets: dict, indices):
+    def _gather(indices):
         b_idx = torch.cat([torch.full_like(q, b) for b, (q, _) in enumerate(indices)])
         q_idx = torch.cat([q for q, _ in indices])
         g_idx = torch.cat([g for _, g in indices])
@@ -37,7 +37,7 @@ class SetCriterion(nn.Module):
 
     def lane_losses(self, out: LaneOutput, targets: dict, indices) -> dict:
         """L_3D: classification over all queries, points and bounds over matched ones."""
-        b, q, g = self._gather(out, targets, indices)
+        b, q, g = self._gather(indices)
         n_lanes = max(1, len(b))
         cls_t = torch.zeros(out.logits.shape[:2], dtype=torch.long, device=out.logits.device)
         cls_t[b, q] = 1
@@ -58,7 +58,7 @@ class SetCriterion(nn.Module):
 
     def geometry_losses(self, out: LaneOutput, h, phi, targets: dict, indices) -> dict:
         """L_grd (flat ground via the exact G) and L_img (image via H o G), predicted pose vs GT pose."""
-        b, q, g = self._gather(out, targets, indices)
+        b, q, g = self._gather(indices)
         n_lanes = max(1, len(b))
         if len(b) == 0:
             zero = h.sum() * 0
