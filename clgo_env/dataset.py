@@ -130,12 +130,25 @@ def sample_appearance(rng: np.random.Generator, split: str) -> Appearance:
     return random_appearance(rng)
 
 
-def render_sample(split: str, part: str, seed: int, index: int,
-                  size: tuple[int, int] = geometry.DEFAULT_SIZE) -> Frame:
-    """Frame ``index`` of ``split``/``part``: a random road, pose, appearance and traffic."""
-    rng = frame_rng(split, part, seed, index)
+@dataclass
+class Scene:
+    """A road and its renderer: what many views of one scene share (the costly part to build)."""
+
+    split: str
+    road: Road
+    renderer: Renderer
+
+
+def sample_scene(rng: np.random.Generator, split: str, size: tuple[int, int] = geometry.DEFAULT_SIZE) -> Scene:
+    """A random road and appearance of ``split``."""
     road = Road(sample_road(rng, split))
     renderer = Renderer(road, sample_appearance(rng, split), RenderConfig(*size), seed=int(rng.integers(2**31)))
+    return Scene(split, road, renderer)
+
+
+def render_view(scene: Scene, rng: np.random.Generator) -> Frame:
+    """One view of ``scene``: a random position, heading, camera pose and traffic, with its truth."""
+    road, renderer = scene.road, scene.renderer
     s0 = float(rng.uniform(5, 80))
     lane = int(rng.integers(road.n_lanes))
     d0 = float(road.lane_offsets()[lane] + rng.uniform(-0.5, 0.5))
@@ -147,6 +160,13 @@ def render_sample(split: str, part: str, seed: int, index: int,
                  for _ in range(int(rng.integers(0, 4)))]
     out = renderer.render(frame, s0, h, phi, obstacles, rng=rng, masks=True)
     return annotate(road, frame, s0, h, phi, renderer.K, out.image, out.occluder_mask)
+
+
+def render_sample(split: str, part: str, seed: int, index: int,
+                  size: tuple[int, int] = geometry.DEFAULT_SIZE) -> Frame:
+    """Frame ``index`` of ``split``/``part``: a random road, pose, appearance and traffic."""
+    rng = frame_rng(split, part, seed, index)
+    return render_view(sample_scene(rng, split, size), rng)
 
 
 def annotate(road: Road, frame, s0: float, h: float, phi: float, K: geometry.Intrinsics,

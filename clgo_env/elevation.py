@@ -100,15 +100,23 @@ def _raised_cosine(s: np.ndarray, s0: float, length: float, height: float) -> np
 
 
 def iso8608_profile(s: np.ndarray, gd_n0: float, rng: np.random.Generator,
-                    n_min: float = 0.011, n_max: float = 2.83, count: int = 200) -> np.ndarray:
-    """Random road profile [m] with ISO 8608 PSD ``Gd(n) = gd_n0 (n / 0.1)^-2``.
+                    n_min: float = 0.011, n_max: float = 2.83) -> np.ndarray:
+    """Random road profile [m] on the uniform grid ``s`` with ISO 8608 PSD ``Gd(n) = gd_n0 (n / 0.1)^-2``
+    for spatial frequencies ``n`` [cycles/m] in ``[n_min, n_max]``.
 
-    A sum of ``count`` sinusoids at log-spaced spatial frequencies ``n`` [cycles/m] with random
-    phases; amplitude ``sqrt(2 Gd(n) dn)``.
+    Spectral synthesis by one inverse real FFT: harmonics ``n_j = j / (N ds)`` with random phases and
+    amplitude ``sqrt(2 Gd(n_j) dn)``, so the profile's variance is ``int Gd(n) dn``. ``N`` is the next
+    power of two that covers both ``s`` and four periods of ``n_min``.
     """
-    edges = np.geomspace(n_min, n_max, count + 1)
-    n = np.sqrt(edges[1:] * edges[:-1])
-    dn = np.diff(edges)
-    amp = np.sqrt(2 * gd_n0 * (n / 0.1) ** -2 * dn)
-    phase = rng.uniform(0, 2 * np.pi, count)
-    return (amp[None, :] * np.sin(2 * np.pi * s[:, None] * n[None, :] + phase[None, :])).sum(axis=1)
+    s = np.asarray(s, float)
+    if s.size < 2:
+        return np.zeros_like(s)
+    ds = float(s[1] - s[0])
+    nfft = 1 << int(np.ceil(np.log2(max(s.size, 4.0 / (n_min * ds)))))
+    n = np.fft.rfftfreq(nfft, ds)
+    dn = n[1]
+    band = (n >= n_min) & (n <= n_max)
+    amp = np.zeros_like(n)
+    amp[band] = np.sqrt(2 * gd_n0 * (n[band] / 0.1) ** -2 * dn)
+    spectrum = amp * np.exp(1j * rng.uniform(0, 2 * np.pi, n.size)) * (nfft / 2)
+    return np.fft.irfft(spectrum, nfft)[: s.size]

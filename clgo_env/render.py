@@ -215,16 +215,15 @@ class Renderer:
         if len(sel) == 0:
             return
         ang = np.linspace(0, 2 * np.pi, 9)[:-1]
-        polys, kinds = [], []
-        for sc, dc, a_s, a_d, kind in sel:
-            ss = sc + a_s * np.cos(ang)
-            dd = dc + a_d * np.sin(ang)
-            xy = self.road.position(ss, dd)
-            ego = frame.to_ego(np.column_stack([xy, self.road.elevation.z(ss)]))
-            uv, dep = geometry.project(ego, h, phi, self.K)
-            if np.all(dep > 0.5):
-                polys.append(np.round(uv * SCALE).astype(np.int32))
-                kinds.append(int(kind))
+        ss = sel[:, 0:1] + sel[:, 2:3] * np.cos(ang)  # [n, 8] outline of every ellipse at once
+        dd = sel[:, 1:2] + sel[:, 3:4] * np.sin(ang)
+        xy = self.road.position(ss.ravel(), dd.ravel())
+        ego = frame.to_ego(np.column_stack([xy, self.road.elevation.z(ss.ravel())]))
+        uv, dep = geometry.project(ego, h, phi, self.K)
+        uv, dep = uv.reshape(len(sel), len(ang), 2), dep.reshape(len(sel), len(ang))
+        front = np.all(dep > 0.5, axis=1)
+        polys = list(np.round(uv[front] * SCALE).astype(np.int32))
+        kinds = sel[front, 4].astype(int).tolist()
         if not polys:
             return
         if shade is None:

@@ -74,7 +74,8 @@ def _read(path: Path) -> dict:
 
 
 def _check_config(state: dict, cfg: CLGoConfig, path: Path) -> None:
-    saved = {k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()}
+    # a field missing from an older checkpoint had its (paper) default then
+    saved = {**CLGoConfig().to_dict(), **{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()}}
     mine = cfg.to_dict()
     diff = {k: (saved.get(k), v) for k, v in mine.items() if saved.get(k) != v}
     if diff:

@@ -1,6 +1,8 @@
 """CLGo losses: L_cam, L_3D (class + points + bounds), and the geometry constraints L_grd, L_img.
 
 Each term is a method returning a dict (DETR's criterion); :data:`WEIGHTS` decides what is summed.
+Auxiliary decoder-layer outputs (``LaneOutput.aux``) get their own matching and L_3D terms, keyed
+``cls@0``, ``pts@0``, ... and weighted like the final layer's.
 Units: points [m]; bounds in Y / 100 m; image points in u/W*10, v/H*10; pose: h [m], phi [rad].
 """
 from __future__ import annotations
@@ -89,16 +91,41 @@ class SetCriterion(nn.Module):
         loss_img = ((((up - ug) * scale).abs().sum(-1) * valid).sum(-1) / nv).sum() / n_lanes
         return {"grd": loss_grd, "img": loss_img}
 
+    def aux_losses(self, out: LaneOutput, targets: dict) -> dict:
+        losses = {}
+        for i, a in enumerate(out.aux):
+            losses.update({f"{k}@{i}": v for k, v in self.lane_losses(a, targets, self.matcher(a, targets)).items()})
+        return losses
+
     def stage1(self, out: LaneOutput, h, phi, targets: dict) -> dict:
         idx = self.matcher(out, targets)
         losses = self.lane_losses(out, targets, idx)
         losses.update(self.pose_losses(h, phi, targets))
         losses.update(self.geometry_losses(out, h, phi, targets, idx))
+        losses.update(self.aux_losses(out, targets))
         return losses
 
     def stage2(self, out: LaneOutput, targets: dict) -> dict:
-        return self.lane_losses(out, targets, self.matcher(out, targets))
+        losses = self.lane_losses(out, targets, self.matcher(out, targets))
+        losses.update(self.aux_losses(out, targets))
+        return losses
+
+    @torch.no_grad()
+    def lane_metrics(self, out: LaneOutput, targets: dict, threshold: float = 0.5) -> dict:
+        """Diagnostics of a lane output against its targets: ``pts`` = mean ``|dX| + |dZ|`` [m] of the
+        matched queries over their valid samples; ``precision`` / ``recall`` of ``p >= threshold``
+        (a positive query counts as right when it is matched to a GT lane)."""
+        b, q, g = self._gather(self.matcher(out, targets))
+        X, Z = lane_points(out, targets["y"])
+        valid = targets["valid"][b, g].float()
+        d = (X[b, q] - targets["xz"][b, g, :, 0]).abs() + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
+        pts = float(((d * valid).sum(-1) / valid.sum(-1).clamp(min=1)).mean()) if len(b) else float("nan")
+        positive = out.prob >= threshold
+        hits = int(positive[b, q].sum())
+        return {"pts": pts, "precision": hits / max(1, int(positive.sum())),
+                "recall": hits / max(1, int(targets["lane_mask"].sum()))}
 
 
 def total(losses: dict, weights: dict = WEIGHTS) -> torch.Tensor:
-    return sum(weights[k] * v for k, v in losses.items() if k in weights)
+    """The weighted sum; ``key@i`` (auxiliary layer ``i``) takes the weight of ``key``."""
+    return sum(weights[k.split("@")[0]] * v for k, v in losses.items() if k.split("@")[0] in weights)

@@ -8,7 +8,7 @@ for ``Y`` in metres.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, asdict
+from dataclasses import dataclass, asdict, field, fields
 
 import torch
 from torch import nn
@@ -41,6 +41,20 @@ class CLGoConfig:
     degree: int = 3
     head: str = "transformer"  # transformer | fc   (the paper's head ablation)
     ipm_on: str = "image"  # image | features       (the paper's "Feat." variant shares the backbone)
+    # --- recipe-level architecture knobs; the defaults are the paper's (DETR's) exact variant ---
+    dropout: float = 0.1  # transformer dropout
+    norm_first: bool = False  # pre-norm transformer layers (+ a final norm) instead of DETR's post-norm
+    query_anchors: bool = False  # per-query X offsets spread across the road, added to a_0 (anchor-like)
+
+    @classmethod
+    def paper(cls) -> "CLGoConfig":
+        """The paper's variant (DETR-style transformer, dropout 0.1, post-norm, free queries)."""
+        return cls()
+
+    @classmethod
+    def recommended(cls) -> "CLGoConfig":
+        """What this project trains: the knobs chosen by the A/Bs in docs/training.md."""
+        return cls(dropout=0.0, query_anchors=True)
 
     def __post_init__(self):
         if self.head not in ("transformer", "fc"):
@@ -66,6 +80,7 @@ class LaneOutput:
     x_coef: torch.Tensor  # [B, M, R+1] (normalised units)
     z_coef: torch.Tensor  # [B, M, R+1]
     bounds: torch.Tensor  # [B, M, 2] normalised (t1, t2)
+    aux: list["LaneOutput"] = field(default_factory=list)  # earlier decoder layers (training only)
 
     @property
     def prob(self) -> torch.Tensor:
@@ -91,19 +106,31 @@ def lane_points(out: LaneOutput, y: torch.Tensor) -> tuple[torch.Tensor, torch.T
 
 
 class LaneHead(nn.Module):
-    def __init__(self, d: int, degree: int):
+    """Decoded queries ``[..., M, d]`` -> :class:`LaneOutput`. With ``n_anchors``, query ``m`` adds a
+    learned lateral offset to its ``a_0``, initialised evenly across ``x_range`` (anchor-like), so
+    that the queries start spread over the road instead of all at X = 0."""
+
+    def __init__(self, d: int, degree: int, n_anchors: int = 0, x_range: tuple[float, float] = (-10.0, 10.0)):
         super().__init__()
         self.cls = nn.Linear(d, 2)
         self.reg = nn.Sequential(nn.Linear(d, d), nn.ReLU(inplace=True), nn.Linear(d, d), nn.ReLU(inplace=True),
                                  nn.Linear(d, 2 * (degree + 1) + 2))
         self.degree = degree
+        self.x_anchor = None
+        if n_anchors:
+            half = (x_range[1] - x_range[0]) / 2 * (1 - 1 / n_anchors)
+            centre = (x_range[0] + x_range[1]) / 2
+            self.x_anchor = nn.Parameter(torch.linspace(centre - half, centre + half, n_anchors) / X_SCALE)
 
     def forward(self, q: torch.Tensor) -> LaneOutput:
         r = self.reg(q)
         n = self.degree + 1
         t = torch.sigmoid(r[..., 2 * n:]) * 1.05
         bounds = torch.stack([torch.minimum(t[..., 0], t[..., 1]), torch.maximum(t[..., 0], t[..., 1])], -1)
-        return LaneOutput(self.cls(q), r[..., :n], r[..., n:2 * n], bounds)
+        x_coef = r[..., :n]
+        if self.x_anchor is not None:
+            x_coef = torch.cat([x_coef[..., :1] + self.x_anchor[:, None], x_coef[..., 1:]], -1)
+        return LaneOutput(self.cls(q), x_coef, r[..., n:2 * n], bounds)
 
 
 class PoseHead(nn.Module):
@@ -132,17 +159,25 @@ class Stage(nn.Module):
         cin = cfg.channels[-1]
         nq = cfg.n_queries + (1 if with_pose else 0)
         if cfg.head == "transformer":
-            self.body = LaneTransformer(cin, cfg.d_model, cfg.nhead, cfg.dim_ff, cfg.enc_layers, cfg.dec_layers, nq)
+            self.body = LaneTransformer(cin, cfg.d_model, cfg.nhead, cfg.dim_ff, cfg.enc_layers, cfg.dec_layers, nq,
+                                        dropout=cfg.dropout, norm_first=cfg.norm_first)
         else:
             self.body = FCHead(cin, cfg.d_model, nq)
-        self.lanes = LaneHead(cfg.d_model, cfg.degree)
+        self.lanes = LaneHead(cfg.d_model, cfg.degree, cfg.n_queries if cfg.query_anchors else 0, cfg.x_range)
         self.pose = PoseHead(cfg.d_model) if with_pose else None
         self.n_queries = cfg.n_queries
 
-    def forward(self, x: torch.Tensor, features: torch.Tensor | None = None):
+    def forward(self, x: torch.Tensor, features: torch.Tensor | None = None, aux: bool = False):
+        """``aux``: also decode every earlier decoder layer (DETR's auxiliary losses)."""
         feat = self.backbone(x) if features is None else features
-        q = self.body(feat)
+        if aux and isinstance(self.body, LaneTransformer):
+            layers = self.body(feat, all_layers=True)
+            q = layers[-1]
+            extra = [self.lanes(t[:, : self.n_queries]) for t in layers[:-1]]
+        else:
+            q, extra = self.body(feat), []
         lanes = self.lanes(q[:, : self.n_queries])
+        lanes.aux = extra
         pose = self.pose(q[:, self.n_queries]) if self.pose is not None else None
         return lanes, pose, feat
 
@@ -180,21 +215,47 @@ class CLGo(nn.Module):
         return (images_uint8.float() / 255.0 - self.mean) / self.std
 
     def forward(self, images: torch.Tensor, pose: tuple[torch.Tensor, torch.Tensor] | None = None,
-                run_stage2: bool = True, detach_pose: bool = False) -> CLGoOutput:
-        """``detach_pose``: with stage 1's own pose, stop stage 2's gradient from reaching it."""
-        lanes1, (h, phi), feat = self.stage1(images)
+                run_stage2: bool = True, detach_pose: bool = False, aux: bool = False) -> CLGoOutput:
+        """``detach_pose``: with stage 1's own pose, stop stage 2's gradient from reaching it.
+        ``aux``: lane outputs carry every decoder layer's prediction (for the auxiliary losses)."""
+        lanes1, (h, phi), feat = self.stage1(images, aux=aux)
         if not run_stage2:
             return CLGoOutput(lanes1, h, phi, None, None)
         if pose is None:
             ph, pphi = (h.detach(), phi.detach()) if detach_pose else (h, phi)
         else:
             ph, pphi = pose
-        if self.cfg.ipm_on == "image":
-            top = geometry.ipm_warp(images, ph, pphi, self.K, self.top)
-            lanes2, _, _ = self.stage2(top)
-        else:
-            top_feat_view = geometry.TopView(self.top.x_range, self.top.y_range,
-                                             max(1, self.top.height // 16), max(1, self.top.width // 16))
-            top = None
-            lanes2, _, _ = self.stage2(None, features=geometry.ipm_warp(feat, ph, pphi, self.K, top_feat_view))
+        lanes2, top = self.stage2_from(images, feat, ph, pphi, aux=aux)
         return CLGoOutput(lanes1, h, phi, lanes2, top)
+
+    def stage2_from(self, images: torch.Tensor, feat: torch.Tensor | None, h: torch.Tensor, phi: torch.Tensor,
+                    aux: bool = False) -> tuple[LaneOutput, torch.Tensor | None]:
+        """Stage 2 on the IPM of pose ``(h, phi)``: of the normalised images (the paper's variant) or
+        of stage 1's features ``feat`` (``ipm_on="features"``). Returns the lanes and the top view."""
+        if self.cfg.ipm_on == "image":
+            top = geometry.ipm_warp(images, h, phi, self.K, self.top)
+            return self.stage2_lanes(top, aux=aux), top
+        top_feat_view = geometry.TopView(self.top.x_range, self.top.y_range,
+                                         max(1, self.top.height // 16), max(1, self.top.width // 16))
+        lanes2, _, _ = self.stage2(None, features=geometry.ipm_warp(feat, h, phi, self.K, top_feat_view), aux=aux)
+        return lanes2, None
+
+    def stage2_lanes(self, top: torch.Tensor, aux: bool = False) -> LaneOutput:
+        """Stage 2 on a ready top view ``[B, 3, 208, 108]`` (normalised; image variant only)."""
+        lanes2, _, _ = self.stage2(top, aux=aux)
+        return lanes2
+
+
+def parse_config_value(key: str, text: str):
+    """A ``CLGoConfig`` field's value from text (``--set key=value``), typed by its default."""
+    f = {f.name: f for f in fields(CLGoConfig)}.get(key)
+    if f is None:
+        raise ValueError(f"{key!r} is not a CLGoConfig field ({', '.join(x.name for x in fields(CLGoConfig))})")
+    default = f.default
+    if isinstance(default, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(f"{key} must be true or false, got {text!r}")
+        return text.lower() in ("true", "1")
+    if isinstance(default, tuple):
+        return tuple(int(v) for v in text.split(","))
+    return type(default)(text)

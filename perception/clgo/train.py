@@ -15,6 +15,7 @@ import argparse
 import collections
 import csv
 import dataclasses
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -28,6 +29,43 @@ from . import checkpoint
 from .data import RenderedStream, collate, frame_to_sample
 from .losses import SetCriterion, total
 from .model import CLGo, CLGoConfig
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Optimiser and schedule (the A/Bs behind each default are in docs/training.md)."""
+
+    lr: float = 1e-3
+    """peak learning rate of the body (backbone + transformer)"""
+    head_lr_mult: float = 1.0
+    """learning-rate factor of the lane and pose heads"""
+    warmup: int = 100
+    """steps of linear warmup from 0"""
+    final_lr_frac: float = 0.05
+    """cosine decay to this fraction of the peak at the last step"""
+    batch: int = 16
+    clip: float = 1.0
+    aux_loss: bool = True
+    """DETR's auxiliary losses on every decoder layer"""
+
+
+def lr_factor(step: int, recipe: Recipe, total_steps: int) -> float:
+    """Linear warmup, then cosine decay to ``final_lr_frac`` at ``total_steps``."""
+    if step < recipe.warmup:
+        return (step + 1) / recipe.warmup
+    t = min(1.0, (step - recipe.warmup) / max(1, total_steps - recipe.warmup))
+    return recipe.final_lr_frac + (1 - recipe.final_lr_frac) * 0.5 * (1 + math.cos(math.pi * t))
+
+
+def make_optimizer(module: torch.nn.Module, recipe: Recipe, total_steps: int):
+    """Adam with the heads in their own parameter group, and the warmup-cosine schedule."""
+    heads, body = [], []
+    for name, p in module.named_parameters():
+        (heads if any(t in name for t in ("lanes.", "pose.", "x_anchor")) else body).append(p)
+    opt = torch.optim.Adam([{"params": body, "lr": recipe.lr},
+                            {"params": heads, "lr": recipe.lr * recipe.head_lr_mult}])
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, recipe, total_steps))
+    return opt, sched
 
 
 @dataclass

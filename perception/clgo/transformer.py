@@ -24,26 +24,33 @@ class LaneTransformer(nn.Module):
     """Tokens ``[B, C, h, w]`` + ``n_queries`` learned queries -> decoded queries ``[B, n_queries, d]``.
 
     The positional encoding is added to the encoder input; queries are learned embeddings
-    (torch's encoder/decoder layers, post-norm as DETR)."""
+    (torch's encoder/decoder layers; post-norm as DETR, or pre-norm with a final norm)."""
 
     def __init__(self, in_channels: int, d_model=32, nhead=2, dim_ff=128, enc_layers=2, dec_layers=2,
-                 n_queries=7, dropout=0.1):
+                 n_queries=7, dropout=0.1, norm_first=False):
         super().__init__()
         self.d_model = d_model
         self.input_proj = nn.Conv2d(in_channels, d_model, 1)
-        enc = nn.TransformerEncoderLayer(d_model, nhead, dim_ff, dropout, batch_first=True)
-        dec = nn.TransformerDecoderLayer(d_model, nhead, dim_ff, dropout, batch_first=True)
-        self.encoder = nn.TransformerEncoder(enc, enc_layers, enable_nested_tensor=False)
+        enc = nn.TransformerEncoderLayer(d_model, nhead, dim_ff, dropout, batch_first=True, norm_first=norm_first)
+        dec = nn.TransformerDecoderLayer(d_model, nhead, dim_ff, dropout, batch_first=True, norm_first=norm_first)
+        self.encoder = nn.TransformerEncoder(enc, enc_layers, enable_nested_tensor=False,
+                                             norm=nn.LayerNorm(d_model) if norm_first else None)
         self.decoder = nn.TransformerDecoder(dec, dec_layers)
+        self.decoder_norm = nn.LayerNorm(d_model) if norm_first else None
         self.queries = nn.Embedding(n_queries, d_model)
 
-    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+    def forward(self, feat: torch.Tensor, all_layers: bool = False):
+        """Decoded queries ``[B, n_queries, d]``; ``all_layers``: a list of every decoder layer's."""
         B, _, h, w = feat.shape
         src = self.input_proj(feat).flatten(2).transpose(1, 2)  # [B, h*w, d]
         src = src + sine_position_encoding(h, w, self.d_model, feat.device, feat.dtype)[None]
         memory = self.encoder(src)
         tgt = self.queries.weight[None].expand(B, -1, -1)
-        return self.decoder(tgt, memory)
+        outs = []
+        for layer in self.decoder.layers:
+            tgt = layer(tgt, memory)
+            outs.append(tgt if self.decoder_norm is None else self.decoder_norm(tgt))
+        return outs if all_layers else outs[-1]
 
 
 class FCHead(nn.Module):

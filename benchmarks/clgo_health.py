@@ -1,0 +1,134 @@
+"""Optimisation health check: can CLGo memorise a handful of fixed frames?
+
+    python benchmarks/clgo_health.py --stage 2                       # 360 CPU-s = 3 min of 2 cores
+    python benchmarks/clgo_health.py --stage 2 --threads 1 --set dropout=0.1 --set aux_loss=false
+
+Renders ``--frames`` training frames once (balanced split, seed 0, no augmentation) and trains one
+stage alone on them for a fixed CPU wall time with the given threads:
+
+* stage 2 on the IPM made with the true pose: mean ``|dX| + |dZ|`` [m] over the matched queries'
+  valid samples (the metric of L_3D, eval mode) and the precision / recall at p >= 0.5;
+* stage 1: mean height error [m] and pitch error [deg] (and its auxiliary lanes' ``|dX| + |dZ|``).
+
+``--set KEY=VALUE`` overrides a :class:`CLGoConfig` field or a recipe field (``lr``, ``warmup``,
+``batch``), so that recipe A/Bs run at equal CPU time. A healthy recipe memorises 32 frames to
+< 0.05 m and < 0.05 deg / 1 cm within 3 minutes on 2 cores. Prints one table row per evaluation.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from clgo_env import geometry  # noqa: E402
+from clgo_env.dataset import render_sample  # noqa: E402
+from perception.clgo.data import collate, frame_to_sample  # noqa: E402
+from perception.clgo.losses import SetCriterion, total  # noqa: E402
+from perception.clgo.model import CLGo, CLGoConfig, parse_config_value  # noqa: E402
+from perception.clgo.train import Recipe, make_optimizer  # noqa: E402
+
+
+@torch.no_grad()
+def evaluate_stage2(model: CLGo, crit: SetCriterion, tops: torch.Tensor, batch: dict) -> dict:
+    model.eval()
+    out = model.stage2_lanes(tops)
+    m = crit.lane_metrics(out, batch)
+    model.train()
+    return m
+
+
+@torch.no_grad()
+def evaluate_stage1(model: CLGo, crit: SetCriterion, images: torch.Tensor, batch: dict) -> dict:
+    model.eval()
+    o = model(images, run_stage2=False)
+    m = crit.lane_metrics(o.stage1, batch)
+    m["h_cm"] = float((o.height - batch["h"]).abs().mean()) * 100
+    m["phi_deg"] = float(torch.rad2deg((o.pitch - batch["phi"]).abs()).mean())
+    model.train()
+    return m
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--stage", type=int, choices=(1, 2), default=2)
+    p.add_argument("--frames", type=int, default=32)
+    p.add_argument("--cpu-seconds", type=float, default=360.0,
+                   help="budget in CPU seconds over all threads (360 = 3 minutes of 2 cores)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--eval-every", type=float, default=60.0, help="CPU seconds between evaluations")
+    p.add_argument("--init", default="", help="start from these weights (default: from scratch)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    cfg_over, recipe_over = {}, {}
+    cfg_fields = {f.name for f in dataclasses.fields(CLGoConfig)}
+    recipe_fields = {f.name: f for f in dataclasses.fields(Recipe)}
+    for kv in a.set:
+        k, _, v = kv.partition("=")
+        if k in cfg_fields:
+            cfg_over[k] = parse_config_value(k, v)
+        elif k in recipe_fields:
+            recipe_over[k] = type(recipe_fields[k].default)(v) if not isinstance(recipe_fields[k].default, bool) \
+                else v.lower() in ("1", "true", "yes")
+        else:
+            p.error(f"--set {k}: not a CLGoConfig or recipe field")
+    cfg = dataclasses.replace(CLGoConfig.recommended(), **cfg_over)
+    recipe = dataclasses.replace(Recipe(), **recipe_over)
+    if a.init:
+        from perception.clgo.checkpoint import load_model
+
+        model = load_model(a.init)
+        cfg = model.cfg
+    else:
+        model = CLGo(cfg)
+    model.train()
+    crit = SetCriterion(cfg.intrinsics)
+    samples = [frame_to_sample(render_sample("balanced", "train", a.seed, i)) for i in range(a.frames)]
+    full = collate(samples)
+    images = model.normalise(full["image"])
+    tops = geometry.ipm_warp(images, full["h"], full["phi"], cfg.intrinsics, cfg.top_view)
+    opt, sched = make_optimizer(model.stage2 if a.stage == 2 else model.stage1, recipe, 10**9)
+    g = torch.Generator().manual_seed(a.seed)
+    t0, next_eval, step = time.process_time(), 0.0, 0
+    wall0 = time.time()
+    print(f"stage {a.stage}, {a.frames} frames, recipe {recipe}, overrides {cfg_over}")
+    print("| cpu s | wall s | step | |dX|+|dZ| [m] | precision | recall | h [cm] | pitch [deg] |")
+    print("|---|---|---|---|---|---|---|---|")
+    while True:
+        cpu = time.process_time() - t0
+        if cpu >= next_eval or cpu >= a.cpu_seconds:
+            m = (evaluate_stage2(model, crit, tops, full) if a.stage == 2 else evaluate_stage1(model, crit, images, full))
+            print(f"| {cpu:.0f} | {time.time() - wall0:.0f} | {step} | {m['pts']:.3f} | {m['precision']:.2f} | "
+                  f"{m['recall']:.2f} | {m.get('h_cm', float('nan')):.2f} | {m.get('phi_deg', float('nan')):.3f} |",
+                  flush=True)
+            next_eval += a.eval_every
+            if cpu >= a.cpu_seconds:
+                break
+        idx = torch.randperm(a.frames, generator=g)[: recipe.batch]
+        b = {k: v[idx] if torch.is_tensor(v) and v.shape[:1] == (a.frames,) else v for k, v in full.items()}
+        if a.stage == 2:
+            out = model.stage2_lanes(tops[idx], aux=recipe.aux_loss)
+            losses = crit.stage2(out, b)
+        else:
+            o = model(images[idx], run_stage2=False, aux=recipe.aux_loss)
+            losses = crit.stage1(o.stage1, o.height, o.pitch, b)
+        loss = total(losses)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), recipe.clip)
+        opt.step()
+        sched.step()
+        step += 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
