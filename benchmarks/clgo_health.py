@@ -17,6 +17,7 @@ stage alone on them for a fixed CPU wall time with the given threads:
 from __future__ import annotations
 
 import argparse
+import math
 import dataclasses
 import sys
 import time
@@ -52,6 +53,14 @@ def evaluate_stage1(model: CLGo, crit: SetCriterion, images: torch.Tensor, batch
     m["phi_deg"] = float(torch.rad2deg((o.pitch - batch["phi"]).abs()).mean())
     model.train()
     return m
+
+
+def budget_lr_factor(step: int, progress: float, recipe: Recipe) -> float:
+    """The recipe's warmup (in steps), then its cosine decay over the CPU budget (``progress`` 0..1)."""
+    if step < recipe.warmup:
+        return (step + 1) / recipe.warmup
+    c = 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+    return recipe.final_lr_frac + (1 - recipe.final_lr_frac) * c
 
 
 def main(argv=None) -> int:
@@ -95,18 +104,19 @@ def main(argv=None) -> int:
     full = collate(samples)
     images = model.normalise(full["image"])
     tops = geometry.ipm_warp(images, full["h"], full["phi"], cfg.intrinsics, cfg.top_view)
-    opt, sched = make_optimizer(model.stage2 if a.stage == 2 else model.stage1, recipe, 10**9)
+    opt, _ = make_optimizer(model.stage2 if a.stage == 2 else model.stage1, recipe, 10**9)
+    base_lrs = [g["lr"] for g in opt.param_groups]
     g = torch.Generator().manual_seed(a.seed)
-    t0, next_eval, step = time.process_time(), 0.0, 0
+    t0, next_eval, step, cpu = time.process_time(), 0.0, 0, 0.0
     wall0 = time.time()
     print(f"stage {a.stage}, {a.frames} frames, recipe {recipe}, overrides {cfg_over}")
-    print("| cpu s | wall s | step | |dX|+|dZ| [m] | precision | recall | h [cm] | pitch [deg] |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| cpu s | wall s | step | |dX|+|dZ| [m] | near 20 m [m] | precision | recall | h [cm] | pitch [deg] |")
+    print("|---|---|---|---|---|---|---|---|---|")
     while True:
         cpu = time.process_time() - t0
         if cpu >= next_eval or cpu >= a.cpu_seconds:
             m = (evaluate_stage2(model, crit, tops, full) if a.stage == 2 else evaluate_stage1(model, crit, images, full))
-            print(f"| {cpu:.0f} | {time.time() - wall0:.0f} | {step} | {m['pts']:.3f} | {m['precision']:.2f} | "
+            print(f"| {cpu:.0f} | {time.time() - wall0:.0f} | {step} | {m['pts']:.3f} | {m['pts_near']:.3f} | {m['precision']:.2f} | "
                   f"{m['recall']:.2f} | {m.get('h_cm', float('nan')):.2f} | {m.get('phi_deg', float('nan')):.3f} |",
                   flush=True)
             next_eval += a.eval_every
@@ -125,8 +135,9 @@ def main(argv=None) -> int:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), recipe.clip)
         opt.step()
-        sched.step()
         step += 1
+        for g, lr in zip(opt.param_groups, base_lrs):
+            g["lr"] = lr * budget_lr_factor(step, cpu / a.cpu_seconds, recipe)
     return 0
 
 

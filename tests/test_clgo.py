@@ -133,19 +133,45 @@ def test_clgo_detector_interface(tmp_path):
     assert run_detector(s1, FrameInput(f.image), None).error is None
 
 
-def test_training_resumes_exactly(tmp_path):
+@pytest.mark.parametrize("stage", ["2", "joint"])
+def test_training_resumes_exactly(tmp_path, stage):
     from perception.clgo.train import parse_args, train
 
-    base = ["--batch", "2", "--workers", "0", "--val-frames", "2", "--val-every", "1000", "--ckpt-every", "2",
-            "--separate-steps", "2"]
-    train(parse_args(base + ["--out", str(tmp_path / "a"), "--steps", "3"]))
-    train(parse_args(base + ["--out", str(tmp_path / "b"), "--steps", "3", "--stop-at", "2"]))
-    train(parse_args(base + ["--out", str(tmp_path / "b"), "--steps", "3", "--resume"]))
+    base = ["--batch", "2", "--views", "2", "--workers", "0", "--val-frames", "2", "--val-every", "1000",
+            "--ckpt-every", "2", "--stage", stage, "--steps", "3"]
+    train(parse_args(base + ["--out", str(tmp_path / "a")]))
+    train(parse_args(base + ["--out", str(tmp_path / "b"), "--stop-at", "2"]))
+    train(parse_args(base + ["--out", str(tmp_path / "b"), "--resume"]))
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)["model"]
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
     for k in a:
         assert torch.equal(a[k], b[k]), k
     assert (tmp_path / "a" / "log.csv").exists()
+
+
+def test_stage_runs_train_only_their_stage_and_merge_on_export(tmp_path):
+    from perception.clgo.train import main, parse_args, train
+
+    base = ["--batch", "2", "--views", "2", "--workers", "0", "--val-frames", "2", "--steps", "2"]
+    init = tmp_path / "init.pt"
+    m = CLGo(CLGoConfig.recommended())
+    opt = torch.optim.Adam(m.parameters())
+    checkpoint.save_training(init, m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
+    train(parse_args(base + ["--out", str(tmp_path / "s1"), "--stage", "1", "--init", str(init)]))
+    train(parse_args(base + ["--out", str(tmp_path / "s2"), "--stage", "2", "--init", str(init)]))
+    s1 = torch.load(tmp_path / "s1" / "checkpoint.pt", weights_only=True)["model"]
+    s2 = torch.load(tmp_path / "s2" / "checkpoint.pt", weights_only=True)["model"]
+    w0 = m.state_dict()
+    assert torch.equal(s1["stage2.lanes.cls.weight"], w0["stage2.lanes.cls.weight"])  # stage 2 untouched
+    assert not torch.equal(s1["stage1.lanes.cls.weight"], w0["stage1.lanes.cls.weight"])
+    assert torch.equal(s2["stage1.lanes.cls.weight"], w0["stage1.lanes.cls.weight"])
+    assert not torch.equal(s2["stage2.lanes.cls.weight"], w0["stage2.lanes.cls.weight"])
+    dest = tmp_path / "w.pt"
+    assert main(["--export", str(dest), "--out", str(tmp_path / "s1"), "--stage2-from", str(tmp_path / "s2")]) == 0
+    merged = checkpoint.load_model(dest).state_dict()
+    for k in ("stage1.lanes.cls.weight", "stage2.lanes.cls.weight"):
+        src = s1 if k.startswith("stage1") else s2
+        assert torch.allclose(merged[k], src[k].half().float())
 
 
 def test_every_pose_source_runs_with_clgo(tmp_path):

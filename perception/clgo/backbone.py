@@ -23,9 +23,12 @@ class BasicBlock(nn.Module):
 
 
 class Backbone(nn.Module):
-    """``[B, 3, H, W]`` -> ``[B, 128, H/32, W/32]`` (stem stride 4, then strides 1, 2, 2, 2)."""
+    """``[B, 3, H, W]`` -> ``[B, 128, H/32, W/32]`` (stem stride 4, then strides 1, 2, 2, 2);
+    ``stride=16`` keeps the last stage at stride 1 (finer tokens for the top view)."""
 
-    def __init__(self, channels=(16, 32, 64, 128), blocks=(1, 2, 2, 2)):
+    def __init__(self, channels=(16, 32, 64, 128), blocks=(1, 2, 2, 2), stride: int = 32):
+        if stride not in (16, 32):
+            raise ValueError(f"backbone stride must be 16 or 32, got {stride}")
         super().__init__()
         c0 = channels[0]
         self.stem = nn.Sequential(nn.Conv2d(3, c0, 7, 2, 3, bias=False), nn.BatchNorm2d(c0), nn.ReLU(inplace=True),
@@ -33,7 +36,8 @@ class Backbone(nn.Module):
         layers, cin = [], c0
         for i, (c, n) in enumerate(zip(channels, blocks)):
             for j in range(n):
-                layers.append(BasicBlock(cin, c, 2 if (j == 0 and i > 0) else 1))
+                down = j == 0 and i > 0 and not (stride == 16 and i == len(channels) - 1)
+                layers.append(BasicBlock(cin, c, 2 if down else 1))
                 cin = c
         self.layers = nn.Sequential(*layers)
         self.out_channels = cin

@@ -113,16 +113,18 @@ class SetCriterion(nn.Module):
     @torch.no_grad()
     def lane_metrics(self, out: LaneOutput, targets: dict, threshold: float = 0.5) -> dict:
         """Diagnostics of a lane output against its targets: ``pts`` = mean ``|dX| + |dZ|`` [m] of the
-        matched queries over their valid samples; ``precision`` / ``recall`` of ``p >= threshold``
+        matched queries over their valid samples (``pts_near``: over the samples at Y <= 20 m); ``precision`` / ``recall`` of ``p >= threshold``
         (a positive query counts as right when it is matched to a GT lane)."""
         b, q, g = self._gather(self.matcher(out, targets))
         X, Z = lane_points(out, targets["y"])
         valid = targets["valid"][b, g].float()
         d = (X[b, q] - targets["xz"][b, g, :, 0]).abs() + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
         pts = float(((d * valid).sum(-1) / valid.sum(-1).clamp(min=1)).mean()) if len(b) else float("nan")
+        near = valid * (targets["y"] <= 20.0).float()
+        pts_near = float((d * near).sum() / near.sum().clamp(min=1)) if len(b) else float("nan")
         positive = out.prob >= threshold
         hits = int(positive[b, q].sum())
-        return {"pts": pts, "precision": hits / max(1, int(positive.sum())),
+        return {"pts": pts, "pts_near": pts_near, "precision": hits / max(1, int(positive.sum())),
                 "recall": hits / max(1, int(targets["lane_mask"].sum()))}
 
 

@@ -45,6 +45,8 @@ class CLGoConfig:
     dropout: float = 0.1  # transformer dropout
     norm_first: bool = False  # pre-norm transformer layers (+ a final norm) instead of DETR's post-norm
     query_anchors: bool = False  # per-query X offsets spread across the road, added to a_0 (anchor-like)
+    top_stride: int = 32  # stage 2's backbone stride on the top view (16: 13x7 tokens instead of 7x4)
+    poly_basis: str = "monomial"  # monomial | legendre: the basis the head's outputs are in (same cubics)
 
     @classmethod
     def paper(cls) -> "CLGoConfig":
@@ -54,11 +56,13 @@ class CLGoConfig:
     @classmethod
     def recommended(cls) -> "CLGoConfig":
         """What this project trains: the knobs chosen by the A/Bs in docs/training.md."""
-        return cls(dropout=0.0, query_anchors=True)
+        return cls(dropout=0.0, query_anchors=True, poly_basis="legendre")
 
     def __post_init__(self):
         if self.head not in ("transformer", "fc"):
             raise ValueError(f"head must be 'transformer' or 'fc', got {self.head!r}")
+        if self.poly_basis not in ("monomial", "legendre"):
+            raise ValueError(f"poly_basis must be 'monomial' or 'legendre', got {self.poly_basis!r}")
         if self.ipm_on not in ("image", "features"):
             raise ValueError(f"ipm_on must be 'image' or 'features', got {self.ipm_on!r}")
 
@@ -105,13 +109,33 @@ def lane_points(out: LaneOutput, y: torch.Tensor) -> tuple[torch.Tensor, torch.T
     return X, Z
 
 
+def legendre_to_monomial(degree: int) -> torch.Tensor:
+    """``[R+1, R+1]`` matrix ``M``: Legendre coefficients on ``y in [0, 1]`` (shifted polynomials
+    ``P_k(2y - 1)``) times ``M`` are the monomial coefficients of the same polynomial in ``y``."""
+    import numpy as np
+
+    rows = [np.polynomial.Legendre.basis(k, domain=[0, 1]).convert(kind=np.polynomial.Polynomial).coef
+            for k in range(degree + 1)]
+    return torch.tensor(np.array([np.pad(r, (0, degree + 1 - len(r))) for r in rows]), dtype=torch.float32)
+
+
 class LaneHead(nn.Module):
     """Decoded queries ``[..., M, d]`` -> :class:`LaneOutput`. With ``n_anchors``, query ``m`` adds a
     learned lateral offset to its ``a_0``, initialised evenly across ``x_range`` (anchor-like), so
-    that the queries start spread over the road instead of all at X = 0."""
+    that the queries start spread over the road instead of all at X = 0.
 
-    def __init__(self, d: int, degree: int, n_anchors: int = 0, x_range: tuple[float, float] = (-10.0, 10.0)):
+    ``basis="legendre"``: the regression outputs are coefficients of shifted Legendre polynomials
+    (orthogonal on the Y range), converted to monomials. The cubics are the same, but a loss over
+    Y samples is far better conditioned in that basis than in ``1, y, y^2, y^3`` (whose Gram matrix
+    on [0, 1] has a condition number of ~1e4), so the head converges much faster."""
+
+    def __init__(self, d: int, degree: int, n_anchors: int = 0, x_range: tuple[float, float] = (-10.0, 10.0),
+                 basis: str = "monomial"):
         super().__init__()
+        if basis == "legendre":
+            self.register_buffer("to_monomial", legendre_to_monomial(degree), persistent=False)
+        else:
+            self.to_monomial = None
         self.cls = nn.Linear(d, 2)
         self.reg = nn.Sequential(nn.Linear(d, d), nn.ReLU(inplace=True), nn.Linear(d, d), nn.ReLU(inplace=True),
                                  nn.Linear(d, 2 * (degree + 1) + 2))
@@ -127,10 +151,12 @@ class LaneHead(nn.Module):
         n = self.degree + 1
         t = torch.sigmoid(r[..., 2 * n:]) * 1.05
         bounds = torch.stack([torch.minimum(t[..., 0], t[..., 1]), torch.maximum(t[..., 0], t[..., 1])], -1)
-        x_coef = r[..., :n]
+        x_coef, z_coef = r[..., :n], r[..., n:2 * n]
         if self.x_anchor is not None:
             x_coef = torch.cat([x_coef[..., :1] + self.x_anchor[:, None], x_coef[..., 1:]], -1)
-        return LaneOutput(self.cls(q), x_coef, r[..., n:2 * n], bounds)
+        if self.to_monomial is not None:
+            x_coef, z_coef = x_coef @ self.to_monomial, z_coef @ self.to_monomial
+        return LaneOutput(self.cls(q), x_coef, z_coef, bounds)
 
 
 class PoseHead(nn.Module):
@@ -153,9 +179,9 @@ class Stage(nn.Module):
 
     With a pose head, one extra decoder query is reserved for the pose."""
 
-    def __init__(self, cfg: CLGoConfig, with_pose: bool, backbone: bool = True):
+    def __init__(self, cfg: CLGoConfig, with_pose: bool, backbone: bool = True, stride: int = 32):
         super().__init__()
-        self.backbone = Backbone(cfg.channels, cfg.blocks) if backbone else None
+        self.backbone = Backbone(cfg.channels, cfg.blocks, stride) if backbone else None
         cin = cfg.channels[-1]
         nq = cfg.n_queries + (1 if with_pose else 0)
         if cfg.head == "transformer":
@@ -163,7 +189,8 @@ class Stage(nn.Module):
                                         dropout=cfg.dropout, norm_first=cfg.norm_first)
         else:
             self.body = FCHead(cin, cfg.d_model, nq)
-        self.lanes = LaneHead(cfg.d_model, cfg.degree, cfg.n_queries if cfg.query_anchors else 0, cfg.x_range)
+        self.lanes = LaneHead(cfg.d_model, cfg.degree, cfg.n_queries if cfg.query_anchors else 0, cfg.x_range,
+                              cfg.poly_basis)
         self.pose = PoseHead(cfg.d_model) if with_pose else None
         self.n_queries = cfg.n_queries
 
@@ -206,7 +233,7 @@ class CLGo(nn.Module):
         self.K = cfg.intrinsics
         self.top = cfg.top_view
         self.stage1 = Stage(cfg, with_pose=True)
-        self.stage2 = Stage(cfg, with_pose=False, backbone=(cfg.ipm_on == "image"))
+        self.stage2 = Stage(cfg, with_pose=False, backbone=(cfg.ipm_on == "image"), stride=cfg.top_stride)
         self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
 

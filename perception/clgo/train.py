@@ -1,18 +1,28 @@
-"""Train CLGo on frames rendered on the fly (or an Apollo-format directory) on the CPU.
+"""Train CLGo on frames rendered on the fly (or an Apollo-format directory), stage by stage.
 
-    python -m perception.clgo.train --out runs/clgo [--steps 6000] [--resume]
-    python -m perception.clgo.train --out runs/clgo --export perception/clgo/weights/clgo.pt
+    python -m perception.clgo.train --out runs/s2 --stage 2 --init perception/clgo/weights/clgo.pt
+    python -m perception.clgo.train --out runs/s1 --stage 1 --init perception/clgo/weights/clgo.pt
+    python -m perception.clgo.train --out runs/s2 --resume                  # continue a run exactly
+    python -m perception.clgo.train --export perception/clgo/weights/clgo.pt --out runs/s1 --stage2-from runs/s2
 
-The paper's multi-step strategy: for the first ``separate_steps`` steps stage 1 (L_cam + L_3D +
-L_grd + L_img) and stage 2 (L_3D, fed the GT pose) are trained separately; afterwards jointly,
-stage 2 fed stage 1's pose through the differentiable IPM. Adam; colour-jitter augmentation; a
-checkpoint every ``ckpt_every`` steps (atomic) from which ``--resume`` continues exactly (model,
-optimiser, schedule and data stream position); a CSV log of losses and validation figures.
+The paper's multi-step strategy, each stage at its own speed:
+
+* ``--stage 2``: stage 2 alone on the IPM of the true pose, perturbed on a share of the frames by
+  pose errors like stage 1's (``--pose-noise-*``), so that it learns to cope with the pose it will
+  really get. Stage 2 is ~5x cheaper per frame than stage 1 and decides the lanes under every pose
+  source, so it gets its own process and its own frames.
+* ``--stage 1``: stage 1 alone (L_cam + L_3D + L_grd + L_img).
+* ``--stage joint``: both, stage 2 fed stage 1's pose (without gradient unless ``--joint-pose-grad``).
+
+Adam with linear warmup and cosine decay (:class:`Recipe`), DETR's auxiliary decoder losses, an
+atomic checkpoint every ``--ckpt-minutes`` from which ``--resume`` continues exactly (model,
+optimiser, schedule, data stream position), and a CSV log of losses and validation figures on a
+fixed validation set (balanced test frames, seed 0). ``--export`` writes fp16 weights; with
+``--stage2-from`` stage 2's weights come from a second run.
 """
 from __future__ import annotations
 
 import argparse
-import collections
 import csv
 import dataclasses
 import math
@@ -26,9 +36,11 @@ import torch
 from tqdm import tqdm
 
 from . import checkpoint
-from .data import RenderedStream, collate, frame_to_sample
+from .data import SceneStream, collate, frame_to_sample
 from .losses import SetCriterion, total
-from .model import CLGo, CLGoConfig
+from .model import CLGo, CLGoConfig, parse_config_value
+
+STAGES = ("1", "2", "joint")
 
 
 @dataclass(frozen=True)
@@ -71,20 +83,40 @@ def make_optimizer(module: torch.nn.Module, recipe: Recipe, total_steps: int):
 @dataclass
 class Args:
     out: str = "runs/clgo"
-    """run directory (checkpoint, log.csv)"""
-    steps: int = 6000
-    """total optimisation steps"""
-    separate_steps: int = 4000
-    """steps of separate stage training (stage 2 fed the GT pose) before joint training"""
-    batch: int = 8
-    lr: float = 4e-4
-    lr_drop_at: float = 0.85
-    """fraction of ``steps`` after which the learning rate drops by 10x"""
+    """run directory (checkpoint.pt, log.csv)"""
+    stage: str = "2"
+    """what to train: 1 | 2 | joint"""
+    steps: int = 20000
+    """total optimisation steps (the cosine schedule ends here)"""
+    batch: int = 16
+    views: int = 16
+    """frames drawn from each rendered scene (one per batch, over this many batches)"""
+    lr: float = 1e-3
+    warmup: int = 100
+    final_lr_frac: float = 0.05
+    head_lr_mult: float = 1.0
+    no_aux_loss: bool = False
+    set: str = ""
+    """CLGoConfig overrides for a new model, e.g. 'top_stride=16,dropout=0.1' (default: recommended())"""
+    paper: bool = False
+    """start from the paper's exact CLGoConfig instead of the recommended one"""
+    init: str = ""
+    """start from these weights (a shipped file or a checkpoint); new parameters keep their init"""
+    pose_noise_p: float = 0.5
+    """stage 2: share of frames whose IPM pose is perturbed"""
+    pose_noise_pitch_deg: float = 0.3
+    pose_noise_height_m: float = 0.05
     seed: int = 0
-    threads: int = 2
+    threads: int = 1
     workers: int = 1
-    """data-rendering worker processes"""
-    ckpt_every: int = 100
+    """data-rendering worker processes (the stream depends on this: keep it when resuming)"""
+    device: str = "cpu"
+    amp: bool = False
+    """mixed precision (bf16 autocast on CPU, fp16 with a grad scaler on CUDA)"""
+    channels_last: bool = True
+    ckpt_minutes: float = 3.0
+    ckpt_every: int = 0
+    """also checkpoint every this many steps (0 = by time only)"""
     val_every: int = 500
     val_frames: int = 48
     apollo_dir: str = ""
@@ -92,139 +124,299 @@ class Args:
     apollo_split: str = "standard"
     resume: bool = False
     joint_pose_grad: bool = False
-    """in the joint phase, let stage 2's loss reach stage 1's pose through the IPM (it destabilised
-    the pose on the CPU budget: pitch error 0.38 -> 2.6 deg within 500 joint steps)"""
+    """in the joint phase, let stage 2's loss reach stage 1's pose through the IPM"""
     stop_at: int = 0
     """stop (after a checkpoint) at this step, as an interruption would; 0 = run to --steps"""
+    max_minutes: float = 0.0
+    """stop (after a checkpoint) after this wall time; 0 = no limit"""
     export: str = ""
-    """write the shipped weights from the run's checkpoint to this path and exit"""
+    """write fp16 weights from the run's checkpoint to this path and exit"""
+    stage2_from: str = ""
+    """with --export: take stage 2's weights from this run directory's checkpoint"""
+
+    @property
+    def recipe(self) -> Recipe:
+        return Recipe(self.lr, self.head_lr_mult, self.warmup, self.final_lr_frac, self.batch, 1.0,
+                      not self.no_aux_loss)
+
+    def config(self) -> CLGoConfig:
+        cfg = CLGoConfig.paper() if self.paper else CLGoConfig.recommended()
+        over = {}
+        for kv in filter(None, self.set.split(",")):
+            k, _, v = kv.partition("=")
+            over[k.strip()] = parse_config_value(k.strip(), v.strip())
+        return dataclasses.replace(cfg, **over)
 
 
 def parse_args(argv=None) -> Args:
     p = argparse.ArgumentParser(prog="python -m perception.clgo.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in dataclasses.fields(Args):
-        if f.type == "bool" or isinstance(f.default, bool):
+        if isinstance(f.default, bool):
             p.add_argument(f"--{f.name.replace('_', '-')}", action="store_true")
         else:
             p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
-    return Args(**vars(p.parse_args(argv)))
+    args = Args(**vars(p.parse_args(argv)))
+    if args.stage not in STAGES:
+        p.error(f"--stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
+    return args
 
 
 def validation_set(n: int) -> list[dict]:
+    """The fixed validation set: balanced test frames 0..n-1, seed 0."""
     from clgo_env.dataset import render_sample
 
     return [frame_to_sample(render_sample("balanced", "test", 0, i)) for i in range(n)]
 
 
 @torch.no_grad()
-def validate(model: CLGo, crit: SetCriterion, val: list[dict]) -> dict:
+def validate(model: CLGo, crit: SetCriterion, val: list[dict], device="cpu") -> dict:
+    """Pose errors, stage 1's auxiliary lanes, and stage 2 with the true and the predicted pose."""
+    was = model.training
     model.eval()
-    sums: dict[str, float] = {}
+    rows = []
     for i in range(0, len(val), 8):
-        b = collate(val[i:i + 8])
-        out = model(model.normalise(b["image"]))
-        l1 = crit.stage1(out.stage1, out.height, out.pitch, b)
-        l2 = crit.stage2(out.stage2, b)
-        for k, v in [("val_err_h_m", l1["err_h_m"]), ("val_err_phi_deg", l1["err_phi_deg"]),
-                     ("val_s1_pts", l1["pts"]), ("val_s2_pts", l2["pts"])]:
-            sums[k] = sums.get(k, 0.0) + float(v) * len(b["h"])
-    model.train()
-    return {k: v / len(val) for k, v in sums.items()}
+        b = {k: v.to(device) for k, v in collate(val[i:i + 8]).items()}
+        images = model.normalise(b["image"])
+        o = model(images)  # stage 2 on the predicted pose
+        s2_gt = model.stage2_from(images, None, b["h"], b["phi"])[0]
+        m1 = crit.lane_metrics(o.stage1, b)
+        mg = crit.lane_metrics(s2_gt, b)
+        mp = crit.lane_metrics(o.stage2, b)
+        rows.append((len(b["h"]), {
+            "val_err_h_m": float((o.height - b["h"]).abs().mean()),
+            "val_err_phi_deg": float(torch.rad2deg((o.pitch - b["phi"]).abs()).mean()),
+            "val_s1_pts": m1["pts"], "val_s2_pts": mg["pts"], "val_s2_pts_pred": mp["pts"],
+            "val_s2_precision": mg["precision"], "val_s2_recall": mg["recall"]}))
+    model.train(was)
+    n = sum(k for k, _ in rows)
+    return {key: sum(k * r[key] for k, r in rows) / n for key in rows[0][1]}
+
+
+VAL_KEYS = ("val_err_h_m", "val_err_phi_deg", "val_s1_pts", "val_s2_pts", "val_s2_pts_pred",
+            "val_s2_precision", "val_s2_recall")
+
+
+def _load_init(model: CLGo, path: str) -> None:
+    """Weights from ``path`` into ``model``, keeping what the model computes where configs differ:
+    lane heads of another polynomial basis are converted exactly, and query anchors that the source
+    lacks start at 0. Parameters the source lacks or that changed shape keep their initialisation."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    src_cfg = CLGoConfig(**{**CLGoConfig().to_dict(),
+                            **{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()}})
+    weights = {k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()}
+    dst_cfg = model.cfg
+    n = dst_cfg.degree + 1
+    if src_cfg.poly_basis != dst_cfg.poly_basis:
+        from .model import legendre_to_monomial
+
+        M = legendre_to_monomial(dst_cfg.degree).double()
+        # outputs o (source basis) -> o' with o' @ M = o (legendre dst) or o' = o @ M (monomial dst)
+        T = torch.linalg.inv(M) if dst_cfg.poly_basis == "legendre" else M
+        for stage in ("stage1", "stage2"):
+            for part in ("weight", "bias"):
+                k = f"{stage}.lanes.reg.4.{part}"
+                if k in weights:
+                    w = weights[k].double()
+                    for sl in (slice(0, n), slice(n, 2 * n)):
+                        w[sl] = (T.T @ w[sl].reshape(n, -1)).reshape(w[sl].shape)
+                    weights[k] = w.float()
+    own = model.state_dict()
+    for stage in ("stage1", "stage2"):
+        k = f"{stage}.lanes.x_anchor"
+        if k in own and k not in weights:
+            weights[k] = torch.zeros_like(own[k])
+    fit = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(fit, strict=False)
+
+
+def perturbed_pose(h: torch.Tensor, phi: torch.Tensor, args: Args, gen: torch.Generator):
+    """The IPM pose for stage 2: the true pose, with Gaussian errors on a share of the frames."""
+    n = h.shape[0]
+    on = (torch.rand(n, generator=gen) < args.pose_noise_p).to(h.dtype)
+    dh = torch.randn(n, generator=gen) * args.pose_noise_height_m * on
+    dphi = torch.randn(n, generator=gen) * math.radians(args.pose_noise_pitch_deg) * on
+    return h + dh.to(h.device), phi + dphi.to(phi.device)
+
+
+class Trainer:
+    def __init__(self, args: Args):
+        self.args = args
+        torch.set_num_threads(args.threads)
+        torch.manual_seed(args.seed)
+        self.device = torch.device(args.device)
+        self.out = Path(args.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.ckpt_path = self.out / "checkpoint.pt"
+        resuming = args.resume and self.ckpt_path.exists()
+        cfg = args.config()
+        if resuming:
+            saved = torch.load(self.ckpt_path, map_location="cpu", weights_only=True)["config"]
+            cfg = CLGoConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+        self.model = CLGo(cfg)
+        if args.init and not resuming:
+            _load_init(self.model, args.init)
+        self.model.to(self.device)
+        if args.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
+        trained = {"1": self.model.stage1, "2": self.model.stage2, "joint": self.model}[args.stage]
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        for p in trained.parameters():
+            p.requires_grad_(True)
+        self.trained = trained
+        self.opt, self.sched = make_optimizer(trained, args.recipe, args.steps)
+        self.step = 0
+        if resuming:
+            self.step = checkpoint.load_training(self.ckpt_path, self.model, self.opt, self.sched)["step"]
+        self.crit = SetCriterion(cfg.intrinsics).to(self.device)
+        self.scaler = torch.amp.GradScaler("cuda") if (args.amp and self.device.type == "cuda") else None
+
+    def loader(self):
+        a = self.args
+        if a.apollo_dir:
+            from clgo_env.dataset import ApolloDataset
+
+            ds = _ApolloStream(ApolloDataset(a.apollo_dir, a.apollo_split, "train"), a.seed, self.step, a.batch)
+        else:
+            ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views)
+        return torch.utils.data.DataLoader(ds, batch_size=None, num_workers=a.workers,
+                                           prefetch_factor=4 if a.workers else None,
+                                           persistent_workers=False, pin_memory=self.device.type == "cuda",
+                                           generator=torch.Generator().manual_seed(a.seed))
+
+    def losses(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        a, model = self.args, self.model
+        images = model.normalise(batch["image"])
+        aux = not a.no_aux_loss
+        if a.stage == "2":
+            gen = torch.Generator().manual_seed(a.seed * 1_000_003 + self.step)
+            h, phi = perturbed_pose(batch["h"], batch["phi"], a, gen)
+            lanes2, _ = model.stage2_from(images, None, h, phi, aux=aux)
+            l2 = self.crit.stage2(lanes2, batch)
+            return total(l2), {f"s2_{k}": v for k, v in l2.items()}
+        o = model(images, run_stage2=a.stage == "joint", detach_pose=not a.joint_pose_grad, aux=aux)
+        l1 = self.crit.stage1(o.stage1, o.height, o.pitch, batch)
+        logs = {f"s1_{k}": v for k, v in l1.items()}
+        loss = total(l1)
+        if a.stage == "joint":
+            l2 = self.crit.stage2(o.stage2, batch)
+            logs.update({f"s2_{k}": v for k, v in l2.items()})
+            loss = loss + total(l2)
+        return loss, logs
+
+    def train_step(self, batch: dict) -> tuple[float, dict]:
+        a = self.args
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        amp_dtype = torch.float16 if self.device.type == "cuda" else torch.bfloat16
+        with torch.autocast(self.device.type, dtype=amp_dtype, enabled=a.amp):
+            loss, logs = self.losses(batch)
+        self.opt.zero_grad(set_to_none=True)
+        if self.scaler is not None:
+            self.scaler.scale(loss).backward()
+            self.scaler.unscale_(self.opt)
+            torch.nn.utils.clip_grad_norm_(self.trained.parameters(), 1.0)
+            self.scaler.step(self.opt)
+            self.scaler.update()
+        else:
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.trained.parameters(), 1.0)
+            self.opt.step()
+        self.sched.step()
+        self.step += 1
+        return loss.item(), logs
+
+    def save(self) -> None:
+        checkpoint.save_training(self.ckpt_path, self.model, self.opt, self.sched, self.step,
+                                 dataclasses.asdict(self.args))
+
+    def run(self) -> Path:
+        a = self.args
+        val = validation_set(a.val_frames)
+        log_path = self.out / "log.csv"
+        fh = open(log_path, "a", newline="")
+        writer = None
+        t_start = t_ckpt = time.time()
+        bar = tqdm(total=a.steps, initial=self.step, desc=f"train clgo stage {a.stage}")
+        try:
+            for batch in self.loader():
+                if self.step >= a.steps or (a.stop_at and self.step >= a.stop_at):
+                    break
+                loss, logs = self.train_step(batch)
+                bar.update(1)
+                row = {"step": self.step, "stage": a.stage, "frames": self.step * a.batch, "loss": loss,
+                       **{k: float(v) for k, v in logs.items() if "@" not in k},
+                       "lr": self.sched.get_last_lr()[0], "elapsed_s": round(time.time() - t_start, 1)}
+                if self.step % a.val_every == 0 or self.step == a.steps:
+                    row.update(validate(self.model, self.crit, val, self.device))
+                if self.step % 10 == 0 or "val_err_h_m" in row:
+                    if writer is None:
+                        fields = list(dict.fromkeys(list(row) + list(VAL_KEYS)))
+                        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+                        if log_path.stat().st_size == 0:
+                            writer.writeheader()
+                    writer.writerow(row)
+                    fh.flush()
+                    bar.set_postfix(loss=f"{loss:.3f}")
+                now = time.time()
+                timeout = a.max_minutes and now - t_start >= 60 * a.max_minutes
+                if (now - t_ckpt >= 60 * a.ckpt_minutes or (a.ckpt_every and self.step % a.ckpt_every == 0)
+                        or self.step == a.steps or self.step == a.stop_at or timeout):
+                    self.save()
+                    t_ckpt = now
+                if timeout:
+                    break
+        finally:
+            bar.close()
+            fh.close()
+        return self.ckpt_path
 
 
 def train(args: Args) -> Path:
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out / "checkpoint.pt"
-    cfg = CLGoConfig()
-    model = CLGo(cfg)
-    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
-    sched = torch.optim.lr_scheduler.MultiStepLR(opt, [int(args.lr_drop_at * args.steps)], 0.1)
-    step = 0
-    if args.resume and ckpt_path.exists():
-        state = checkpoint.load_training(ckpt_path, model, opt, sched)
-        step = state["step"]
-        # the schedule follows this invocation's --steps (a run can be extended on resume)
-        sched.milestones = collections.Counter([int(args.lr_drop_at * args.steps)])
-    crit = SetCriterion(cfg.intrinsics)
-    if args.apollo_dir:
-        from clgo_env.dataset import ApolloDataset
-
-        ds = ApolloDataset(args.apollo_dir, args.apollo_split, "train")
-        stream = _ApolloStream(ds, args.seed, step * args.batch)
-    else:
-        stream = RenderedStream(args.seed, start=step * args.batch)
-    # its own generator: creating the iterator must not draw from the global RNG (dropout), or a
-    # resumed run would diverge from an uninterrupted one
-    loader = torch.utils.data.DataLoader(stream, batch_size=args.batch, collate_fn=collate,
-                                         num_workers=args.workers, prefetch_factor=4 if args.workers else None,
-                                         generator=torch.Generator().manual_seed(args.seed))
-    val = validation_set(args.val_frames)
-    log_path = out / "log.csv"
-    writer, fh = None, None
-    t0 = time.time()
-    model.train()
-    bar = tqdm(total=args.steps, initial=step, desc="train clgo")
-    for batch in loader:
-        if step >= args.steps or (args.stop_at and step >= args.stop_at):
-            break
-        joint = step >= args.separate_steps
-        images = model.normalise(batch["image"])
-        pose = None if joint else (batch["h"], batch["phi"])
-        o = model(images, pose=pose, detach_pose=not args.joint_pose_grad)
-        l1 = crit.stage1(o.stage1, o.height, o.pitch, batch)
-        l2 = crit.stage2(o.stage2, batch)
-        loss = total(l1) + total(l2)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        sched.step()
-        step += 1
-        bar.update(1)
-        row = {"step": step, "phase": "joint" if joint else "separate", "loss": loss.item(),
-               **{f"s1_{k}": v.item() for k, v in l1.items()}, **{f"s2_{k}": v.item() for k, v in l2.items()},
-               "lr": sched.get_last_lr()[0], "elapsed_s": round(time.time() - t0, 1)}
-        if step % args.val_every == 0 or step == args.steps:
-            row.update(validate(model, crit, val))
-        if step % 10 == 0 or "val_err_h_m" in row:
-            if writer is None:
-                new = not log_path.exists()
-                fh = open(log_path, "a", newline="")
-                fields = list(row) + [k for k in ("val_err_h_m", "val_err_phi_deg", "val_s1_pts", "val_s2_pts") if k not in row]
-                writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
-                if new:
-                    writer.writeheader()
-            writer.writerow(row)
-            fh.flush()
-            bar.set_postfix(loss=f"{loss.item():.3f}", h=f"{float(l1['err_h_m']):.3f}", phi=f"{float(l1['err_phi_deg']):.2f}")
-        if step % args.ckpt_every == 0 or step == args.steps or step == args.stop_at:
-            checkpoint.save_training(ckpt_path, model, opt, sched, step, dataclasses.asdict(args))
-    bar.close()
-    if fh:
-        fh.close()
-    return ckpt_path
+    return Trainer(args).run()
 
 
 class _ApolloStream(torch.utils.data.IterableDataset):
-    def __init__(self, ds, seed: int, start: int):
-        self.ds, self.seed, self.start = ds, seed, start
+    """Batches of an Apollo-format dataset in a seeded order per epoch; ``start`` is a batch index."""
+
+    def __init__(self, ds, seed: int, start: int, batch: int):
+        self.ds, self.seed, self.start, self.batch = ds, seed, start, batch
 
     def __iter__(self):
-        i = self.start
+        info = torch.utils.data.get_worker_info()
+        w, W = (info.id, info.num_workers) if info else (0, 1)
+        n = self.start + ((w - self.start) % W)
         while True:
-            perm = np.random.default_rng([self.seed, i // len(self.ds)]).permutation(len(self.ds))
-            yield frame_to_sample(self.ds[int(perm[i % len(self.ds)])])
-            i += 1
+            samples = []
+            for i in range(n * self.batch, (n + 1) * self.batch):
+                perm = np.random.default_rng([self.seed, i // len(self.ds)]).permutation(len(self.ds))
+                samples.append(frame_to_sample(self.ds[int(perm[i % len(self.ds)])]))
+            yield collate(samples)
+            n += W
+
+
+def export(args: Args) -> Path:
+    dest = Path(args.export)
+    ck = Path(args.out) / "checkpoint.pt"
+    if not args.stage2_from:
+        return checkpoint.export_weights(ck, dest)
+    state = torch.load(ck, map_location="cpu", weights_only=True)
+    s2 = torch.load(Path(args.stage2_from) / "checkpoint.pt", map_location="cpu", weights_only=True)
+    if s2["config"] != state["config"]:
+        raise ValueError(f"{args.stage2_from}: another CLGo config than {args.out}; cannot merge stage 2")
+    state["model"] = {k: (s2["model"][k] if k.startswith("stage2.") else v) for k, v in state["model"].items()}
+    tmp = dest.with_suffix(".merge.tmp")
+    torch.save(state, tmp)
+    try:
+        return checkpoint.export_weights(tmp, dest)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.export:
-        path = checkpoint.export_weights(Path(args.out) / "checkpoint.pt", Path(args.export))
+        path = export(args)
         print(f"wrote {path} ({os.path.getsize(path) / 1e6:.1f} MB)")
         return 0
     train(args)
