@@ -106,7 +106,7 @@ def main(argv=None) -> int:
     tops = geometry.ipm_warp(images, full["h"], full["phi"], cfg.intrinsics, cfg.top_view)
     opt, _ = make_optimizer(model.stage2 if a.stage == 2 else model.stage1, recipe, 10**9)
     base_lrs = [g["lr"] for g in opt.param_groups]
-    g = torch.Generator().manual_seed(a.seed)
+    gen = torch.Generator().manual_seed(a.seed)
     t0, next_eval, step, cpu = time.process_time(), 0.0, 0, 0.0
     wall0 = time.time()
     print(f"stage {a.stage}, {a.frames} frames, recipe {recipe}, overrides {cfg_over}")
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
             next_eval += a.eval_every
             if cpu >= a.cpu_seconds:
                 break
-        idx = torch.randperm(a.frames, generator=g)[: recipe.batch]
+        idx = torch.randperm(a.frames, generator=gen)[: recipe.batch]
         b = {k: v[idx] if torch.is_tensor(v) and v.shape[:1] == (a.frames,) else v for k, v in full.items()}
         if a.stage == 2:
             out = model.stage2_lanes(tops[idx], aux=recipe.aux_loss)
@@ -136,8 +136,8 @@ def main(argv=None) -> int:
         torch.nn.utils.clip_grad_norm_(model.parameters(), recipe.clip)
         opt.step()
         step += 1
-        for g, lr in zip(opt.param_groups, base_lrs):
-            g["lr"] = lr * budget_lr_factor(step, cpu / a.cpu_seconds, recipe)
+        for group, lr in zip(opt.param_groups, base_lrs):
+            group["lr"] = lr * budget_lr_factor(step, cpu / a.cpu_seconds, recipe)
     return 0
 
 

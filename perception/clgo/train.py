@@ -345,7 +345,7 @@ class Trainer:
                 loss, logs = self.train_step(batch)
                 bar.update(1)
                 row = {"step": self.step, "stage": a.stage, "frames": self.step * a.batch, "loss": loss,
-                       **{k: float(v) for k, v in logs.items() if "@" not in k},
+                       **{k: float(v.detach()) for k, v in logs.items() if "@" not in k},
                        "lr": self.sched.get_last_lr()[0], "elapsed_s": round(time.time() - t_start, 1)}
                 if self.step % a.val_every == 0 or self.step == a.steps:
                     row.update(validate(self.model, self.crit, val, self.device))

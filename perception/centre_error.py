@@ -1,0 +1,103 @@
+"""Ego-lane centre error at 8 m along the built-in scenarios, with the true pose.
+
+    python -m perception.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2]
+
+The car is driven by the oracle agent (steering on ground truth), so that every detector sees the
+same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
+the detector runs with the true camera pose, and the ego-lane centreline that the agents steer
+by (:func:`agents.centreline.ego_centreline`) is taken from its lanes and compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
+lateral difference at ``Y = 8 m``; a frame where the detector
+gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
+``|error|`` [m], missing frames) and the mean over all frames.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+from tqdm import tqdm
+
+Y_EVAL = 8.0  # [m]
+
+
+def true_centre_x(info: dict, y: float = Y_EVAL) -> float:
+    c = np.asarray(info["ego_centre"], float)
+    c = c[np.argsort(c[:, 1], kind="mergesort")]
+    return float(np.interp(y, c[:, 1], c[:, 0], left=np.nan, right=np.nan))
+
+
+def scenario_errors(name: str, detector, every: int, seed: int) -> dict:
+    import agents
+    from agents.centreline import ego_centreline
+    from clgo_env.env import LaneKeepingEnv
+    from perception.pipeline import PerceptionPipeline
+    from scenarios import load
+
+    sc = load(name)
+    env = LaneKeepingEnv(sc)
+    pipe = PerceptionPipeline(detector, "gt")
+    agent = agents.create("oracle", scenario=sc, dt=1.0 / sc.policy_hz)
+    obs, info = env.reset(seed=seed)
+    pipe.reset()
+    agent.reset()
+    errors, missing, k = [], 0, 0
+    done = False
+    while not done:
+        if k % every == 0:
+            truth = true_centre_x(info)
+            if np.isfinite(truth):
+                det = pipe(obs, info)
+                c = ego_centreline([lane.points for lane in det.lanes]) if not det.error else None
+                if c is None:
+                    missing += 1
+                else:
+                    errors.append(c.x_at(Y_EVAL) - truth)
+        obs, _, terminated, truncated, info = env.step(agent.act(None, obs, info))
+        done = terminated or truncated
+        k += 1
+    e = np.abs(np.array(errors))
+    return {"scenario": sc.name, "frames": len(errors) + missing, "missing": missing,
+            "mean_abs_m": float(e.mean()) if e.size else float("nan"),
+            "p95_abs_m": float(np.percentile(e, 95)) if e.size else float("nan"),
+            "mean_signed_m": float(np.mean(errors)) if errors else float("nan"), "abs_errors": e.tolist()}
+
+
+def main(argv=None) -> int:
+    from perception.detector import create
+    from perception.plugins import parse_kwargs
+    from scenarios import list_scenarios
+
+    p = argparse.ArgumentParser(prog="python -m perception.centre_error", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--detector", default="clgo")
+    p.add_argument("--detector-arg", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--scenarios", nargs="+", default=list_scenarios())
+    p.add_argument("--every", type=int, default=2, help="evaluate every N-th camera frame")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", help="write the per-scenario figures here")
+    a = p.parse_args(argv)
+    try:
+        det = create(a.detector, **parse_kwargs(a.detector_arg))
+    except (ValueError, KeyError, TypeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    rows = [scenario_errors(s, det, a.every, a.seed) for s in tqdm(a.scenarios, desc="scenarios")]
+    print(f"ego-lane centre error at Y = {Y_EVAL:g} m, detector {a.detector}, true pose\n")
+    print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] |\n|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['scenario']} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
+              f"{r['mean_signed_m']:+.3f} |")
+    allerr = np.concatenate([r["abs_errors"] for r in rows]) if rows else np.zeros(0)
+    print(f"\nall frames: mean |error| {allerr.mean():.3f} m over {allerr.size} frames "
+          f"({sum(r['missing'] for r in rows)} missing)")
+    if a.json:
+        from pathlib import Path
+
+        Path(a.json).write_text(json.dumps([{k: v for k, v in r.items() if k != "abs_errors"} for r in rows], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
