@@ -118,7 +118,7 @@ def run_episode(job: Job, out_dir: Path | None = None) -> dict:
             truncated = True
     expected = sc.route_length_m if not job.max_steps else sc.route_length_m * min(1.0, steps / (sc.duration_s * sc.policy_hz))
     score = score_episode(tr["t"], tr["offset"], env.road.lane_width, tr["lat_accel"], info["s"] - s0, expected,
-                          terminated, env.dt)
+                          terminated, env.dt, info.get("termination", ""))
     pu, pt = np.array(tr["pitch_used"]), np.array(tr["pitch_true"])
     hu, ht = np.array(tr["height_used"]), np.array(tr["height_true"])
     # the pose used at step k was estimated from the frame before the k-th physics step

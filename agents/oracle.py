@@ -13,7 +13,8 @@ class OracleAgent(PurePursuitAgent):
     def act(self, detection, obs, info=None):
         if info is None:
             raise ValueError("the oracle agent needs the env's info (ground truth)")
-        pts = np.asarray(info["ego_centre"])
+        pts = np.asarray(info["ego_centre"], float)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
         pts = pts[(pts[:, 1] > 1.0) & (pts[:, 1] < 60.0)]
         from perception.detector import Detection, Lane3D
 

@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from clgo_env import geometry  # noqa: E402
 from clgo_env.dataset import render_sample  # noqa: E402
 from perception.clgo.data import collate, frame_to_sample  # noqa: E402
-from perception.clgo.losses import SetCriterion, total  # noqa: E402
+from perception.clgo.losses import WEIGHTS, SetCriterion, total  # noqa: E402
 from perception.clgo.model import CLGo, CLGoConfig, parse_config_value  # noqa: E402
 from perception.clgo.train import Recipe, make_optimizer  # noqa: E402
 
@@ -74,6 +74,8 @@ def main(argv=None) -> int:
     p.add_argument("--init", default="", help="start from these weights (default: from scratch)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--weight", action="append", default=[], metavar="TERM=W",
+                   help="override a loss weight (losses.WEIGHTS), e.g. cam_phi=60")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
@@ -89,6 +91,12 @@ def main(argv=None) -> int:
                 else v.lower() in ("1", "true", "yes")
         else:
             p.error(f"--set {k}: not a CLGoConfig or recipe field")
+    weights = dict(WEIGHTS)
+    for kv in a.weight:
+        k, _, v = kv.partition("=")
+        if k not in weights:
+            p.error(f"--weight {k}: not a loss term ({', '.join(weights)})")
+        weights[k] = float(v)
     cfg = dataclasses.replace(CLGoConfig.recommended(), **cfg_over)
     recipe = dataclasses.replace(Recipe(), **recipe_over)
     if a.init:
@@ -105,11 +113,11 @@ def main(argv=None) -> int:
     images = model.normalise(full["image"])
     tops = geometry.ipm_warp(images, full["h"], full["phi"], cfg.intrinsics, cfg.top_view)
     opt, _ = make_optimizer(model.stage2 if a.stage == 2 else model.stage1, recipe, 10**9)
-    base_lrs = [g["lr"] for g in opt.param_groups]
+    base_lrs = [g["initial_lr"] for g in opt.param_groups]  # (the scheduler scaled "lr" already)
     gen = torch.Generator().manual_seed(a.seed)
     t0, next_eval, step, cpu = time.process_time(), 0.0, 0, 0.0
     wall0 = time.time()
-    print(f"stage {a.stage}, {a.frames} frames, recipe {recipe}, overrides {cfg_over}")
+    print(f"stage {a.stage}, {a.frames} frames, recipe {recipe}, config {cfg}, loss weights {weights}")
     print("| cpu s | wall s | step | |dX|+|dZ| [m] | near 20 m [m] | precision | recall | h [cm] | pitch [deg] |")
     print("|---|---|---|---|---|---|---|---|---|")
     while True:
@@ -130,7 +138,7 @@ def main(argv=None) -> int:
         else:
             o = model(images[idx], run_stage2=False, aux=recipe.aux_loss)
             losses = crit.stage1(o.stage1, o.height, o.pitch, b)
-        loss = total(losses)
+        loss = total(losses, weights)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), recipe.clip)

@@ -146,8 +146,9 @@ def sample_scene(rng: np.random.Generator, split: str, size: tuple[int, int] = g
     return Scene(split, road, renderer)
 
 
-def render_view(scene: Scene, rng: np.random.Generator) -> Frame:
-    """One view of ``scene``: a random position, heading, camera pose and traffic, with its truth."""
+def render_view(scene: Scene, rng: np.random.Generator, centre_lines: bool = True) -> Frame:
+    """One view of ``scene``: a random position, heading, camera pose and traffic, with its truth
+    (without centre lines when ``centre_lines`` is false: training does not use them)."""
     road, renderer = scene.road, scene.renderer
     s0 = float(rng.uniform(5, 80))
     lane = int(rng.integers(road.n_lanes))
@@ -159,7 +160,7 @@ def render_view(scene: Scene, rng: np.random.Generator) -> Frame:
                           color=tuple(int(c) for c in rng.integers(20, 230, 3)))
                  for _ in range(int(rng.integers(0, 4)))]
     out = renderer.render(frame, s0, h, phi, obstacles, rng=rng, masks=True)
-    return annotate(road, frame, s0, h, phi, renderer.K, out.image, out.occluder_mask)
+    return annotate(road, frame, s0, h, phi, renderer.K, out.image, out.occluder_mask, centre_lines)
 
 
 def render_sample(split: str, part: str, seed: int, index: int,
@@ -170,12 +171,12 @@ def render_sample(split: str, part: str, seed: int, index: int,
 
 
 def annotate(road: Road, frame, s0: float, h: float, phi: float, K: geometry.Intrinsics,
-             image: np.ndarray, occluder_mask: np.ndarray | None) -> Frame:
+             image: np.ndarray, occluder_mask: np.ndarray | None, centre_lines: bool = True) -> Frame:
     """Ground truth for a rendered view: lane and centre lines with Apollo-style visibility
     (in front of the camera, not behind a crest, inside the image, not behind a vehicle)."""
     cc = geometry.camera_centre(h, phi)
-    out = {}
-    for centre in (False, True):
+    out = {True: ([], [])}
+    for centre in (False, True) if centre_lines else (False,):
         lines, vis = [], []
         for ln in road.lane_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M, centre=centre):
             with np.errstate(divide="ignore", invalid="ignore"):

@@ -19,6 +19,15 @@ from .scenario import Scenario
 from .vehicle import Vehicle, VehicleParams
 
 SIM_HZ = 100.0
+EGO_CENTRE_POINTS = 130  # rows of info["ego_centre"] (NaN-padded), so that vector envs can stack it
+EGO_LENGTH_M, EGO_WIDTH_M = 4.6, 1.8  # the ego's footprint for collisions
+
+
+def _fixed_rows(points: np.ndarray, n: int = EGO_CENTRE_POINTS) -> np.ndarray:
+    out = np.full((n, 3), np.nan)
+    k = min(n, len(points))
+    out[:k] = np.asarray(points, float)[:k]
+    return out
 
 
 class LaneKeepingEnv(gym.Env):
@@ -46,15 +55,24 @@ class LaneKeepingEnv(gym.Env):
     suspension settled; a random lateral jitter of up to +-0.1 m from ``np_random``.
 
     **Episode end**: ``terminated`` when the ego's centre leaves the road (|d| > road half width
-    + 0.5 m); ``truncated`` at the scenario's ``duration_s`` or 150 m before the road ends.
+    + 0.5 m), when its footprint (4.6 x 1.8 m) overlaps a traffic vehicle's, or when the camera
+    pose leaves the camera model's range (:func:`geometry.validate_pose`; the frame of that step is
+    rendered with the pose clipped into the range); ``info["termination"]`` says which
+    (``"off_road"``, ``"collision"``, ``"camera_pose_out_of_range"``; ``""`` otherwise).
+    ``truncated`` at the scenario's ``duration_s`` or 150 m before the road ends.
 
     **info** (ground truth, never used to score perception): ``t`` [s], ``s`` [m],
     ``lateral_offset`` [m, right positive], ``heading_error`` [rad, positive = left of the road],
     ``lane_index``, ``speed``, ``accel``, ``yaw_rate``, ``lat_accel`` [m/s^2], ``cam_height`` [m],
     ``cam_pitch`` [rad, positive = down], ``lane_lines``/``lane_visibility`` and
     ``centre_lines``/``centre_visibility`` (ego ground frame, Apollo style), ``ego_centre``
-    (the ego lane's centre line in the ego frame), ``target_speed``, ``lane_width``,
-    ``mount_height``, ``mount_pitch``.
+    (the ego lane's centre line in the ego frame, ``[130, 3]``, NaN rows past its end),
+    ``target_speed``, ``lane_width``, ``mount_height``, ``mount_pitch``, ``termination``.
+    The sign convention: ``lateral_offset`` and every X are positive to the right.
+
+    *Ragged keys*: ``lane_lines``, ``lane_visibility``, ``centre_lines`` and
+    ``centre_visibility`` are lists of arrays of varying length (one per line); gymnasium's vector
+    envs stack them as object arrays. Every other value has a fixed shape and stacks as numbers.
 
     **Arguments**: ``scenario`` (a name, a TOML path or a :class:`Scenario`), ``render_mode``
     (``"rgb_array"``: the camera view with the true lanes overlaid and a top-down/side debug
@@ -132,10 +150,18 @@ class LaneKeepingEnv(gym.Env):
         self.t += self.dt
         st = self._state
         half = self.road.half_width
-        terminated = bool(abs(st.d) > half + 0.5)
+        reason = ""
+        if abs(st.d) > half + 0.5:
+            reason = "off_road"
+        elif self._collides(st):
+            reason = "collision"
+        elif not self._pose_in_range(st):
+            reason = "camera_pose_out_of_range"
+        terminated = bool(reason)
         truncated = bool(not terminated and (self.t >= self.scenario.duration_s - 1e-9
                                              or st.s > self.road.length - 150.0))
         obs = self._observe()
+        self._info["termination"] = reason
         e = self._info["lateral_offset"]
         reward = 0.0 if terminated else 1.0 - min(1.0, (e / (self.road.lane_width / 2)) ** 2)
         return obs, float(reward), terminated, truncated, dict(self._info)
@@ -152,12 +178,30 @@ class LaneKeepingEnv(gym.Env):
         offs = self.road.lane_offsets()
         return [Obstacle(v.s_m + v.speed_mps * self.t, float(offs[v.lane])) for v in self.scenario.traffic]
 
+    def _collides(self, st) -> bool:
+        """The ego's footprint overlaps a traffic vehicle's (boxes aligned with the road)."""
+        for o in self.traffic():
+            if (abs(st.s - o.s_m) < (EGO_LENGTH_M + o.length_m) / 2
+                    and abs(st.d - o.d_m) < (EGO_WIDTH_M + o.width_m) / 2):
+                return True
+        return False
+
+    @staticmethod
+    def _pose_in_range(st) -> bool:
+        try:
+            geometry.validate_pose(st.cam_height, st.cam_pitch)
+        except ValueError:
+            return False
+        return True
+
     def _observe(self):
         st = self._state
         s_ref = st.s + self.params.camera_x_m
-        out = self.renderer.render(st.frame, s_ref, st.cam_height, st.cam_pitch, self.traffic(), rng=self.np_random)
+        h = float(np.clip(st.cam_height, *geometry.HEIGHT_RANGE_M)) if np.isfinite(st.cam_height) else self.params.mount_height_m
+        phi = float(np.clip(st.cam_pitch, *geometry.PITCH_RANGE_RAD)) if np.isfinite(st.cam_pitch) else self.params.mount_pitch_rad
+        out = self.renderer.render(st.frame, s_ref, h, phi, self.traffic(), rng=self.np_random)
         self._image = out.image
-        gt = annotate(self.road, st.frame, s_ref, st.cam_height, st.cam_pitch, self.K, out.image, None)
+        gt = annotate(self.road, st.frame, s_ref, h, phi, self.K, out.image, None)
         lane = int(np.argmin(np.abs(self.road.lane_offsets() - st.d)))
         ego_lane = self.scenario.ego_lane
         yaw_rate = st.yaw_rate
@@ -169,10 +213,10 @@ class LaneKeepingEnv(gym.Env):
             "cam_height": st.cam_height, "cam_pitch": st.cam_pitch,
             "lane_lines": gt.lane_lines, "lane_visibility": gt.lane_visibility,
             "centre_lines": gt.centre_lines, "centre_visibility": gt.centre_visibility,
-            "ego_centre": gt.centre_lines[ego_lane], "ego_lane": ego_lane,
+            "ego_centre": _fixed_rows(gt.centre_lines[ego_lane]), "ego_lane": ego_lane,
             "target_speed": self.scenario.target_speed(self.t), "lane_width": self.road.lane_width,
             "mount_height": self.params.mount_height_m, "mount_pitch": self.params.mount_pitch_rad,
-            "steering": self._steer,
+            "steering": self._steer, "termination": "",
         }
         return {"image": out.image, "speed": np.array([min(st.speed, 50.0)], np.float32)}
 

@@ -7,6 +7,9 @@ Composite score (documented so that numbers mean the same everywhere)::
     containment = 1 - min(1, 2 * time_out_of_lane / duration)
     comfort     = 1 - 0.25 * (fraction of steps with |lat accel| > 3 m/s^2 or |jerk| > 5 m/s^3)
 
+A collision with traffic ends the episode and scores 0 (``collided``); leaving the road or the
+camera model's pose range ends it early, which the route completion then counts.
+
 ISO 11270 (LKA systems) limits lateral acceleration to 3 m/s^2 and lateral jerk to 5 m/s^3.
 A lane departure is a wheel crossing a lane line: |offset| > (lane width - vehicle width) / 2.
 """
@@ -33,6 +36,8 @@ class EpisodeScore:
     min_ttlc_s: float
     route_completion: float
     terminated: bool
+    termination: str  # why the episode was terminated: "" | off_road | collision | camera_pose_out_of_range
+    collided: bool
     max_lat_accel_mps2: float
     max_lat_jerk_mps3: float
     comfort_violation_frac: float
@@ -42,12 +47,16 @@ class EpisodeScore:
         return asdict(self)
 
 
-def score_episode(t, offset, lane_width, lat_accel, distance_m, route_m, terminated: bool, dt: float) -> EpisodeScore:
-    """``t``, ``offset`` [m], ``lat_accel`` [m/s^2] per step; ``distance_m`` driven vs ``route_m`` expected."""
+def score_episode(t, offset, lane_width, lat_accel, distance_m, route_m, terminated: bool, dt: float,
+                  termination: str = "") -> EpisodeScore:
+    """``t``, ``offset`` [m], ``lat_accel`` [m/s^2] per step; ``distance_m`` driven vs ``route_m``
+    expected; ``termination``: the env's ``info["termination"]`` on the last step."""
     t, e, ay = (np.asarray(a, float) for a in (t, offset, lat_accel))
     n = len(e)
+    collided = termination == "collision"
     if n == 0:
-        return EpisodeScore(0, 0.0, *([float("nan")] * 3), 0, 0.0, float("inf"), 0.0, terminated, 0.0, 0.0, 0.0, 0.0)
+        return EpisodeScore(0, 0.0, *([float("nan")] * 3), 0, 0.0, float("inf"), 0.0, terminated, termination,
+                            collided, 0.0, 0.0, 0.0, 0.0)
     margin = (lane_width - VEHICLE_WIDTH_M) / 2
     out = np.abs(e) > margin
     departures = int(np.sum(out[1:] & ~out[:-1]) + (1 if out[0] else 0))
@@ -66,6 +75,9 @@ def score_episode(t, offset, lane_width, lat_accel, distance_m, route_m, termina
         completion = min(completion, float(t[-1] / max(duration, 1e-9)))
     t_out = float(out.sum() * dt)
     composite = 100.0 * completion / (1 + (rms / 0.3) ** 2) * (1 - min(1.0, 2 * t_out / duration)) * (1 - 0.25 * violation)
+    if collided:
+        composite = 0.0
     return EpisodeScore(n, duration, float(np.mean(np.abs(e))), rms, float(np.max(np.abs(e))), departures, t_out,
-                        float(np.min(ttlc)), completion, bool(terminated), float(np.max(np.abs(ay))),
+                        float(np.min(ttlc)), completion, bool(terminated), termination, collided,
+                        float(np.max(np.abs(ay))),
                         float(np.max(np.abs(jerk))), violation, float(composite))

@@ -5,7 +5,8 @@
 The car is driven by the oracle agent (steering on ground truth), so that every detector sees the
 same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
 the detector runs with the true camera pose, and the ego-lane centreline that the agents steer
-by (:func:`agents.centreline.ego_centreline`) is taken from its lanes and compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
+by (:func:`agents.centreline.ego_centreline`) is taken from its lanes and compared with the true
+centre of the ego lane (``info["ego_centre"]``). The error is their
 lateral difference at ``Y = 8 m``; a frame where the detector
 gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
 ``|error|`` [m], missing frames) and the mean over all frames.
@@ -24,6 +25,7 @@ Y_EVAL = 8.0  # [m]
 
 def true_centre_x(info: dict, y: float = Y_EVAL) -> float:
     c = np.asarray(info["ego_centre"], float)
+    c = c[np.all(np.isfinite(c), axis=1)]
     c = c[np.argsort(c[:, 1], kind="mergesort")]
     return float(np.interp(y, c[:, 1], c[:, 0], left=np.nan, right=np.nan))
 

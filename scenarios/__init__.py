@@ -24,6 +24,8 @@ from clgo_env.road import Marking, Piece, RoadConfig
 from clgo_env.scenario import Scenario, TrafficVehicle
 
 DIR = Path(__file__).parent
+MAX_FEATURE_GRADE = 0.16  # peak grade of a crest or dip [-]
+MAX_FEATURE_CURVATURE = 0.02  # [1/m]: a vertical radius of at least 50 m
 
 
 class ScenarioError(ValueError):
@@ -48,8 +50,14 @@ def resolve_path(name_or_path: str | Path) -> Path:
 
 def load(name_or_path: str | Path) -> Scenario:
     path = resolve_path(name_or_path)
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a directory, expected a scenario TOML file")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not a text file (not UTF-8 at byte {e.start}); expected a scenario TOML file") from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read ({e.strerror})") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML ({e})") from None
     return _Parser(path).scenario(data)
@@ -183,8 +191,17 @@ class _Parser:
         for i, f in enumerate(self.lst(e, "features", "elevation")):
             w = f"elevation.features[{i}]"
             self.keys(f, w, {"s_m", "length_m", "height_m"}, {"s_m", "length_m", "height_m"})
-            feats.append(Feature(self.num(f, "s_m", w, 0, 1e5), self.num(f, "length_m", w, 10, 2000),
-                                 self.num(f, "height_m", w, -10, 10)))
+            feat = Feature(self.num(f, "s_m", w, 0, 1e5), self.num(f, "length_m", w, 10, 2000),
+                           self.num(f, "height_m", w, -10, 10))
+            # what the suspension and the camera model can take: a raised cosine of height h over
+            # length L has a peak grade pi |h| / L and a crest/dip curvature 2 pi^2 |h| / L^2
+            grade = math.pi * abs(feat.height_m) / feat.length_m
+            curv = 2 * math.pi ** 2 * abs(feat.height_m) / feat.length_m ** 2
+            if grade > MAX_FEATURE_GRADE or curv > MAX_FEATURE_CURVATURE:
+                self.fail(w, f"a crest or dip with peak grade pi*|height_m|/length_m <= {MAX_FEATURE_GRADE} and "
+                          f"curvature 2*pi^2*|height_m|/length_m^2 <= {MAX_FEATURE_CURVATURE} 1/m (radius >= "
+                          f"{1 / MAX_FEATURE_CURVATURE:.0f} m)", {"height_m": feat.height_m, "length_m": feat.length_m})
+            feats.append(feat)
         for i, b in enumerate(self.lst(e, "bumps", "elevation")):
             w = f"elevation.bumps[{i}]"
             self.keys(b, w, {"s_m", "height_m", "length_m"}, {"s_m"})

@@ -10,14 +10,17 @@ from clgo_env.dataset import Frame, render_sample, render_view, sample_scene
 #: the paper's resampling Y positions [m]
 Y_STEPS = (3.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 65.0, 80.0, 100.0)
 MAX_LANES = 7
+X_LIMIT_M = 10.0  # the top view's and the metric's lateral range
 
 
-def lane_targets(lanes: list[np.ndarray], visibility: list[np.ndarray], y_steps=Y_STEPS, max_lanes=MAX_LANES):
+def lane_targets(lanes: list[np.ndarray], visibility: list[np.ndarray], y_steps=Y_STEPS, max_lanes=MAX_LANES,
+                 x_limit: float = X_LIMIT_M):
     """Per GT lane: X, Z at ``y_steps`` (``xz [N, K, 2]``), ``valid [N, K]``, ``bounds [N, 2]`` (Y/100).
 
-    Only visible points count; a lane is cut where its Y stops increasing; lanes with fewer than two
-    visible points or no sample inside their Y range are dropped; at most ``max_lanes`` lanes, those
-    nearest the camera laterally."""
+    Only visible points count, and only samples with ``|X| <= x_limit`` (outside the top view
+    there is nothing to see, and the metric ignores them); a lane is cut where its Y stops
+    increasing; lanes with fewer than two visible points or no valid sample are dropped; at most
+    ``max_lanes`` lanes, those nearest the camera laterally."""
     y = np.asarray(y_steps)
     out = []
     for pts, vis in zip(lanes, visibility):
@@ -29,11 +32,11 @@ def lane_targets(lanes: list[np.ndarray], visibility: list[np.ndarray], y_steps=
             p = p[: inc[0] + 1]
         if len(p) < 2:
             continue
-        valid = (y >= p[0, 1]) & (y <= p[-1, 1])
-        if not valid.any():
-            continue
         x = np.interp(y, p[:, 1], p[:, 0])
         z = np.interp(y, p[:, 1], p[:, 2])
+        valid = (y >= p[0, 1]) & (y <= p[-1, 1]) & (np.abs(x) <= x_limit)
+        if not valid.any():
+            continue
         out.append((np.stack([x, z], -1), valid, np.array([p[0, 1], p[-1, 1]]) / 100.0))
     out.sort(key=lambda t: abs(t[0][t[1]][0, 0]))
     out = out[:max_lanes]
@@ -108,7 +111,7 @@ class SceneStream(torch.utils.data.IterableDataset):
         samples = []
         for b, scene in enumerate(self._scenes[1]):
             rng = np.random.default_rng([self.seed, block * self.batch + b, view, 11])
-            frame = render_view(scene, rng)
+            frame = render_view(scene, rng, centre_lines=False)
             if rng.random() < self.augment_p:
                 frame.image = augment(frame.image, rng)
             samples.append(frame_to_sample(frame))
