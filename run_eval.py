@@ -7,18 +7,28 @@
 Prints one row per scenario x pipeline, writes ``results.json`` and ``results.csv`` (atomically),
 one PNG per scenario (lateral offset and camera pitch over time, per pipeline) under ``plots/``,
 and each episode under ``episodes/`` as soon as it ends: running the same command again with the
-same ``--out`` resumes, skipping the episodes already there. ``--workers N`` runs episodes in N
-processes; the results are identical to a serial run (every episode is seeded on its own).
+same ``--out`` resumes, skipping the episodes already there. An episode's file name carries a
+fingerprint of everything that can change its result (scenario file contents, sweep point,
+detector and its arguments, the contents of any weights file it reads, agent and its arguments,
+pose source, seed, step cap), so a rerun with another configuration runs its own episodes beside
+the old ones and never reuses them; ``results.json`` records each episode's configuration.
+``--workers N`` runs episodes in N processes; the results are identical to a serial run (every
+episode is seeded on its own). Bad input exits with status 2 and one line naming what was wrong
+(``--debug`` shows the traceback); Ctrl-C exits with status 130 and keeps finished episodes.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import functools
+import hashlib
 import io
 import json
 import math
 import os
+import signal
 import sys
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,12 +53,45 @@ class Job:
     max_steps: int = 0  # 0 = the scenario's duration
     video: bool = False
     sweep: tuple = ()  # (family, value) when part of a sweep
+    agent_args: tuple = ()
+    fingerprint: str = ""  # of every input that can change the result (see job_config)
 
     @property
     def key(self) -> str:
         name = Path(self.scenario).stem
         sw = f"__{self.sweep[0]}={self.sweep[1]:g}" if self.sweep else ""
-        return f"{name}{sw}__{self.detector.replace(':', '.')}__{self.pose}__{self.agent}__ep{self.episode}"
+        fp = f"__{self.fingerprint}" if self.fingerprint else ""
+        return f"{name}{sw}__{self.detector.replace(':', '.')}__{self.pose}__{self.agent}__ep{self.episode}{fp}"
+
+
+@functools.lru_cache(maxsize=64)
+def file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def job_config(job: Job) -> dict:
+    """Everything that can change an episode's result, with the contents of the files it reads."""
+    from perception.detector import resolve
+    from scenarios import resolve_path
+
+    files = [str(v) for _, v in job.detector_args if isinstance(v, str) and os.path.isfile(v)]
+    extra = getattr(resolve(job.detector), "fingerprint_files", None)
+    if extra is not None:
+        files += [str(f) for f in extra(dict(job.detector_args))]
+    return {"scenario": job.scenario, "scenario_sha256": file_sha256(str(resolve_path(job.scenario))),
+            "sweep": list(job.sweep) or None, "detector": job.detector,
+            "detector_args": {k: v for k, v in job.detector_args},
+            "detector_files_sha256": {f: file_sha256(f) for f in sorted(set(files))},
+            "agent": job.agent, "agent_args": {k: v for k, v in job.agent_args}, "pose": job.pose,
+            "episode": job.episode, "seed": job.seed, "max_steps": job.max_steps}
+
+
+def fingerprint(config: dict) -> str:
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:12]
 
 
 _DETECTORS: dict = {}
@@ -86,7 +129,7 @@ def run_episode(job: Job, out_dir: Path | None = None) -> dict:
     env = LaneKeepingEnv(sc)
     det = make_detector(job.detector, job.detector_args)
     pipe = PerceptionPipeline(det, job.pose)
-    agent = agents.create(job.agent, scenario=sc, dt=1.0 / sc.policy_hz)
+    agent = agents.create(job.agent, scenario=sc, dt=1.0 / sc.policy_hz, **dict(job.agent_args))
     obs, info = env.reset(seed=job.seed)
     pipe.reset()
     agent.reset()
@@ -128,7 +171,7 @@ def run_episode(job: Job, out_dir: Path | None = None) -> dict:
     result = {
         "key": job.key, "scenario": sc.name, "detector": job.detector, "pose": job.pose, "agent": job.agent,
         "episode": job.episode, "seed": job.seed, "sweep": list(job.sweep) or None,
-        **score.to_dict(),
+        "config": job_config(job), **score.to_dict(),
         "pitch_rms_error_deg": float(np.degrees(np.sqrt(np.nanmean((pu - pt_prev) ** 2)))) if len(pu) else math.nan,
         "height_rms_error_m": float(np.sqrt(np.nanmean((hu - ht_prev) ** 2))) if len(hu) else math.nan,
         "lane_f_score": lane_metric["f_score"] * 100, "lane_x_error_near": lane_metric["x_error_near"],
@@ -209,12 +252,16 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(out: Path, results: list[dict]) -> list[dict]:
+def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
     from perception.io import atomic_write_text
 
     rows = aggregate(results)
     slim = [{k: v for k, v in r.items() if k != "trace"} for r in results]
-    atomic_write_text(out / "results.json", json.dumps({"summary": rows, "episodes": slim}, indent=2))
+    doc = {"summary": rows, "episodes": slim}
+    if args is not None:
+        doc = {"command": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
+                           if k not in ("workers", "debug")}, **doc}
+    atomic_write_text(out / "results.json", json.dumps(doc, indent=2))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(SUMMARY_FIELDS))
     w.writeheader()
@@ -247,10 +294,16 @@ def _set_threads(n: int) -> None:
     torch.set_num_threads(n)
 
 
+def _worker_init(n: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    _set_threads(n)
+
+
 def build_jobs(a) -> list[Job]:
     from scenarios import list_scenarios
 
-    det_args = tuple(sorted(parse_kwargs(a.detector_arg).items()))
+    det_args = tuple(sorted(parse_kwargs(a.detector_arg, "--detector-arg").items()))
+    agent_args = tuple(sorted(parse_kwargs(a.agent_arg, "--agent-arg").items()))
     names = a.scenarios or list_scenarios()
     jobs = []
     if a.sweep:
@@ -265,8 +318,29 @@ def build_jobs(a) -> list[Job]:
     for sc, sw in specs:
         for pose in a.pose:
             for ep in range(a.episodes):
-                jobs.append(Job(sc, a.detector, pose, ep, a.seed + ep, a.agent, det_args, a.max_steps, a.video, sw))
+                job = Job(sc, a.detector, pose, ep, a.seed + ep, a.agent, det_args, a.max_steps, a.video, sw,
+                          agent_args)
+                jobs.append(dataclasses.replace(job, fingerprint=fingerprint(job_config(job))))
     return jobs
+
+
+def check_setup(a, jobs: list[Job]) -> None:
+    """Fail before any episode runs: unknown names, bad arguments, unreadable weights, scenario
+    errors, and pose sources the detector cannot serve."""
+    import agents
+    from perception.detector import create
+    from scenarios import load
+
+    for sc in {j.scenario for j in jobs}:
+        load(sc)
+    det = create(a.detector, **parse_kwargs(a.detector_arg, "--detector-arg"))
+    _DETECTORS[(a.detector, jobs[0].detector_args if jobs else ())] = det
+    needs = sorted({j.pose for j in jobs} & {"predicted", "tracked"})
+    if needs and not getattr(det, "estimates_pose", False):
+        raise ValueError(f"detector {a.detector!r} does not estimate the camera pose (estimates_pose = False), "
+                         f"so --pose {' '.join(needs)} cannot run; use --pose gt fixed, or give it a pose "
+                         f"estimator (ipm-classic: --detector-arg pose_estimator=clgo)")
+    agents.check_args(a.agent, **parse_kwargs(a.agent_arg, "--agent-arg"))
 
 
 def main(argv=None) -> int:
@@ -276,6 +350,7 @@ def main(argv=None) -> int:
     p.add_argument("--detector-arg", action="append", help="key=value passed to the detector")
     p.add_argument("--pose", nargs="+", default=list(POSES), choices=POSES)
     p.add_argument("--agent", default="pure-pursuit")
+    p.add_argument("--agent-arg", action="append", help="key=value passed to the agent")
     p.add_argument("--episodes", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/eval"))
@@ -283,36 +358,43 @@ def main(argv=None) -> int:
     p.add_argument("--video", action="store_true", help="write an MP4 per episode with detected and true lanes")
     p.add_argument("--sweep", help="bump-height | roughness | brake-decel")
     p.add_argument("--max-steps", type=int, default=0, help="cap steps per episode (smoke tests)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     a = p.parse_args(argv)
+    for name, v, lo in (("--episodes", a.episodes, 1), ("--workers", a.workers, 1), ("--max-steps", a.max_steps, 0)):
+        if v < lo:
+            p.error(f"{name} must be >= {lo}, got {v}")
     try:
         jobs = build_jobs(a)
-        import agents
-        from perception.detector import resolve
-
-        resolve(a.detector)
-        agents.resolve(a.agent)
-        for sc in {j.scenario for j in jobs}:
-            from scenarios import load
-
-            load(sc)
-    except (ValueError, KeyError, RuntimeError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        check_setup(a, jobs)
+    except (ValueError, KeyError, RuntimeError, TypeError, OSError) as e:
+        if a.debug:
+            raise
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
+        print(f"error: {msg}", file=sys.stderr)
         return 2
     a.out.mkdir(parents=True, exist_ok=True)
     work = [(j, a.out) for j in jobs]
     results = []
-    if a.workers > 1:
-        import multiprocessing as mp
+    try:
+        if a.workers > 1:
+            import multiprocessing as mp
 
-        threads = max(1, (os.cpu_count() or 1) // a.workers)
-        with mp.get_context("spawn").Pool(a.workers, initializer=_set_threads, initargs=(threads,)) as pool:
-            for r in tqdm(pool.imap(_run_and_store, work), total=len(work), desc="episodes"):
-                results.append(r)
-    else:
-        _set_threads(os.cpu_count() or 1)
-        for w in tqdm(work, desc="episodes"):
-            results.append(_run_and_store(w))
-    rows = write_outputs(a.out, results)
+            threads = max(1, (os.cpu_count() or 1) // a.workers)
+            with mp.get_context("spawn").Pool(a.workers, initializer=_worker_init, initargs=(threads,)) as pool:
+                for r in tqdm(pool.imap(_run_and_store, work), total=len(work), desc="episodes"):
+                    results.append(r)
+        else:
+            _set_threads(os.cpu_count() or 1)
+            for w in tqdm(work, desc="episodes"):
+                results.append(_run_and_store(w))
+    except KeyboardInterrupt:
+        if a.debug:
+            raise
+        done = sum((a.out / "episodes" / f"{j.key}.json").exists() for j in jobs)
+        print(f"\ninterrupted: {done} of {len(jobs)} episodes are saved under {a.out / 'episodes'}; "
+              f"run the same command again to resume", file=sys.stderr)
+        return 130
+    rows = write_outputs(a.out, results, a)
     print(table(rows))
     print(f"results: {a.out / 'results.json'}  {a.out / 'results.csv'}  plots: {a.out / 'plots'}")
     return 0

@@ -233,24 +233,32 @@ def export(out: Path, split: str, frames: int, seed: int, part: str = "test",
     return json_path
 
 
-def read_records(json_path: Path) -> list[dict]:
-    """Apollo-format JSON lines; a clear error for a missing field or a malformed line."""
+def read_records(json_path: Path, required: tuple[str, ...] = ("raw_file", "laneLines"),
+                 kind: str = "annotation") -> list[dict]:
+    """JSON lines of objects (Apollo format); a clear error naming the file and line for a missing
+    file, a binary file, a malformed line, a line that is not an object or lacks a ``required``
+    field. The one reader of such files, for the dataset and the metric alike."""
     json_path = Path(json_path)
-    if not json_path.exists():
-        raise FileNotFoundError(f"no such annotation file: {json_path}")
+    if not json_path.is_file():
+        raise FileNotFoundError(f"no such {kind} file: {json_path}")
+    try:
+        text = json_path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{json_path}: not a text file (expected JSON lines)") from None
     records = []
-    with open(json_path) as fh:
-        for n, line in enumerate(fh, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{json_path}:{n}: not valid JSON ({e.msg})") from None
-            for key in ("raw_file", "laneLines"):
-                if key not in rec:
-                    raise ValueError(f"{json_path}:{n}: missing field {key!r}")
-            records.append(rec)
+    for n, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{json_path}:{n}: not valid JSON ({e.msg})") from None
+        if not isinstance(rec, dict):
+            raise ValueError(f"{json_path}:{n}: expected a JSON object, got {type(rec).__name__}")
+        for key in required:
+            if key not in rec:
+                raise ValueError(f"{json_path}:{n}: missing field {key!r}")
+        records.append(rec)
     return records
 
 

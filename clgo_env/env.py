@@ -19,15 +19,17 @@ from .scenario import Scenario
 from .vehicle import Vehicle, VehicleParams
 
 SIM_HZ = 100.0
-EGO_CENTRE_POINTS = 130  # rows of info["ego_centre"] (NaN-padded), so that vector envs can stack it
+EGO_CENTRE_POINTS = 130  # rows of info["ego_centre"] (padded), so that vector envs can stack it
 EGO_LENGTH_M, EGO_WIDTH_M = 4.6, 1.8  # the ego's footprint for collisions
 
 
 def _fixed_rows(points: np.ndarray, n: int = EGO_CENTRE_POINTS) -> np.ndarray:
-    out = np.full((n, 3), np.nan)
-    k = min(n, len(points))
-    out[:k] = np.asarray(points, float)[:k]
-    return out
+    """``points`` cut or padded to ``n`` rows; padding repeats the last point (NaN padding would make
+    two equal infos compare unequal)."""
+    p = np.asarray(points, float).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros((n, 3))
+    return np.concatenate([p[:n], np.repeat(p[-1:], max(0, n - len(p)), axis=0)])
 
 
 class LaneKeepingEnv(gym.Env):
@@ -66,7 +68,8 @@ class LaneKeepingEnv(gym.Env):
     ``lane_index``, ``speed``, ``accel``, ``yaw_rate``, ``lat_accel`` [m/s^2], ``cam_height`` [m],
     ``cam_pitch`` [rad, positive = down], ``lane_lines``/``lane_visibility`` and
     ``centre_lines``/``centre_visibility`` (ego ground frame, Apollo style), ``ego_centre``
-    (the ego lane's centre line in the ego frame, ``[130, 3]``, NaN rows past its end),
+    (the ego lane's centre line in the ego frame, ``[130, 3]``; ``ego_centre_points`` rows are
+    the line, the rest repeat its last point),
     ``target_speed``, ``lane_width``, ``mount_height``, ``mount_pitch``, ``termination``.
     The sign convention: ``lateral_offset`` and every X are positive to the right.
 
@@ -213,7 +216,8 @@ class LaneKeepingEnv(gym.Env):
             "cam_height": st.cam_height, "cam_pitch": st.cam_pitch,
             "lane_lines": gt.lane_lines, "lane_visibility": gt.lane_visibility,
             "centre_lines": gt.centre_lines, "centre_visibility": gt.centre_visibility,
-            "ego_centre": _fixed_rows(gt.centre_lines[ego_lane]), "ego_lane": ego_lane,
+            "ego_centre": _fixed_rows(gt.centre_lines[ego_lane]),
+            "ego_centre_points": min(EGO_CENTRE_POINTS, len(gt.centre_lines[ego_lane])), "ego_lane": ego_lane,
             "target_speed": self.scenario.target_speed(self.t), "lane_width": self.road.lane_width,
             "mount_height": self.params.mount_height_m, "mount_pitch": self.params.mount_pitch_rad,
             "steering": self._steer, "termination": "",

@@ -52,9 +52,48 @@ def load_frames(split: str, frames: int, seed: int = 0, data: Path | None = None
         yield f
 
 
+CENTRE_Y_STEP_M = 2.0
+LANE_WIDTH_RANGE_M = (2.5, 5.0)  # neighbouring lines this far apart bound a lane
+
+
+def centre_lines(lanes) -> tuple[list[np.ndarray], list[float]]:
+    """Centre lines estimated from detected lane lines: the midline of each pair of neighbouring
+    lines (ordered by X where both exist) that lie a plausible lane width apart, over the Y range
+    they share; probability the smaller of the two. So that the files we write carry
+    ``centerLines`` as the Apollo format (and the reference evaluator) expect."""
+    lines = []
+    for lane in lanes:
+        p = np.asarray(lane.points, float)
+        p = p[np.argsort(p[:, 1], kind="mergesort")]
+        lines.append((p, float(lane.prob)))
+    out, probs = [], []
+    for (a, pa), (b, pb) in _neighbours(lines):
+        y0, y1 = max(a[0, 1], b[0, 1]), min(a[-1, 1], b[-1, 1])
+        if y1 - y0 < 2 * CENTRE_Y_STEP_M:
+            continue
+        y = np.arange(y0, y1 + 1e-9, CENTRE_Y_STEP_M)
+        xa, xb = np.interp(y, a[:, 1], a[:, 0]), np.interp(y, b[:, 1], b[:, 0])
+        if not LANE_WIDTH_RANGE_M[0] <= float(np.median(xb - xa)) <= LANE_WIDTH_RANGE_M[1]:
+            continue
+        z = 0.5 * (np.interp(y, a[:, 1], a[:, 2]) + np.interp(y, b[:, 1], b[:, 2]))
+        out.append(np.stack([0.5 * (xa + xb), y, z], -1))
+        probs.append(min(pa, pb))
+    return out, probs
+
+
+def _neighbours(lines):
+    def x_ref(p):
+        return float(np.interp(np.clip(10.0, p[0, 1], p[-1, 1]), p[:, 1], p[:, 0]))
+
+    ordered = sorted(lines, key=lambda t: x_ref(t[0]))
+    return list(zip(ordered[:-1], ordered[1:]))
+
+
 def prediction_record(raw_file: str, det) -> dict:
+    centres, centre_probs = centre_lines(det.lanes)
     rec = {"raw_file": raw_file, "laneLines": [np.round(l.points, 4).tolist() for l in det.lanes],
-           "laneLines_prob": [float(l.prob) for l in det.lanes]}
+           "laneLines_prob": [float(l.prob) for l in det.lanes],
+           "centerLines": [np.round(c, 4).tolist() for c in centres], "centerLines_prob": centre_probs}
     if det.pose is not None:
         rec["cam_height"], rec["cam_pitch"] = float(det.pose.height_m), float(det.pose.pitch_rad)
     if det.error:
@@ -78,6 +117,9 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
     gt_records, preds = [], {s: [] for s in sources}
     errors = {s: 0 for s in sources}
     det = None if predictions else create(detector, **(detector_args or {}))
+    if det is not None and "predicted" in sources and not getattr(det, "estimates_pose", False):
+        raise ValueError(f"detector {detector!r} does not estimate the camera pose (estimates_pose = False); "
+                         f"drop 'predicted' from --pose")
     if det is not None:
         det.reset()  # once: frames are independent scenes; a per-frame reset would repeat noise draws
     for f in tqdm(load_frames(split, frames, seed, data), total=frames or None, desc=f"benchmark {split}"):
@@ -85,8 +127,7 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
         gt_records.append(rec)
         if det is None:
             continue
-        truth = GroundTruth(f.lane_lines, f.lane_visibility, Pose(f.cam_height, f.cam_pitch),
-                            f.centre_lines, f.centre_visibility)
+        truth = GroundTruth.from_frame(f)
         for s in sources:
             pose = {"gt": truth.pose, "fixed": FIXED_POSE, "predicted": None}[s]
             d = run_detector(det, FrameInput(f.image, truth), pose)
@@ -133,12 +174,17 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, help="an Apollo-layout directory instead of rendering")
     p.add_argument("--predictions", type=Path, help="score this Apollo-format prediction file")
     p.add_argument("--detector-arg", action="append", help="key=value passed to the detector")
+    p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     a = p.parse_args(argv)
+    if a.frames < 0:
+        p.error(f"--frames must be >= 0, got {a.frames}")
     try:
         summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
                       a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions)
-    except (ValueError, KeyError, RuntimeError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (ValueError, KeyError, RuntimeError, OSError, TypeError) as e:
+        if a.debug:
+            raise
+        print(f"error: {e.args[0] if isinstance(e, KeyError) and e.args else e}", file=sys.stderr)
         return 2
     print(table(summary))
     if a.json:

@@ -47,6 +47,18 @@ class GroundTruth:
     centre_lines: list[np.ndarray] = field(default_factory=list)
     centre_visibility: list[np.ndarray] = field(default_factory=list)
 
+    @classmethod
+    def from_frame(cls, f) -> "GroundTruth":
+        """From a dataset frame (``clgo_env.dataset.Frame``)."""
+        return cls(f.lane_lines, f.lane_visibility, Pose(f.cam_height, f.cam_pitch), f.centre_lines,
+                   f.centre_visibility)
+
+    @classmethod
+    def from_info(cls, info: dict) -> "GroundTruth":
+        """From the env's ``info`` dict."""
+        return cls(info["lane_lines"], info["lane_visibility"], Pose(info["cam_height"], info["cam_pitch"]),
+                   info.get("centre_lines", []), info.get("centre_visibility", []))
+
 
 @dataclass
 class FrameInput:
@@ -113,7 +125,9 @@ def resolve(name: str) -> Callable[..., Detector]:
 
 
 def create(name: str, **kwargs) -> Detector:
-    det = resolve(name)(**kwargs)
+    from .plugins import call_factory
+
+    det = call_factory("detector", name, resolve(name), **kwargs)
     for attr in ("detect", "reset"):
         if not callable(getattr(det, attr, None)):
             raise TypeError(f"detector {name!r} lacks a {attr}() method required by the Detector protocol")

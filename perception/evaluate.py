@@ -35,10 +35,13 @@ def main(argv=None) -> int:
     p.add_argument("gt", type=Path)
     p.add_argument("pred", type=Path)
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
+    p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     args = p.parse_args(argv)
     try:
         result = evaluate_files(args.gt, args.pred)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, OSError) as e:
+        if args.debug:
+            raise
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(table(result))

@@ -1,5 +1,5 @@
 """The standard 3D-lane metric of the Apollo 3D Lane Synthetic benchmark (Gen-LaneNet's), as
-specified step by step in ``shared/METRIC.md``, plus camera-pose errors.
+specified step by step in ``docs/metric.md``, plus camera-pose errors.
 
 Pure functions over arrays (:func:`frame_pair_stats`, :func:`frame_result`, :func:`summarise`)
 and a file-level API over Apollo-format JSON lines (:func:`evaluate_records`, :func:`evaluate_files`).
@@ -15,6 +15,12 @@ Tie rules (the only places where results may differ from the reference implement
 * **AP sorting**: the 21 (R, P) pairs — (1, 0), the 19 thresholds in increasing order, (0, 1) — are
   sorted by recall ascending with a *stable* sort (mergesort), so tied recalls keep that order;
   precision is then interpolated linearly (``searchsorted`` left, as ``scipy.interpolate.interp1d``).
+
+Where this evaluator departs from the reference on purpose (``docs/metric.md``): a prediction with
+a NaN or infinite coordinate or probability is an error naming the record (the reference silently
+turns its errors into NaN); AP is 0 for a detector that predicts nothing at any threshold (the
+reference's interpolation gives 0.5); a malformed ground truth is an error naming the record.
+Centre lines are reported at the lane lines' best threshold, as the reference does.
 
 Quirks kept on purpose (they are in the published numbers): a GT lane with 10 < |x| < 30 counts in
 nGT but can never match; a matched lane ending before y = 40 m gets the 1.5 m far penalty; the
@@ -64,7 +70,7 @@ def resample_lane(lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def prepare_gt(lanes, visibility) -> list[np.ndarray]:
-    """METRIC.md step 1: visible points, y-overlap with the samples, range pruning."""
+    """docs/metric.md, step 1: visible points, y-overlap with the samples, range pruning."""
     out = []
     for k, lane in enumerate(lanes):
         lane = np.asarray(lane, float).reshape(-1, 3)
@@ -162,16 +168,18 @@ class Accumulator:
         return summarise(self.counts, self.errors)
 
 
-def summarise(counts: np.ndarray, errors: list) -> dict:
-    """F-score, recall, precision at the best threshold, AP and the x/z errors there."""
+def summarise(counts: np.ndarray, errors: list, best: int | None = None) -> dict:
+    """F-score, recall, precision at the best threshold (or at threshold index ``best``), AP and the
+    x/z errors there."""
     R = counts[:, 0] / (counts[:, 2] + 1e-6)
     P = counts[:, 1] / (counts[:, 3] + 1e-6)
     F = 2 * R * P / (R + P + 1e-6)
-    best = int(np.argmax(F))
+    if best is None:
+        best = int(np.argmax(F))
     e = np.array(errors[best]).reshape(-1, 4)
     err = e.mean(axis=0) if len(e) else np.full(4, float("nan"))
     return {"f_score": float(F[best]), "recall": float(R[best]), "precision": float(P[best]),
-            "ap": average_precision(R, P), "best_threshold": float(THRESHOLDS[best]),
+            "ap": average_precision(R, P) if counts[:, 3].any() else 0.0, "best_threshold": float(THRESHOLDS[best]),
             "x_error_near": float(err[0]), "x_error_far": float(err[1]),
             "z_error_near": float(err[2]), "z_error_far": float(err[3]),
             "n_gt": int(counts[best, 2]), "n_pred": int(counts[best, 3])}
@@ -201,22 +209,68 @@ def pose_errors(gt_h, gt_phi, pred_h, pred_phi) -> dict:
             "pitch_error_deg": float(np.degrees(np.mean(np.abs(gp - pp))))}
 
 
-def evaluate_records(gt_records: list[dict], pred_records: list[dict], source: str = "predictions") -> dict:
+def _check_lanes(where: str, lanes, dims: tuple[int, ...], probs=None, visibility=None, vis_key: str = "") -> None:
+    if not isinstance(lanes, list):
+        raise ValueError(f"{where}: expected a list of lanes, got {type(lanes).__name__}")
+    for k, lane in enumerate(lanes):
+        try:
+            a = np.asarray(lane, float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: lane {k} is not a list of numeric points") from None
+        if a.ndim != 2 or a.shape[1] not in dims:
+            want = " or ".join(f"[{', '.join('xyz'[:d])}]" for d in dims)
+            raise ValueError(f"{where}: lane {k} has points of shape {a.shape[1:] if a.ndim == 2 else a.shape}, "
+                             f"expected a list of {want} points")
+        if len(a) < 2:
+            raise ValueError(f"{where}: lane {k} has {len(a)} point(s), needs >= 2")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{where}: lane {k} has a NaN or infinite coordinate")
+        if visibility is not None:
+            if k >= len(visibility) or np.asarray(visibility[k]).shape != (len(a),):
+                got = np.asarray(visibility[k]).shape if k < len(visibility) else "none"
+                raise ValueError(f"{where}: {vis_key}[{k}] has shape {got}, expected one value per point ({len(a)})")
+    if probs is not None:
+        if not isinstance(probs, list) or len(probs) != len(lanes):
+            raise ValueError(f"{where}: {len(lanes)} lanes but "
+                             f"{len(probs) if isinstance(probs, list) else type(probs).__name__} probabilities")
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in probs):
+            raise ValueError(f"{where}: a lane probability is NaN, infinite or not a number")
+
+
+def evaluate_records(gt_records: list[dict], pred_records: list[dict], source: str = "predictions",
+                     gt_source: str = "ground truth") -> dict:
     """Apollo-format records -> ``{"laneLines": {...}, "centerLines": {...}?, "pose": {...}}``."""
+    if not gt_records:
+        raise ValueError(f"{gt_source}: no frames (empty file)")
     gts = {}
     for i, g in enumerate(gt_records):
+        where = f"{gt_source} record {i + 1}"
+        if not isinstance(g, dict):
+            raise ValueError(f"{where}: expected a JSON object, got {type(g).__name__}")
         for key in ("raw_file", "laneLines", "laneLines_visibility"):
             if key not in g:
-                raise ValueError(f"ground truth record {i}: missing field {key!r}")
+                raise ValueError(f"{where}: missing field {key!r}")
+        where = f"{where} ({g['raw_file']})"
+        _check_lanes(where, g["laneLines"], (3,), visibility=g["laneLines_visibility"], vis_key="laneLines_visibility")
+        if "centerLines" in g:
+            _check_lanes(where, g["centerLines"], (3,), visibility=g.get("centerLines_visibility"),
+                         vis_key="centerLines_visibility")
         gts[g["raw_file"]] = g
     preds = {}
     for i, p in enumerate(pred_records):
+        where = f"{source} record {i + 1}"
+        if not isinstance(p, dict):
+            raise ValueError(f"{where}: expected a JSON object, got {type(p).__name__}")
         for key in ("raw_file", "laneLines", "laneLines_prob"):
             if key not in p:
-                raise ValueError(f"{source} record {i}: missing field {key!r}")
-        for k, lane in enumerate(p["laneLines"]):
-            if len(lane) < 2:
-                raise ValueError(f"{source} record {i} ({p['raw_file']}): lane {k} has {len(lane)} point(s), needs >= 2")
+                raise ValueError(f"{where}: missing field {key!r}")
+        where = f"{where} ({p['raw_file']})"
+        _check_lanes(where, p["laneLines"], (2, 3), p["laneLines_prob"])
+        if "centerLines" in p:
+            _check_lanes(where, p["centerLines"], (2, 3), p.get("centerLines_prob", []))
+        for key in ("cam_height", "cam_pitch"):
+            if key in p and not (isinstance(p[key], (int, float)) and math.isfinite(p[key])):
+                raise ValueError(f"{where}: {key} must be a finite number, got {p[key]!r}")
         preds[p["raw_file"]] = p
     missing = sorted(set(gts) - set(preds))
     extra = sorted(set(preds) - set(gts))
@@ -236,33 +290,24 @@ def evaluate_records(gt_records: list[dict], pred_records: list[dict], source: s
             for lst, v in zip(pose, (g["cam_height"], g["cam_pitch"], p["cam_height"], p["cam_pitch"])):
                 lst.append(v)
     out = {"laneLines": lane_acc.summary(), "frames": len(gts), "pose": pose_errors(*pose)}
-    if has_centre:
-        out["centerLines"] = centre_acc.summary()
+    if has_centre:  # at the lane lines' best threshold, as the reference evaluator reports them
+        best = int(np.flatnonzero(np.isclose(THRESHOLDS, out["laneLines"]["best_threshold"]))[0])
+        out["centerLines"] = summarise(centre_acc.counts, centre_acc.errors, best)
     return out
 
 
 def evaluate_files(gt_path, pred_path) -> dict:
     from clgo_env.dataset import read_records
 
-    return evaluate_records(read_records(gt_path), read_records_any(pred_path), source=str(pred_path))
+    return evaluate_records(read_records(gt_path), read_records_any(pred_path), source=str(pred_path),
+                            gt_source=str(gt_path))
 
 
 def read_records_any(path) -> list[dict]:
-    """Prediction JSON lines (no field requirements beyond valid JSON; checked by evaluate_records)."""
-    import json
-    from pathlib import Path
+    """Prediction JSON lines (fields are checked by :func:`evaluate_records`)."""
+    from clgo_env.dataset import read_records
 
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no such prediction file: {path}")
-    out = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
-        if line.strip():
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{path}:{n}: not valid JSON ({e.msg})") from None
-    return out
+    return read_records(path, required=(), kind="prediction")
 
 
 def fmt(x: float, scale: float = 1.0, digits: int = 3) -> str:

@@ -19,8 +19,7 @@ POSE_SOURCES = ("gt", "fixed", "predicted", "tracked")
 
 
 def truth_from_info(info: dict) -> GroundTruth:
-    return GroundTruth(info["lane_lines"], info["lane_visibility"], Pose(info["cam_height"], info["cam_pitch"]),
-                       info.get("centre_lines", []), info.get("centre_visibility", []))
+    return GroundTruth.from_info(info)
 
 
 class PerceptionPipeline:
@@ -30,13 +29,13 @@ class PerceptionPipeline:
         if pose_source not in POSE_SOURCES:
             raise ValueError(f"pose source must be one of {', '.join(POSE_SOURCES)}, got {pose_source!r}")
         self.detector, self.pose_source, self.mount = detector, pose_source, mount
+        if pose_source in ("predicted", "tracked") and not getattr(detector, "estimates_pose", False):
+            raise ValueError(f"pose source {pose_source!r} needs a detector that estimates the camera pose; "
+                             f"{getattr(detector, 'name', detector)!r} does not (estimates_pose = False)")
         if pose_source == "tracked" and tracker is None:
-            try:
-                from .tracker import PoseTracker
+            from .tracker import PoseTracker  # filterpy is a dependency: a missing one is an error
 
-                tracker = PoseTracker()
-            except ImportError:
-                tracker = None
+            tracker = PoseTracker()
         self.tracker = tracker
         self.frame_index = 0
 

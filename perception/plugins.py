@@ -30,13 +30,42 @@ def resolve_plugin(kind: str, group: str, name: str, builtins: dict):
     raise KeyError(f"unknown {kind} {name!r}; available: {', '.join(known)} (or give a package.module:Class path)")
 
 
-def parse_kwargs(items) -> dict:
+def check_kwargs(kind: str, name: str, factory, kwargs: dict) -> None:
+    """A clear error naming the arguments that ``factory``'s signature does not take (factories
+    with ``**kwargs`` are checked when called)."""
+    import inspect
+
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return
+    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        return
+    unknown = [k for k in kwargs if k not in params]
+    if unknown:
+        takes = [p for p in params if p not in ("self", "scenario", "dt")]
+        raise ValueError(f"{kind} {name!r} takes no argument {', '.join(map(repr, unknown))}; "
+                         f"it takes: {', '.join(takes) or 'none'}")
+
+
+def call_factory(kind: str, name: str, factory, **kwargs):
+    """``factory(**kwargs)``, with a clear error naming the argument when the factory rejects it."""
+    check_kwargs(kind, name, factory, kwargs)
+    try:
+        return factory(**kwargs)
+    except TypeError as e:
+        if "argument" in str(e):
+            raise ValueError(f"{kind} {name!r}: bad arguments {kwargs}: {e}") from None
+        raise
+
+
+def parse_kwargs(items, option: str = "--detector-arg") -> dict:
     """``["k=v", ...]`` -> dict, values parsed as JSON where they can be (``--detector-arg``)."""
     out = {}
     for it in items or []:
         k, sep, v = it.partition("=")
         if not sep or not k:
-            raise ValueError(f"--detector-arg must be key=value, got {it!r}")
+            raise ValueError(f"{option} must be key=value, got {it!r}")
         try:
             out[k] = json.loads(v)
         except json.JSONDecodeError:

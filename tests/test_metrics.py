@@ -1,4 +1,4 @@
-"""Hand-worked cases of the Apollo 3D-lane metric (shared/METRIC.md)."""
+"""Hand-worked cases of the Apollo 3D-lane metric (docs/metric.md)."""
 import json
 
 import numpy as np

@@ -67,10 +67,22 @@ def _read(path: Path) -> dict:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises several types for truncated/garbled files
-        raise ValueError(f"{path}: corrupt or unreadable CLGo checkpoint ({type(e).__name__}: {e})") from None
+        raise ValueError(f"{path}: corrupt or unreadable CLGo checkpoint ({_reason(e)})") from None
     if not isinstance(state, dict) or "model" not in state or "config" not in state:
         raise ValueError(f"{path}: not a CLGo checkpoint (expected a dict with 'model' and 'config')")
     return state
+
+
+def _reason(e: Exception) -> str:
+    """The first line of torch's complaint, without its advice to unpickle untrusted files."""
+    if isinstance(e, (EOFError, RuntimeError)) and not str(e).strip():
+        return f"{type(e).__name__}: empty or truncated file"
+    line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    if "weights_only" in str(e) or "pickle" in str(e).lower():
+        line = "not a PyTorch archive of tensors (truncated, garbled or another kind of file)"
+    elif isinstance(e, (OSError, RuntimeError)):
+        line = "truncated or corrupt archive"
+    return f"{type(e).__name__}: {line[:160]}"
 
 
 def _check_config(state: dict, cfg: CLGoConfig, path: Path) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from ..detector import FrameInput, Lane3D, Pose, register
-from .checkpoint import load_model
+from .checkpoint import DEFAULT_WEIGHTS, load_model
 from .model import Y_SCALE, LaneOutput, lane_points
 
 SAMPLE_STEP_M = 1.0
@@ -102,6 +102,11 @@ class CLGoDetector:
         return [lanes_from_output(lanes_out, b, self.min_prob) for b in range(len(images))], est
 
 
+def _weights_files(kwargs: dict) -> list[str]:
+    """The weights file a detector made with ``kwargs`` reads (run_eval fingerprints its contents)."""
+    return [str(kwargs.get("weights") or DEFAULT_WEIGHTS)]
+
+
 @register("clgo")
 def clgo(**kwargs) -> CLGoDetector:
     return CLGoDetector(**kwargs)
@@ -112,3 +117,6 @@ def clgo_stage1(**kwargs) -> CLGoDetector:
     det = CLGoDetector(stage1_lanes=True, **kwargs)
     det.name = "clgo-stage1"
     return det
+
+
+clgo.fingerprint_files = clgo_stage1.fingerprint_files = _weights_files
