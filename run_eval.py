@@ -85,7 +85,7 @@ def job_config(job: Job) -> dict:
     return {"scenario": job.scenario, "scenario_sha256": file_sha256(str(resolve_path(job.scenario))),
             "sweep": list(job.sweep) or None, "detector": job.detector,
             "detector_args": {k: v for k, v in job.detector_args},
-            "detector_files_sha256": {f: file_sha256(f) for f in sorted(set(files))},
+            "detector_files_sha256": {f: file_sha256(f) if os.path.isfile(f) else "missing" for f in sorted(set(files))},
             "agent": job.agent, "agent_args": {k: v for k, v in job.agent_args}, "pose": job.pose,
             "episode": job.episode, "seed": job.seed, "max_steps": job.max_steps}
 
@@ -340,7 +340,9 @@ def check_setup(a, jobs: list[Job]) -> None:
         raise ValueError(f"detector {a.detector!r} does not estimate the camera pose (estimates_pose = False), "
                          f"so --pose {' '.join(needs)} cannot run; use --pose gt fixed, or give it a pose "
                          f"estimator (ipm-classic: --detector-arg pose_estimator=clgo)")
-    agents.check_args(a.agent, **parse_kwargs(a.agent_arg, "--agent-arg"))
+    first = load(jobs[0].scenario) if jobs else None
+    agents.create(a.agent, scenario=first, dt=1.0 / first.policy_hz if first else 0.05,
+                  **parse_kwargs(a.agent_arg, "--agent-arg"))
 
 
 def main(argv=None) -> int:

@@ -29,10 +29,3 @@ def create(name: str, scenario=None, dt: float = 0.05, **kwargs):
     from perception.plugins import call_factory
 
     return call_factory("agent", name, resolve(name), scenario=scenario, dt=dt, **kwargs)
-
-
-def check_args(name: str, **kwargs) -> None:
-    """Raise a clear error, before any episode, if agent ``name`` does not take ``kwargs``."""
-    from perception.plugins import check_kwargs
-
-    check_kwargs("agent", name, resolve(name), kwargs)

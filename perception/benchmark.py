@@ -114,6 +114,10 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
     for s in sources:
         if s not in SOURCES:
             raise ValueError(f"--pose: unknown pose source {s!r}; choose from {', '.join(SOURCES)}")
+    if data is None:
+        from clgo_env.dataset import check_split
+
+        check_split(split)
     gt_records, preds = [], {s: [] for s in sources}
     errors = {s: 0 for s in sources}
     det = None if predictions else create(detector, **(detector_args or {}))

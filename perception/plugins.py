@@ -55,7 +55,7 @@ def call_factory(kind: str, name: str, factory, **kwargs):
         return factory(**kwargs)
     except TypeError as e:
         if "argument" in str(e):
-            raise ValueError(f"{kind} {name!r}: bad arguments {kwargs}: {e}") from None
+            raise ValueError(f"{kind} {name!r}: {e}") from None
         raise
 
 

@@ -41,6 +41,8 @@ def resolve_path(name_or_path: str | Path) -> Path:
     if p.suffix == ".toml" or p.exists():
         if not p.exists():
             raise ScenarioError(f"{p}: no such scenario file")
+        if p.is_dir():
+            raise ScenarioError(f"{p}: is a directory, expected a scenario TOML file")
         return p
     cand = DIR / f"{name_or_path}.toml"
     if not cand.exists():
@@ -50,8 +52,6 @@ def resolve_path(name_or_path: str | Path) -> Path:
 
 def load(name_or_path: str | Path) -> Scenario:
     path = resolve_path(name_or_path)
-    if path.is_dir():
-        raise ScenarioError(f"{path}: is a directory, expected a scenario TOML file")
     try:
         data = tomllib.loads(path.read_bytes().decode("utf-8"))
     except UnicodeDecodeError as e:
