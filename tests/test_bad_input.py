@@ -225,7 +225,7 @@ RUN_EVAL_CASES = {
     "unknown clgo arg": (["--detector-arg", "colour=3"], "'colour'"),
     "unknown detector": (["--detector", "nope"], "unknown detector 'nope'"),
     "unknown agent": (["--detector", "oracle", "--agent", "nope"], "unknown agent 'nope'"),
-    "unknown agent arg": (["--detector", "oracle", "--agent-arg", "colour=3"], "takes no argument 'colour'"),
+    "unknown agent arg": (["--detector", "oracle", "--agent-arg", "colour=3"], "unexpected keyword argument 'colour'"),
     "pose-dependent detector, predicted pose": (["--detector", "ipm-classic", "--pose", "gt", "predicted"],
                                                 "does not estimate the camera pose"),
     "pose-dependent detector, tracked pose": (["--detector", "ipm-classic", "--pose", "tracked"],
