@@ -117,15 +117,16 @@ def load_scenario(job: Job):
     return sc
 
 
-def run_episode(job: Job, out_dir: Path | None = None) -> dict:
-    """One episode; returns its summary and per-step traces (JSON-ready)."""
+def run_episode(job: Job, out_dir: Path | None = None, scenario=None) -> dict:
+    """One episode; returns its summary and per-step traces (JSON-ready). ``scenario`` replaces
+    the job's scenario file (tests build scenarios in code)."""
     import agents
     from clgo_env.env import LaneKeepingEnv
     from clgo_env.scoring import score_episode
     from perception.metrics import Accumulator
     from perception.pipeline import PerceptionPipeline
 
-    sc = load_scenario(job)
+    sc = scenario or load_scenario(job)
     env = LaneKeepingEnv(sc)
     det = make_detector(job.detector, job.detector_args)
     pipe = PerceptionPipeline(det, job.pose)
