@@ -26,6 +26,7 @@ from tqdm import tqdm
 from .detector import FrameInput, GroundTruth, Pose, create, run_detector
 from .io import atomic_write_text
 from .metrics import evaluate_records, fmt, read_records_any
+from .pipeline import reads_truth
 from .plugins import parse_kwargs
 
 FIXED_POSE = Pose(1.6, math.radians(5.0))
@@ -134,7 +135,7 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
         truth = GroundTruth.from_frame(f)
         for s in sources:
             pose = {"gt": truth.pose, "fixed": FIXED_POSE, "predicted": None}[s]
-            d = run_detector(det, FrameInput(f.image, truth), pose)
+            d = run_detector(det, FrameInput(f.image, truth if reads_truth(det) else None), pose)
             errors[s] += d.error is not None
             preds[s].append(prediction_record(f.raw_file, d))
     results = {}

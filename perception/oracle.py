@@ -20,6 +20,7 @@ from .detector import FrameInput, Lane3D, Pose, register
 class OracleDetector:
     name = "oracle"
     estimates_pose = True
+    reads_truth = True  # an oracle: handed frame.truth
 
     def __init__(self, pose_noise_h_m: float = 0.0, pose_noise_pitch_deg: float = 0.0, lane_noise_m: float = 0.0,
                  dropout: float = 0.0, latency_frames: int = 0, flat_ground: bool = False, seed: int = 0):

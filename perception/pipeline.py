@@ -18,6 +18,11 @@ from .detector import Detection, Detector, FrameInput, GroundTruth, Pose, run_de
 POSE_SOURCES = ("gt", "fixed", "predicted", "tracked")
 
 
+def reads_truth(detector) -> bool:
+    """Whether ``detector`` declared (``reads_truth = True``) that it reads ``frame.truth``."""
+    return bool(getattr(detector, "reads_truth", False))
+
+
 def truth_from_info(info: dict) -> GroundTruth:
     return GroundTruth.from_info(info)
 
@@ -48,11 +53,13 @@ class PerceptionPipeline:
     def __call__(self, obs: dict, info: dict) -> Detection:
         if self.frame_index == 0 and self.tracker is not None and "mount_height" in info:
             self.tracker.set_mount(info["mount_height"], info["mount_pitch"])
-        frame = FrameInput(obs["image"], truth_from_info(info), self.frame_index)
+        truth = truth_from_info(info)
+        # only a detector that declares it (reads_truth = True, the oracles) is handed the truth
+        frame = FrameInput(obs["image"], truth if reads_truth(self.detector) else None, self.frame_index)
         self.frame_index += 1
         src = self.pose_source
         if src == "gt":
-            return run_detector(self.detector, frame, frame.truth.pose)
+            return run_detector(self.detector, frame, truth.pose)
         if src == "fixed":
             mount = self.mount or Pose(info["mount_height"], info["mount_pitch"])
             return run_detector(self.detector, frame, mount)

@@ -21,7 +21,7 @@ def test_oracle_pure_pursuit_keeps_every_lane(name):
 
 class Flaky:
     """Raises on every third frame, returns NaN lanes on every fifth."""
-    name, estimates_pose = "flaky", True
+    name, estimates_pose, reads_truth = "flaky", True, True
 
     def __init__(self):
         self.n = 0

@@ -200,12 +200,17 @@ class Stage(nn.Module):
         if aux and isinstance(self.body, LaneTransformer):
             layers = self.body(feat, all_layers=True)
             q = layers[-1]
-            extra = [self.lanes(t[:, : self.n_queries]) for t in layers[:-1]]
+            with torch.autocast(q.device.type, enabled=False):
+                extra = [self.lanes(t[:, : self.n_queries].float()) for t in layers[:-1]]
         else:
             q, extra = self.body(feat), []
-        lanes = self.lanes(q[:, : self.n_queries])
-        lanes.aux = extra
-        pose = self.pose(q[:, self.n_queries]) if self.pose is not None else None
+        # the heads run in fp32 even under autocast: a bf16 regression output would quantise the
+        # pitch to ~0.1 deg and the lanes to centimetres
+        with torch.autocast(q.device.type, enabled=False):
+            q = q.float()
+            lanes = self.lanes(q[:, : self.n_queries])
+            lanes.aux = extra
+            pose = self.pose(q[:, self.n_queries]) if self.pose is not None else None
         return lanes, pose, feat
 
 

@@ -20,6 +20,7 @@ class NoisyOracle:
 
     name = "noisy-oracle"
     estimates_pose = True
+    reads_truth = True  # an oracle: handed frame.truth
 
     def __init__(self, gain_s: float = 0.3, seed: int = 0):
         self.gain, self.seed = gain_s, seed
