@@ -275,3 +275,9 @@ def test_a_model_of_another_config_is_named(tmp_path, capsys):
     checkpoint.save_training(w, m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [1]), 0, {})
     with pytest.raises(ValueError, match="another CLGo config.*head"):
         checkpoint.load_model(w, CLGoConfig())
+
+
+def test_the_docs_table_lists_every_case():
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "bad_input.md").read_text()
+    for case in [*SCENARIO_CASES, *EVAL_CASES, *RUN_EVAL_CASES]:
+        assert f"| {case} |" in doc, case
