@@ -185,3 +185,21 @@ def test_every_pose_source_runs_with_clgo(tmp_path):
                                               detector_args=(("weights", str(tmp_path / "ck.pt")),), max_steps=4))
         assert r["steps"] == 4 and r["detector_errors"] == 0
         assert math.isfinite(r["pitch_rms_error_deg"])
+
+
+def test_gpu_training_script_runs_on_the_cpu_with_a_tiny_budget(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "gpu"
+    env = {"PATH": str(Path(sys.executable).parent) + ":/usr/bin:/bin", "PYTHON": sys.executable}
+    r = subprocess.run(["bash", str(root / "scripts" / "train_on_gpu.sh"), str(out), "0.02", "cpu", "0",
+                        "--batch", "2", "--views", "2", "--val-frames", "2", "--threads", "1"],
+                       cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for stage in ("s1", "s2"):
+        assert (out / stage / "checkpoint.pt").exists() and (out / stage / "log.csv").exists()
+    model = checkpoint.load_model(out / "clgo.pt")
+    assert model.cfg == CLGoConfig.recommended()
