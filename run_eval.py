@@ -207,14 +207,14 @@ def _overlay(image, info, lanes, pose, K):
 def _write_video(path: Path, frames, fps: int) -> None:
     import cv2
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.mp4")
+    from clgo_env.atomic import atomic_path
+
     h, w = frames[0].shape[:2]
-    vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    for f in frames:
-        vw.write(f)
-    vw.release()
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        for f in frames:
+            vw.write(f)
+        vw.release()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -271,7 +271,9 @@ def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
     from clgo_env.plots import plot_scenarios, plot_sweeps
 
     plot_scenarios(out / "plots", results)
-    plot_sweeps(out / "plots", rows)
+    from scenarios.sweeps import UNITS
+
+    plot_sweeps(out / "plots", rows, UNITS)
     return rows
 
 

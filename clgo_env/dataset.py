@@ -30,39 +30,12 @@ from .appearance import HELD_OUT_LIGHTING, Appearance, random_appearance
 from .elevation import ElevationConfig, Feature, Hill
 from .render import Obstacle, RenderConfig, Renderer
 from .road import Marking, Piece, Road, RoadConfig
+from .truth import EXPORT_STEP_M, Frame, annotate  # noqa: F401  (re-exported)
 
 SPLITS = ("balanced", "rare", "visual")
 PARTS = ("train", "test")
 HEIGHT_RANGE = (1.4, 1.8)  # Apollo's [m]
 PITCH_RANGE_DEG = (0.0, 10.0)  # Apollo's
-EXPORT_STEP_M = 1.0
-
-
-@dataclass
-class Frame:
-    """One rendered frame and its ground truth (ego ground frame, metres)."""
-
-    image: np.ndarray  # [H, W, 3] uint8 BGR
-    cam_height: float
-    cam_pitch: float  # rad
-    lane_lines: list[np.ndarray]  # each [N, 3]
-    lane_visibility: list[np.ndarray]  # each [N] in {0, 1}
-    centre_lines: list[np.ndarray] = field(default_factory=list)
-    centre_visibility: list[np.ndarray] = field(default_factory=list)
-    raw_file: str = ""
-
-    def record(self) -> dict:
-        """The Apollo 3D Lane Synthetic JSON record."""
-        r3 = lambda a: np.round(np.asarray(a, float), 4).tolist()  # noqa: E731
-        return {
-            "raw_file": self.raw_file,
-            "cam_height": round(float(self.cam_height), 6),
-            "cam_pitch": round(float(self.cam_pitch), 8),
-            "laneLines": [r3(l) for l in self.lane_lines],
-            "laneLines_visibility": [np.asarray(v, int).tolist() for v in self.lane_visibility],
-            "centerLines": [r3(l) for l in self.centre_lines],
-            "centerLines_visibility": [np.asarray(v, int).tolist() for v in self.centre_visibility],
-        }
 
 
 def check_split(split: str) -> str:
@@ -170,32 +143,6 @@ def render_sample(split: str, part: str, seed: int, index: int,
     return render_view(sample_scene(rng, split, size), rng)
 
 
-def annotate(road: Road, frame, s0: float, h: float, phi: float, K: geometry.Intrinsics,
-             image: np.ndarray, occluder_mask: np.ndarray | None, centre_lines: bool = True) -> Frame:
-    """Ground truth for a rendered view: lane and centre lines with Apollo-style visibility
-    (in front of the camera, not behind a crest, inside the image, not behind a vehicle)."""
-    cc = geometry.camera_centre(h, phi)
-    out = {True: ([], [])}
-    for centre in (False, True) if centre_lines else (False,):
-        lines, vis = [], []
-        for ln in road.lane_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M, centre=centre):
-            with np.errstate(divide="ignore", invalid="ignore"):
-                uv, depth = geometry.project(ln.points, h, phi, K)
-            inside = (depth > 0.5) & (uv[:, 0] >= 0) & (uv[:, 0] <= K.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= K.height - 1)
-            v = ln.visible & inside
-            if occluder_mask is not None and v.any():
-                iu = np.clip(np.round(uv[v, 0]).astype(int), 0, K.width - 1)
-                iv = np.clip(np.round(uv[v, 1]).astype(int), 0, K.height - 1)
-                hidden = occluder_mask[iv, iu] > 0
-                idx = np.flatnonzero(v)
-                v[idx[hidden]] = False
-            keep = ln.points[:, 1] > 0
-            lines.append(ln.points[keep])
-            vis.append(v[keep].astype(np.uint8))
-        out[centre] = (lines, vis)
-    return Frame(image, h, phi, out[False][0], out[False][1], out[True][0], out[True][1])
-
-
 # ---------------------------------------------------------------------------------------------
 # Export and reading
 # ---------------------------------------------------------------------------------------------
@@ -288,7 +235,7 @@ class ApolloDataset:
         vis = [np.asarray(v, float) for v in rec.get("laneLines_visibility", [np.ones(len(l)) for l in lanes])]
         cl = [np.asarray(l, float).reshape(-1, 3) for l in rec.get("centerLines", [])]
         cv = [np.asarray(v, float) for v in rec.get("centerLines_visibility", [np.ones(len(l)) for l in cl])]
-        return Frame(img, float(rec.get("cam_height", 1.55)), float(rec.get("cam_pitch", 0.0)),
+        return Frame(img, float(rec.get("cam_height", geometry.MOUNT_HEIGHT_M)), float(rec.get("cam_pitch", 0.0)),
                      lanes, vis, cl, cv, rec["raw_file"])
 
 

@@ -12,10 +12,10 @@ import numpy as np
 from gymnasium import spaces
 
 from . import geometry
-from .dataset import annotate
 from .render import Obstacle, RenderConfig, Renderer
 from .road import Road
 from .scenario import Scenario
+from .truth import annotate
 from .vehicle import Vehicle, VehicleParams
 
 SIM_HZ = 100.0
@@ -92,7 +92,7 @@ class LaneKeepingEnv(gym.Env):
         if isinstance(scenario, Scenario):
             self.scenario = scenario
         else:
-            from scenarios import load
+            from .scenario import load
 
             self.scenario = load(scenario)
         if render_mode not in (None, "rgb_array"):

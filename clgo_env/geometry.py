@@ -33,6 +33,10 @@ APOLLO_K = ((2015.0, 0.0, 960.0), (0.0, 2015.0, 540.0), (0.0, 0.0, 1.0))
 APOLLO_SIZE = (1080, 1920)  # (height, width) [px]
 #: Network input size (height, width) [px].
 DEFAULT_SIZE = (360, 480)
+#: the nominal camera mount (height above the road [m], pitch [rad, positive = down]) at rest:
+#: the vehicle's default, the scenarios' default and the tracker's prior
+MOUNT_HEIGHT_M = 1.55
+MOUNT_PITCH_RAD = math.radians(2.0)
 
 #: Physically plausible camera pose range; anything outside is rejected as bad input.
 HEIGHT_RANGE_M = (0.5, 3.0)

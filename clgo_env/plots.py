@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .atomic import atomic_path
+
 import numpy as np
 
 
@@ -16,10 +18,8 @@ def _plt():
 
 
 def _save(fig, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
 
 
 def plot_scenarios(out: Path, results: list[dict]) -> None:
@@ -55,9 +55,9 @@ def plot_scenarios(out: Path, results: list[dict]) -> None:
         plt.close(fig)
 
 
-def plot_sweeps(out: Path, rows: list[dict]) -> None:
+def plot_sweeps(out: Path, rows: list[dict], units: dict[str, str] | None = None) -> None:
     """Lane-keeping score and pose error against the disturbance, one line per pose source."""
-    from scenarios.sweeps import UNITS
+    units = units or {}
 
     rows = [r for r in rows if r.get("sweep")]
     if not rows:
@@ -74,8 +74,8 @@ def plot_sweeps(out: Path, rows: list[dict]) -> None:
             xs = [v for v, _ in pts]
             a1.plot(xs, [r["composite"] for _, r in pts], "o-", label=pose)
             a2.plot(xs, [r["pitch_rms_error_deg"] for _, r in pts], "o-", label=pose)
-        a1.set_xlabel(UNITS.get(name, name))
-        a2.set_xlabel(UNITS.get(name, name))
+        a1.set_xlabel(units.get(name, name))
+        a2.set_xlabel(units.get(name, name))
         a1.set_ylabel("lane-keeping score")
         a2.set_ylabel("RMS pitch error of the pose used [deg]")
         a1.legend()

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from . import geometry
+from .atomic import atomic_path
 from .dataset import check_split, render_sample
 
 
@@ -59,10 +60,8 @@ def write_sheet(out: Path, split: str = "balanced", frames: int = 8, seed: int =
         tiles.append(np.zeros_like(tiles[0]))
     rows = [np.hstack(tiles[i:i + cols]) for i in range(0, len(tiles), cols)]
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    cv2.imwrite(str(tmp), np.vstack(rows))
-    tmp.replace(out)
+    with atomic_path(out) as tmp:
+        cv2.imwrite(str(tmp), np.vstack(rows))
     return out
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import geometry
 from .appearance import Appearance
-from .road import EgoFrame, Road, _terrain_visible
+from .road import EgoFrame, Road, terrain_visible
 
 SHIFT = 4  # sub-pixel bits for OpenCV polygon vertices
 SCALE = 1 << SHIFT
@@ -151,7 +151,7 @@ class Renderer:
 
         centre = road.position(s, 0.0)
         c_ego = frame.to_ego(np.column_stack([centre, z]))
-        vis = _terrain_visible(c_ego, geometry.camera_centre(h, phi))
+        vis = terrain_visible(c_ego, geometry.camera_centre(h, phi))
         vis_seg = vis[:-1] & vis[1:]
         s_mid = 0.5 * (s[:-1] + s[1:])
         ok_seg = ok[:, :-1] & ok[:, 1:]

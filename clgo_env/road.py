@@ -235,7 +235,7 @@ class Road:
         for k, d in enumerate(offsets):
             xy = self.position(s, d)
             ego = frame.to_ego(np.column_stack([xy, z]))
-            visible = _terrain_visible(ego, camera_centre)
+            visible = terrain_visible(ego, camera_centre)
             marking = None if centre else self.markings[k]
             painted = np.ones(s.size, bool) if centre else self.painted(k, s)
             out.append(LaneLine3D(ego, visible, painted, marking, k))
@@ -259,7 +259,7 @@ def standard_markings(n_lanes: int, wear: float = 0.0) -> tuple[Marking, ...]:
         Marking("solid", "white", 0.2, wear=wear),)
 
 
-def _terrain_visible(ego: np.ndarray, camera_centre: tuple[float, float]) -> np.ndarray:
+def terrain_visible(ego: np.ndarray, camera_centre: tuple[float, float]) -> np.ndarray:
     """Points in front of the camera whose line of sight clears the road surface before them."""
     cy, cz = camera_centre
     rho = np.hypot(ego[:, 0], ego[:, 1] - cy)

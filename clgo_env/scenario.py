@@ -1,17 +1,29 @@
-"""A scenario: road, elevation, ego start and speed profile, traffic, appearance, camera mount.
+"""A scenario: road, elevation, ego start and speed profile, traffic, appearance, camera mount;
+and its TOML file format.
 
-Scenarios are files (TOML) under ``scenarios/``; :mod:`scenarios` loads and validates them into
-this frozen dataclass, which is all the env needs.
+Scenarios are files (TOML, schema in ``docs/scenarios.md``); the built-ins live in ``scenarios/``.
+:func:`load` reads and validates one into the frozen :class:`Scenario`, which is all the env needs.
+Every key and value is checked; an unknown or malformed key raises :class:`ScenarioError` naming
+the file, the key and what was expected.
 """
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from .appearance import Appearance
-from .road import RoadConfig
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from .appearance import LIGHTING, Appearance
+from .elevation import Bump, ElevationConfig, Feature, Hill
+from .road import Marking, Piece, RoadConfig
+from .geometry import MOUNT_HEIGHT_M, MOUNT_PITCH_RAD
 
 
 @dataclass(frozen=True)
@@ -35,8 +47,8 @@ class Scenario:
     speed_profile: tuple[tuple[float, float], ...] = ((0.0, 20.0),)
     traffic: tuple[TrafficVehicle, ...] = ()
     appearance: Appearance = Appearance()
-    mount_height_m: float = 1.55
-    mount_pitch_rad: float = math.radians(2.0)
+    mount_height_m: float = MOUNT_HEIGHT_M
+    mount_pitch_rad: float = MOUNT_PITCH_RAD
     source: str = ""  # the file it came from
 
     def target_speed(self, t: float) -> float:
@@ -51,3 +63,202 @@ class Scenario:
         t = np.linspace(0.0, self.duration_s, 400)
         v = np.array([self.target_speed(x) for x in t])
         return float(np.trapezoid(v, t))
+
+
+# ---------------------------------------------------------------------------------------------
+# The file format
+# ---------------------------------------------------------------------------------------------
+#: the built-in scenario files (the ``scenarios`` directory beside this package)
+DIR = Path(__file__).resolve().parents[1] / "scenarios"
+MAX_FEATURE_GRADE = 0.16  # peak grade of a crest or dip [-]
+MAX_FEATURE_CURVATURE = 0.02  # [1/m]: a vertical radius of at least 50 m
+
+
+class ScenarioError(ValueError):
+    pass
+
+
+def list_scenarios() -> list[str]:
+    return sorted(p.stem for p in DIR.glob("*.toml"))
+
+
+def resolve_path(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.exists():
+            raise ScenarioError(f"{p}: no such scenario file")
+        if p.is_dir():
+            raise ScenarioError(f"{p}: is a directory, expected a scenario TOML file")
+        return p
+    cand = DIR / f"{name_or_path}.toml"
+    if not cand.exists():
+        raise ScenarioError(f"unknown scenario {name_or_path!r}; built-ins: {', '.join(list_scenarios())}")
+    return cand
+
+
+def load(name_or_path: str | Path) -> Scenario:
+    path = resolve_path(name_or_path)
+    try:
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not a text file (not UTF-8 at byte {e.start}); expected a scenario TOML file") from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path}: not valid TOML ({e})") from None
+    return _Parser(path).scenario(data)
+
+
+# ---------------------------------------------------------------------------------------------
+class _Parser:
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, where: str, expected: str, got) -> None:
+        raise ScenarioError(f"{self.path}: {where}: expected {expected}, got {got!r}")
+
+    def keys(self, table, where: str, allowed: set[str], required: set[str] = frozenset()) -> None:
+        if not isinstance(table, dict):
+            self.fail(where, "a table", table)
+        for k in table:
+            if k not in allowed:
+                raise ScenarioError(f"{self.path}: unknown key {where + '.' if where else ''}{k!r}; "
+                                    f"expected one of {', '.join(sorted(allowed))}")
+        for k in required:
+            if k not in table:
+                raise ScenarioError(f"{self.path}: missing required key {where + '.' if where else ''}{k!r}")
+
+    def num(self, table, key, where, lo, hi, default=None, integer=False):
+        if key not in table:
+            return default
+        v = table[key]
+        ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
+        if isinstance(v, bool) or not ok_type or not (lo <= v <= hi) or (isinstance(v, float) and math.isnan(v)):
+            kind = "an integer" if integer else "a number"
+            self.fail(f"{where}.{key}", f"{kind} in [{lo}, {hi}]", v)
+        return int(v) if integer else float(v)
+
+    def lst(self, table, key, where):
+        v = table.get(key, [])
+        if not isinstance(v, list):
+            self.fail(f"{where}.{key}", "a list", v)
+        return v
+
+    def scenario(self, d) -> Scenario:
+        self.keys(d, "", {"name", "seed", "duration_s", "policy_hz", "road", "elevation", "ego", "appearance",
+                          "traffic", "camera"}, {"name", "road", "ego"})
+        if not isinstance(d["name"], str) or not d["name"]:
+            self.fail("name", "a non-empty string", d["name"])
+        road = self.road(d["road"], d.get("elevation", {}), self.num(d, "seed", "scenario", 0, 2**31 - 1, 0, True))
+        ego = d["ego"]
+        self.keys(ego, "ego", {"lane", "start_s_m", "start_offset_m", "speed_profile"}, {"speed_profile"})
+        lane = self.num(ego, "lane", "ego", 0, road.n_lanes - 1, 1, True)
+        prof = self.lst(ego, "speed_profile", "ego")
+        if not prof:
+            self.fail("ego.speed_profile", "a non-empty list of [t_s, speed_mps] pairs", prof)
+        pts = []
+        for i, p in enumerate(prof):
+            if (not isinstance(p, list) or len(p) != 2 or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in p)
+                    or not (0 <= p[1] <= 40) or p[0] < 0):
+                self.fail(f"ego.speed_profile[{i}]", "[t_s >= 0, speed_mps in [0, 40]]", p)
+            if pts and p[0] <= pts[-1][0]:
+                self.fail(f"ego.speed_profile[{i}]", "times strictly increasing", p)
+            pts.append((float(p[0]), float(p[1])))
+        app = d.get("appearance", {})
+        self.keys(app, "appearance", {"lighting", "exposure", "noise_std", "blur_px", "shadows", "patches"})
+        if "lighting" in app and app["lighting"] not in LIGHTING:
+            self.fail("appearance.lighting", f"one of {', '.join(sorted(LIGHTING))}", app["lighting"])
+        blur = self.num(app, "blur_px", "appearance", 0, 7, 0, True)
+        if blur not in (0, 3, 5, 7):
+            self.fail("appearance.blur_px", "0, 3, 5 or 7", blur)
+        appearance = Appearance(lighting=app.get("lighting", "noon"),
+                                exposure=self.num(app, "exposure", "appearance", 0.3, 2.0, 1.0),
+                                noise_std=self.num(app, "noise_std", "appearance", 0, 20, None),
+                                blur_px=blur, shadows=self.num(app, "shadows", "appearance", 0, 100, 12, True),
+                                patches=self.num(app, "patches", "appearance", 0, 100, 8, True))
+        traffic = []
+        for i, t in enumerate(self.lst(d, "traffic", "scenario")):
+            w = f"traffic[{i}]"
+            self.keys(t, w, {"lane", "s_m", "speed_mps"}, {"lane", "s_m", "speed_mps"})
+            traffic.append(TrafficVehicle(self.num(t, "lane", w, 0, road.n_lanes - 1, None, True),
+                                          self.num(t, "s_m", w, 0, 1e5), self.num(t, "speed_mps", w, 0, 40)))
+        cam = d.get("camera", {})
+        self.keys(cam, "camera", {"mount_height_m", "mount_pitch_deg"})
+        duration = self.num(d, "duration_s", "scenario", 1.0, 600.0, 30.0)
+        start_s = self.num(ego, "start_s_m", "ego", 0.0, 1e5, 20.0)
+        sc = Scenario(name=d["name"], road=road, duration_s=duration, seed=road.seed,
+                      policy_hz=self.num(d, "policy_hz", "scenario", 5.0, 100.0, 20.0), ego_lane=lane,
+                      start_s_m=start_s, start_offset_m=self.num(ego, "start_offset_m", "ego", -1.5, 1.5, 0.0),
+                      speed_profile=tuple(pts), traffic=tuple(traffic), appearance=appearance,
+                      mount_height_m=self.num(cam, "mount_height_m", "camera", 1.0, 2.2, MOUNT_HEIGHT_M),
+                      mount_pitch_rad=math.radians(self.num(cam, "mount_pitch_deg", "camera", -5.0, 12.0,
+                                                            math.degrees(MOUNT_PITCH_RAD))),
+                      source=str(self.path))
+        need = start_s + sc.route_length_m + 150.0
+        length = sum(p.length_m for p in road.pieces)
+        if length < need:
+            self.fail("road.pieces", f"a road at least {need:.0f} m long for this duration and speed profile",
+                      f"{length:.0f} m")
+        return sc
+
+    def road(self, r, e, seed) -> RoadConfig:
+        self.keys(r, "road", {"n_lanes", "lane_width_m", "shoulder_m", "wear", "pieces", "markings"}, {"pieces"})
+        pieces = []
+        raw = self.lst(r, "pieces", "road")
+        if not raw:
+            self.fail("road.pieces", "a non-empty list of {length_m, curvature} tables", raw)
+        for i, p in enumerate(raw):
+            w = f"road.pieces[{i}]"
+            self.keys(p, w, {"length_m", "curvature", "radius_m"}, {"length_m"})
+            curv = self.num(p, "curvature", w, -1 / 30, 1 / 30, 0.0)
+            if "radius_m" in p:
+                rad = p["radius_m"]
+                if isinstance(rad, bool) or not isinstance(rad, (int, float)) or abs(rad) < 30:
+                    self.fail(f"{w}.radius_m", "a number with |radius| >= 30 m (positive = left)", rad)
+                curv = 1.0 / rad
+            pieces.append(Piece(self.num(p, "length_m", w, 1.0, 1e5), curv))
+        n = self.num(r, "n_lanes", "road", 2, 5, 3, True)
+        markings = []
+        for i, m in enumerate(self.lst(r, "markings", "road")):
+            w = f"road.markings[{i}]"
+            self.keys(m, w, {"kind", "color", "width_m", "dash_m", "gap_m", "wear"})
+            try:
+                markings.append(Marking(**m))
+            except (TypeError, ValueError) as err:
+                raise ScenarioError(f"{self.path}: {w}: {err}") from None
+        if markings and len(markings) != n + 1:
+            self.fail("road.markings", f"{n + 1} entries (n_lanes + 1) or none", len(markings))
+        self.keys(e, "elevation", {"hills", "features", "bumps", "roughness_m3"})
+        hills, feats, bumps = [], [], []
+        for i, h in enumerate(self.lst(e, "hills", "elevation")):
+            w = f"elevation.hills[{i}]"
+            self.keys(h, w, {"grade", "wavelength_m", "phase_rad"}, {"grade", "wavelength_m"})
+            hills.append(Hill(self.num(h, "grade", w, -0.08, 0.08), self.num(h, "wavelength_m", w, 20, 1e5),
+                              self.num(h, "phase_rad", w, -10, 10, 0.0)))
+        for i, f in enumerate(self.lst(e, "features", "elevation")):
+            w = f"elevation.features[{i}]"
+            self.keys(f, w, {"s_m", "length_m", "height_m"}, {"s_m", "length_m", "height_m"})
+            feat = Feature(self.num(f, "s_m", w, 0, 1e5), self.num(f, "length_m", w, 10, 2000),
+                           self.num(f, "height_m", w, -10, 10))
+            # what the suspension and the camera model can take: a raised cosine of height h over
+            # length L has a peak grade pi |h| / L and a crest/dip curvature 2 pi^2 |h| / L^2
+            grade = math.pi * abs(feat.height_m) / feat.length_m
+            curv = 2 * math.pi ** 2 * abs(feat.height_m) / feat.length_m ** 2
+            if grade > MAX_FEATURE_GRADE or curv > MAX_FEATURE_CURVATURE:
+                self.fail(w, f"a crest or dip with peak grade pi*|height_m|/length_m <= {MAX_FEATURE_GRADE} and "
+                          f"curvature 2*pi^2*|height_m|/length_m^2 <= {MAX_FEATURE_CURVATURE} 1/m (radius >= "
+                          f"{1 / MAX_FEATURE_CURVATURE:.0f} m)", {"height_m": feat.height_m, "length_m": feat.length_m})
+            feats.append(feat)
+        for i, b in enumerate(self.lst(e, "bumps", "elevation")):
+            w = f"elevation.bumps[{i}]"
+            self.keys(b, w, {"s_m", "height_m", "length_m"}, {"s_m"})
+            bumps.append(Bump(self.num(b, "s_m", w, 0, 1e5), self.num(b, "height_m", w, 0.01, 0.25, 0.07),
+                              self.num(b, "length_m", w, 0.3, 10, 0.9)))
+        elev = ElevationConfig(tuple(hills), tuple(feats), tuple(bumps),
+                               self.num(e, "roughness_m3", "elevation", 0, 4096e-6, 0.0), seed)
+        try:
+            return RoadConfig(pieces=tuple(pieces), n_lanes=n, lane_width_m=self.num(r, "lane_width_m", "road", 3.0, 4.0, 3.5),
+                              shoulder_m=self.num(r, "shoulder_m", "road", 0.0, 10.0, 2.0), elevation=elev,
+                              markings=tuple(markings), wear=self.num(r, "wear", "road", 0, 1, 0.0), seed=seed)
+        except ValueError as err:
+            raise ScenarioError(f"{self.path}: road: {err}") from None

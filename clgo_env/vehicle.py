@@ -21,6 +21,7 @@ import numpy as np
 import pymunk
 from highway_env.vehicle.dynamics import BicycleVehicle
 
+from . import geometry
 from .road import EgoFrame, Road
 
 G = 9.81
@@ -47,8 +48,8 @@ class VehicleParams:
     max_accel_mps2: float = 3.0
     max_decel_mps2: float = 8.0
     camera_x_m: float = 0.6  # camera ahead of the CG
-    mount_height_m: float = 1.55  # camera above the road at rest
-    mount_pitch_rad: float = math.radians(2.0)  # at rest, positive = down
+    mount_height_m: float = geometry.MOUNT_HEIGHT_M  # camera above the road at rest
+    mount_pitch_rad: float = geometry.MOUNT_PITCH_RAD  # at rest, positive = down
 
     @property
     def wheelbase_m(self) -> float:

@@ -1,99 +1,57 @@
-"""The Detector protocol, its data types and the registry of detectors by name.
+"""The registry of detectors by name, and :func:`run_detector`, which runs one safely.
 
-A detector turns a camera frame into 3D lanes in the ego ground frame (X right, Y forward, Z up,
-metres; see ``clgo_env/geometry.py``). A *pose-estimating* detector also estimates the camera pose
-(height [m], pitch [rad, positive = down]) from the frame; a *pose-dependent* one needs a pose
-given. Every detector implements ``detect(frame, pose)``; pose estimators also ``estimate_pose``.
-
-Registry: built-ins register with :func:`register`; third-party packages through the entry-point
-group ``clgo_env.detectors`` (``name = "package.module:factory"``); and any ``package.module:Class``
-path works without installing. :func:`create` finds them in that order.
+Built-ins are known by ``"module:attr"`` strings (imported on first use, so that no detector module
+is imported by the registry and the detectors, which import the types, form no cycle);
+third-party packages register through the entry-point group ``clgo_env.detectors``
+(``name = "package.module:factory"``); any ``package.module:Class`` path works without installing;
+:func:`register` adds a factory at run time. :func:`create` looks them up in that order.
+The data types live in :mod:`perception.types` and are re-exported here.
 """
 from __future__ import annotations
 
+import importlib
 import math
-from dataclasses import dataclass, field
-from typing import Callable, Protocol, runtime_checkable
+from typing import Callable
 
 import numpy as np
 
 from .plugins import entry_point_names, resolve_plugin
+from .types import Detection, Detector, FrameInput, GroundTruth, Lane3D, Pose  # noqa: F401  (re-exported)
 
 ENTRY_POINT_GROUP = "clgo_env.detectors"
 
-
-@dataclass(frozen=True)
-class Pose:
-    height_m: float
-    pitch_rad: float
-
-    def is_finite(self) -> bool:
-        return math.isfinite(self.height_m) and math.isfinite(self.pitch_rad)
-
-
-@dataclass
-class Lane3D:
-    points: np.ndarray  # [N, 3] ego ground frame [m], N >= 2, Y increasing
-    prob: float = 1.0
-
-
-@dataclass
-class GroundTruth:
-    """What the simulator knows about a frame; only oracle detectors may read it."""
-
-    lanes: list[np.ndarray]  # each [N, 3]
-    visibility: list[np.ndarray]  # each [N]
-    pose: Pose
-    centre_lines: list[np.ndarray] = field(default_factory=list)
-    centre_visibility: list[np.ndarray] = field(default_factory=list)
-
-    @classmethod
-    def from_frame(cls, f) -> "GroundTruth":
-        """From a dataset frame (``clgo_env.dataset.Frame``)."""
-        return cls(f.lane_lines, f.lane_visibility, Pose(f.cam_height, f.cam_pitch), f.centre_lines,
-                   f.centre_visibility)
-
-    @classmethod
-    def from_info(cls, info: dict) -> "GroundTruth":
-        """From the env's ``info`` dict."""
-        return cls(info["lane_lines"], info["lane_visibility"], Pose(info["cam_height"], info["cam_pitch"]),
-                   info.get("centre_lines", []), info.get("centre_visibility", []))
-
-
-@dataclass
-class FrameInput:
-    image: np.ndarray  # [H, W, 3] uint8 BGR
-    truth: GroundTruth | None = None
-    index: int = 0  # frame number within the episode / split
-
-
-@dataclass
-class Detection:
-    """One frame's perception output. ``error`` is set (and ``lanes`` empty) when the detector
-    failed on this frame; the pipeline records it and goes on."""
-
-    lanes: list[Lane3D]
-    pose: Pose | None  # the pose the lanes were detected with
-    estimated_pose: Pose | None = None  # the detector's own estimate, where it made one
-    error: str | None = None
-
-
-@runtime_checkable
-class Detector(Protocol):
-    name: str
-    estimates_pose: bool
-
-    def reset(self) -> None: ...
-
-    def estimate_pose(self, frame: FrameInput) -> Pose: ...
-
-    def detect(self, frame: FrameInput, pose: Pose) -> list[Lane3D]: ...
+#: the built-in detectors: name -> "module:factory"
+BUILTIN = {
+    "oracle": "perception.oracle:OracleDetector",
+    "ipm-classic": "perception.ipm_classic:IPMClassicDetector",
+    "clgo": "perception.clgo.detector:clgo",
+    "clgo-stage1": "perception.clgo.detector:clgo_stage1",
+}
 
 
 # ---------------------------------------------------------------------------------------------
 # Registry
 # ---------------------------------------------------------------------------------------------
-_REGISTRY: dict[str, Callable[..., Detector]] = {}
+class _Lazy(dict):
+    """name -> factory, importing a built-in's module when it is first asked for."""
+
+    def __contains__(self, name) -> bool:
+        return super().__contains__(name) or name in BUILTIN
+
+    def __getitem__(self, name):
+        if not super().__contains__(name) and name in BUILTIN:
+            module, _, attr = BUILTIN[name].partition(":")
+            try:
+                self[name] = getattr(importlib.import_module(module), attr)
+            except ImportError as e:
+                raise RuntimeError(f"built-in detector {name!r} cannot be imported: {e}") from e
+        return super().__getitem__(name)
+
+    def keys(self):
+        return set(super().keys()) | set(BUILTIN)
+
+
+_REGISTRY: dict[str, Callable[..., Detector]] = _Lazy()
 
 
 def register(name: str):
@@ -104,23 +62,12 @@ def register(name: str):
     return deco
 
 
-def _builtins() -> None:
-    # importing the modules registers their detectors
-    from . import ipm_classic, oracle  # noqa: F401
-    try:
-        from .clgo import detector as _clgo  # noqa: F401
-    except ImportError:  # torch-less installs still get the oracle
-        pass
-
-
 def available() -> list[str]:
-    _builtins()
-    return sorted(set(_REGISTRY) | entry_point_names(ENTRY_POINT_GROUP))
+    return sorted(set(_REGISTRY.keys()) | entry_point_names(ENTRY_POINT_GROUP))
 
 
 def resolve(name: str) -> Callable[..., Detector]:
     """The factory for ``name``: built-in, entry point, or ``package.module:Class``."""
-    _builtins()
     return resolve_plugin("detector", ENTRY_POINT_GROUP, name, _REGISTRY)
 
 

@@ -20,12 +20,11 @@ import numpy as np
 
 from clgo_env import geometry
 
-from .detector import FrameInput, Lane3D, Pose, register
+from .types import FrameInput, Lane3D, Pose
 
 TOP = geometry.TopView(x_range=(-12.0, 12.0), y_range=(3.0, 83.0), height=320, width=480)  # 5 cm x 25 cm
 
 
-@register("ipm-classic")
 class IPMClassicDetector:
     name = "ipm-classic"
     estimates_pose = False

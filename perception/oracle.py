@@ -13,10 +13,9 @@ import numpy as np
 
 from clgo_env import geometry
 
-from .detector import FrameInput, Lane3D, Pose, register
+from .types import FrameInput, Lane3D, Pose
 
 
-@register("oracle")
 class OracleDetector:
     name = "oracle"
     estimates_pose = True

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 
 
-from .detector import Detection, Detector, FrameInput, GroundTruth, Pose, run_detector
+from .detector import run_detector
+from .types import Detection, Detector, FrameInput, GroundTruth, Pose
 
 POSE_SOURCES = ("gt", "fixed", "predicted", "tracked")
 

@@ -26,7 +26,7 @@ def resolve_plugin(kind: str, group: str, name: str, builtins: dict):
             return getattr(importlib.import_module(module), attr)
         except Exception as e:
             raise RuntimeError(f"{kind} {name!r} could not be imported: {type(e).__name__}: {e}") from e
-    known = sorted(set(builtins) | entry_point_names(group))
+    known = sorted(set(builtins.keys()) | entry_point_names(group))
     raise KeyError(f"unknown {kind} {name!r}; available: {', '.join(known)} (or give a package.module:Class path)")
 
 

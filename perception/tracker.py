@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from .detector import Pose
+from clgo_env import geometry
+
+from .types import Pose
 
 PARAMS_FILE = Path(__file__).with_name("tracker_params.json")
 CHI2_2DOF_999 = 13.82
@@ -36,8 +38,8 @@ class TrackerParams:
     B: list  # 4x1
     Q: list  # 4x4
     R: list  # 2x2
-    mount_height_m: float = 1.55
-    mount_pitch_rad: float = math.radians(2.0)
+    mount_height_m: float = geometry.MOUNT_HEIGHT_M
+    mount_pitch_rad: float = geometry.MOUNT_PITCH_RAD
     source: str = ""
 
     @classmethod

@@ -1,10 +1,11 @@
 """Training checkpoints (exact resume) and the shipped weights file, with clear errors."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import torch
+
+from clgo_env.atomic import atomic_path
 
 from .model import CLGo, CLGoConfig
 
@@ -13,10 +14,8 @@ DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "clgo.pt"
 
 
 def _atomic_save(obj, path: Path) -> None:
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
 
 
 def save_training(path: Path, model, opt, sched, step: int, args: dict) -> None:

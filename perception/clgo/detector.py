@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..detector import FrameInput, Lane3D, Pose, register
+from ..types import FrameInput, Lane3D, Pose
 from .checkpoint import DEFAULT_WEIGHTS, load_model
 from .model import Y_SCALE, LaneOutput, lane_points
 
@@ -107,12 +107,10 @@ def _weights_files(kwargs: dict) -> list[str]:
     return [str(kwargs.get("weights") or DEFAULT_WEIGHTS)]
 
 
-@register("clgo")
 def clgo(**kwargs) -> CLGoDetector:
     return CLGoDetector(**kwargs)
 
 
-@register("clgo-stage1")
 def clgo_stage1(**kwargs) -> CLGoDetector:
     det = CLGoDetector(stage1_lanes=True, **kwargs)
     det.name = "clgo-stage1"
