@@ -186,22 +186,12 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None) -> dict:
 
 
 def _overlay(image, info, lanes, pose, K):
-    import cv2
+    """True lanes (green) and detected lanes (red), both drawn with the true pose: where they lie."""
+    from clgo_env.draw import DETECTED_COLOUR, draw_lanes
 
-    from clgo_env import geometry
-
-    img = image.copy()
-    for pts, vis in zip(info["lane_lines"], info["lane_visibility"]):
-        v = np.asarray(vis) > 0
-        if v.sum() >= 2:
-            uv, _ = geometry.project(np.asarray(pts)[v], info["cam_height"], info["cam_pitch"], K)
-            cv2.polylines(img, [np.round(uv * 16).astype(np.int32)], False, (0, 220, 0), 1, cv2.LINE_AA, 4)
-    for pts in lanes:  # detected lanes drawn with the true pose: where they really lie
-        uv, dep = geometry.project(np.asarray(pts), info["cam_height"], info["cam_pitch"], K)
-        uv = uv[dep > 0.5]
-        if len(uv) >= 2:
-            cv2.polylines(img, [np.round(uv * 16).astype(np.int32)], False, (0, 0, 255), 1, cv2.LINE_AA, 4)
-    return img
+    img = draw_lanes(image.copy(), info["lane_lines"], info["cam_height"], info["cam_pitch"], K,
+                     visibility=info["lane_visibility"])
+    return draw_lanes(img, lanes, info["cam_height"], info["cam_pitch"], K, DETECTED_COLOUR)
 
 
 def _write_video(path: Path, frames, fps: int) -> None:

@@ -6,13 +6,10 @@ import math
 
 import numpy as np
 
+from clgo_env.vehicle import VehicleParams
+
 from .centreline import Centreline, ego_centreline
 
-WHEELBASE_M = 2.8
-CAMERA_TO_REAR_AXLE_M = 2.2  # the camera sits 0.6 m ahead of the CG, the rear axle 1.6 m behind it
-MAX_STEER_RAD = 0.5
-FRONT_AXLE_Y = WHEELBASE_M - CAMERA_TO_REAR_AXLE_M  # front axle relative to the camera [m]
-MAX_ACCEL, MAX_DECEL = 3.0, 8.0
 MAX_JUMP_M = 1.0  # a centreline moving more than this between frames is treated as absurd
 
 
@@ -21,13 +18,19 @@ class LaneAgent:
 
     Missing or absurd detections (no lanes, NaN, a jump of > 1 m) never crash it: it holds the
     last good centreline for ``hold_s``, decaying the steering towards straight, and slows to
-    ``slow_factor`` of the target speed while blind for more than ``slow_after_s``."""
+    ``slow_factor`` of the target speed while blind for more than ``slow_after_s``. Geometry and
+    limits come from ``vehicle`` (the env's :class:`VehicleParams`, default the standard car)."""
 
     name = "base"
 
     def __init__(self, scenario=None, dt: float = 0.05, hold_s: float = 1.0, slow_after_s: float = 0.5,
-                 slow_factor: float = 0.6, speed_gain: float = 1.5, min_prob: float = 0.5):
+                 slow_factor: float = 0.6, speed_gain: float = 1.5, min_prob: float = 0.5,
+                 vehicle: VehicleParams | None = None):
         self.scenario, self.dt, self.min_prob = scenario, dt, min_prob
+        self.vehicle = vehicle or VehicleParams()
+        self.wheelbase_m = self.vehicle.wheelbase_m
+        self.camera_to_rear_axle_m = self.vehicle.camera_to_rear_axle_m
+        self.front_axle_y = self.wheelbase_m - self.camera_to_rear_axle_m  # front axle ahead of the camera [m]
         self.hold_s, self.slow_after_s, self.slow_factor, self.speed_gain = hold_s, slow_after_s, slow_factor, speed_gain
         self.reset()
 
@@ -60,7 +63,8 @@ class LaneAgent:
         if c is not None:
             self.last, self.blind_s = c, 0.0
             self.width = 0.9 * self.width + 0.1 * c.width
-            self.steer = float(np.clip(self.steering(c, speed), -MAX_STEER_RAD, MAX_STEER_RAD))
+            lim = self.vehicle.max_steer_rad
+            self.steer = float(np.clip(self.steering(c, speed), -lim, lim))
         else:
             self.invalid_frames += 1
             self.blind_s += self.dt
@@ -73,5 +77,4 @@ class LaneAgent:
             target *= self.slow_factor
         accel = self.speed_gain * (target - speed)
         self.t += self.dt
-        a = accel / MAX_ACCEL if accel >= 0 else accel / MAX_DECEL
-        return np.array([self.steer / MAX_STEER_RAD, np.clip(a, -1, 1)], np.float32)
+        return self.vehicle.action(self.steer, accel)

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from .base import CAMERA_TO_REAR_AXLE_M, FRONT_AXLE_Y, WHEELBASE_M, LaneAgent
+from .base import LaneAgent
 
 
 class PurePursuitAgent(LaneAgent):
@@ -26,10 +26,10 @@ class PurePursuitAgent(LaneAgent):
         x = c.x_at(y)
         if not math.isfinite(x):
             y, x = float(c.y[-1]), float(c.x[-1])
-        yr = y + CAMERA_TO_REAR_AXLE_M
+        yr = y + self.camera_to_rear_axle_m
         l2 = x * x + yr * yr
-        delta = math.atan(2.0 * WHEELBASE_M * (-x) / l2)
+        delta = math.atan(2.0 * self.wheelbase_m * (-x) / l2)
         # the rear axle slips outwards in a curve; a small term on the near offset removes the bias
         near = (c.y <= c.y[0] + 10.0)
-        x0 = float(np.polyval(np.polyfit(c.y[near], c.x[near], 1), FRONT_AXLE_Y)) if near.sum() >= 2 else float(c.x[0])
+        x0 = float(np.polyval(np.polyfit(c.y[near], c.x[near], 1), self.front_axle_y)) if near.sum() >= 2 else float(c.x[0])
         return delta - self.k_off * x0

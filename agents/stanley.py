@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from .base import FRONT_AXLE_Y, WHEELBASE_M, LaneAgent
+from .base import LaneAgent
 
 
 class StanleyAgent(LaneAgent):
@@ -25,8 +25,8 @@ class StanleyAgent(LaneAgent):
             cq, b, a = np.polyfit(c.y[near], c.x[near], 2)
         else:
             cq, b, a = 0.0, 0.0, float(c.x[0])
-        y = FRONT_AXLE_Y
+        y = self.front_axle_y
         e = a + b * y + cq * y * y
         psi = math.atan(b + 2 * cq * y)
         kappa = -2.0 * cq  # positive = curving left
-        return math.atan(WHEELBASE_M * kappa) - psi - math.atan(self.k * e / (speed + self.v0))
+        return math.atan(self.wheelbase_m * kappa) - psi - math.atan(self.k * e / (speed + self.v0))

@@ -7,16 +7,12 @@ import cv2
 import numpy as np
 
 from . import geometry
+from .draw import draw_lanes
 
 
 def debug_frame(image: np.ndarray, info: dict, K: geometry.Intrinsics, road, scenario) -> np.ndarray:
-    cam = image.copy()
     h, phi = info["cam_height"], info["cam_pitch"]
-    for pts, vis in zip(info["lane_lines"], info["lane_visibility"]):
-        v = np.asarray(vis) > 0
-        if v.sum() >= 2:
-            uv, _ = geometry.project(np.asarray(pts)[v], h, phi, K)
-            cv2.polylines(cam, [np.round(uv * 16).astype(np.int32)], False, (0, 220, 0), 1, cv2.LINE_AA, 4)
+    cam = draw_lanes(image.copy(), info["lane_lines"], h, phi, K, visibility=info["lane_visibility"])
     H, W = cam.shape[:2]
     strip_h = max(60, H // 3)
     # top-down: ego frame X in [-10, 10] m across, Y in [0, 60] m along the strip

@@ -139,12 +139,9 @@ class LaneKeepingEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != self.action_space.shape or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be {self.action_space.shape[0]} finite numbers, got {action!r}")
-        a = np.clip(a, -1.0, 1.0)
         p = self.params
-        steer = float(a[0]) * p.max_steer_rad
-        if self.control == "steering+accel":
-            accel = float(a[1]) * (p.max_accel_mps2 if a[1] >= 0 else p.max_decel_mps2)
-        else:
+        steer, accel = p.physical(a)
+        if self.control == "steering":
             accel = speed_control(self._state.speed, self.scenario.target_speed(self.t + self.dt), p)
         h = self.dt / self.n_sub
         for _ in range(self.n_sub):

@@ -33,6 +33,8 @@ APOLLO_K = ((2015.0, 0.0, 960.0), (0.0, 2015.0, 540.0), (0.0, 0.0, 1.0))
 APOLLO_SIZE = (1080, 1920)  # (height, width) [px]
 #: Network input size (height, width) [px].
 DEFAULT_SIZE = (360, 480)
+#: points closer to the camera than this depth [m] are not drawn and not visible
+MIN_DEPTH_M = 0.5
 #: the nominal camera mount (height above the road [m], pitch [rad, positive = down]) at rest:
 #: the vehicle's default, the scenarios' default and the tracker's prior
 MOUNT_HEIGHT_M = 1.55

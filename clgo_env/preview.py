@@ -12,22 +12,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import geometry
+from . import draw, geometry
 from .atomic import atomic_path
 from .dataset import check_split, render_sample
 
 
 def draw_lanes(image: np.ndarray, lanes, visibility, h: float, phi: float, color=(0, 0, 255)) -> np.ndarray:
-    K = geometry.Intrinsics.apollo(*image.shape[:2])
-    out = image.copy()
-    for pts, vis in zip(lanes, visibility):
-        pts = np.asarray(pts, float)
-        v = np.asarray(vis) > 0
-        if v.sum() < 2:
-            continue
-        uv, _ = geometry.project(pts[v], h, phi, K)
-        cv2.polylines(out, [np.round(uv * 16).astype(np.int32)], False, color, 1, cv2.LINE_AA, 4)
-    return out
+    """A copy of ``image`` with the visible lanes drawn (see :func:`clgo_env.draw.draw_lanes`)."""
+    return draw.draw_lanes(image.copy(), lanes, h, phi, color=color, visibility=visibility)
 
 
 def draw_lanes_top(top: np.ndarray, lanes, visibility, view: geometry.TopView, color=(0, 0, 255)) -> np.ndarray:

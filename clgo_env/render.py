@@ -147,7 +147,7 @@ class Renderer:
             uv, depth = geometry.project(ego, h, phi, self.K)
         pix = np.round(uv * SCALE)
         pix = np.where(np.isfinite(pix), np.clip(pix, -2**26, 2**26), 0).astype(np.int32)
-        ok = depth > 0.5  # [n_d, n_s]
+        ok = depth > geometry.MIN_DEPTH_M  # [n_d, n_s]
 
         centre = road.position(s, 0.0)
         c_ego = frame.to_ego(np.column_stack([centre, z]))
@@ -221,7 +221,7 @@ class Renderer:
         ego = frame.to_ego(np.column_stack([xy, self.road.elevation.z(ss.ravel())]))
         uv, dep = geometry.project(ego, h, phi, self.K)
         uv, dep = uv.reshape(len(sel), len(ang), 2), dep.reshape(len(sel), len(ang))
-        front = np.all(dep > 0.5, axis=1)
+        front = np.all(dep > geometry.MIN_DEPTH_M, axis=1)
         polys = list(np.round(uv[front] * SCALE).astype(np.int32))
         kinds = sel[front, 4].astype(int).tolist()
         if not polys:
@@ -245,7 +245,7 @@ class Renderer:
         top = base + np.array([0.0, 0.0, o.height_m])
         ego = frame.to_ego(np.vstack([base, top]))
         uv, dep = geometry.project(ego, h, phi, self.K)
-        if not np.all(dep > 0.5):
+        if not np.all(dep > geometry.MIN_DEPTH_M):
             return
         p = np.round(uv * SCALE).astype(np.int32)
         hull = cv2.convexHull(p)

@@ -52,7 +52,7 @@ def annotate(road: Road, frame, s0: float, h: float, phi: float, K: geometry.Int
         for ln in road.lane_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M, centre=centre):
             with np.errstate(divide="ignore", invalid="ignore"):
                 uv, depth = geometry.project(ln.points, h, phi, K)
-            inside = (depth > 0.5) & (uv[:, 0] >= 0) & (uv[:, 0] <= K.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= K.height - 1)
+            inside = (depth > geometry.MIN_DEPTH_M) & (uv[:, 0] >= 0) & (uv[:, 0] <= K.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= K.height - 1)
             v = ln.visible & inside
             if occluder_mask is not None and v.any():
                 iu = np.clip(np.round(uv[v, 0]).astype(int), 0, K.width - 1)

@@ -55,6 +55,23 @@ class VehicleParams:
     def wheelbase_m(self) -> float:
         return self.l_front_m + self.l_rear_m
 
+    @property
+    def camera_to_rear_axle_m(self) -> float:
+        return self.camera_x_m + self.l_rear_m
+
+    def action(self, steer_rad: float, accel_mps2: float) -> np.ndarray:
+        """The env's normalised action ``[-1, 1]^2`` for a front-wheel angle and an acceleration."""
+        a = accel_mps2 / self.max_accel_mps2 if accel_mps2 >= 0 else accel_mps2 / self.max_decel_mps2
+        return np.array([steer_rad / self.max_steer_rad, np.clip(a, -1, 1)], np.float32)
+
+    def physical(self, action) -> tuple[float, float]:
+        """``(front-wheel angle [rad], acceleration [m/s^2])`` of a normalised action (clipped)."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        steer = float(a[0]) * self.max_steer_rad
+        if len(a) < 2:
+            return steer, float("nan")
+        return steer, float(a[1]) * (self.max_accel_mps2 if a[1] >= 0 else self.max_decel_mps2)
+
 
 def _bicycle_class(p: VehicleParams):
     """highway-env's BicycleVehicle with this vehicle's parameters."""

@@ -39,8 +39,7 @@ def simulate(names, detector, every: int):
                 errors.append((est.height_m - info["cam_height"], est.pitch_rad - info["cam_pitch"]))
             accel = speed_control(info["speed"], env.scenario.target_speed(info["t"] + env.dt), env.params)
             steer = 0.05 * info["lateral_offset"] - 0.5 * info["heading_error"]
-            a = np.array([steer / env.params.max_steer_rad, accel / (env.params.max_accel_mps2 if accel >= 0
-                                                                     else env.params.max_decel_mps2)], np.float32)
+            a = env.params.action(steer, accel)
             rows.append((info["cam_height"] - info["mount_height"], info["cam_pitch"] - info["mount_pitch"], accel))
             obs, _, term, trunc, info = env.step(a)
             done = term or trunc

@@ -2,6 +2,8 @@
 pose estimate) and ``clgo-stage1`` (stage 1's own lanes: pose-free end to end)."""
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import torch
 
@@ -41,10 +43,9 @@ class CLGoDetector:
 
     def __init__(self, weights: str | None = None, threads: int | None = None, min_prob: float = 0.0,
                  stage1_lanes: bool = False):
-        if threads:  # default: leave torch's thread count to the caller (run_eval sets it per worker)
-            torch.set_num_threads(threads)
-        # channels-last would be 1.35x faster (benchmarks/clgo_speed.py) but changes outputs at the
-        # float-rounding level, which a closed loop amplifies: results are quoted for the default layout
+        # threads: torch's thread count while this detector runs (restored after each call); by
+        # default the caller's (run_eval sizes it per worker)
+        self.threads = threads
         self.model = load_model(weights)
         self.min_prob = min_prob
         self.stage1_lanes = stage1_lanes
@@ -62,13 +63,26 @@ class CLGoDetector:
         x = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2)
         return self.model.normalise(x)
 
+    @contextlib.contextmanager
+    def _thread_count(self):
+        before = torch.get_num_threads()
+        if self.threads and self.threads != before:
+            torch.set_num_threads(self.threads)
+        try:
+            yield
+        finally:
+            if torch.get_num_threads() != before:
+                torch.set_num_threads(before)
+
     @torch.inference_mode()
     def _stage1(self, frame: FrameInput):
-        key = id(frame.image)
-        if self._cache is None or self._cache[0] != key:
+        # keyed on the image object itself, which the cache holds: an id() could be reused by the
+        # next frame once this one is freed
+        if self._cache is None or self._cache[0] is not frame.image:
             x = self._tensor([frame.image])
-            out = self.model(x, run_stage2=False)
-            self._cache = (key, x, out)
+            with self._thread_count():
+                out = self.model(x, run_stage2=False)
+            self._cache = (frame.image, x, out)
         return self._cache[1], self._cache[2]
 
     def estimate_pose(self, frame: FrameInput) -> Pose:
@@ -82,10 +96,8 @@ class CLGoDetector:
             return lanes_from_output(out.stage1, 0, self.min_prob)
         h = torch.tensor([pose.height_m], dtype=x.dtype)
         phi = torch.tensor([pose.pitch_rad], dtype=x.dtype)
-        from clgo_env import geometry
-
-        top = geometry.ipm_warp(x, h, phi, self.model.K, self.model.top)
-        lanes2, _, _ = self.model.stage2(top)
+        with self._thread_count():
+            lanes2, _ = self.model.stage2_from(x, out.features, h, phi)
         return lanes_from_output(lanes2, 0, self.min_prob)
 
     @torch.inference_mode()
@@ -96,7 +108,8 @@ class CLGoDetector:
         if poses is not None:
             pose = (torch.tensor([p.height_m for p in poses], dtype=x.dtype),
                     torch.tensor([p.pitch_rad for p in poses], dtype=x.dtype))
-        out = self.model(x, pose=pose)
+        with self._thread_count():
+            out = self.model(x, pose=pose)
         lanes_out = out.stage1 if self.stage1_lanes else out.stage2
         est = [Pose(float(h), float(p)) for h, p in zip(out.height, out.pitch)]
         return [lanes_from_output(lanes_out, b, self.min_prob) for b in range(len(images))], est

@@ -221,6 +221,7 @@ class CLGoOutput:
     pitch: torch.Tensor  # [B] rad
     stage2: LaneOutput | None
     top_view: torch.Tensor | None  # [B, 3, 208, 108] the IPM stage 2 saw (image variant)
+    features: torch.Tensor | None = None  # stage 1's backbone features (what the "features" variant warps)
 
 
 class CLGo(nn.Module):
@@ -252,13 +253,13 @@ class CLGo(nn.Module):
         ``aux``: lane outputs carry every decoder layer's prediction (for the auxiliary losses)."""
         lanes1, (h, phi), feat = self.stage1(images, aux=aux)
         if not run_stage2:
-            return CLGoOutput(lanes1, h, phi, None, None)
+            return CLGoOutput(lanes1, h, phi, None, None, feat)
         if pose is None:
             ph, pphi = (h.detach(), phi.detach()) if detach_pose else (h, phi)
         else:
             ph, pphi = pose
         lanes2, top = self.stage2_from(images, feat, ph, pphi, aux=aux)
-        return CLGoOutput(lanes1, h, phi, lanes2, top)
+        return CLGoOutput(lanes1, h, phi, lanes2, top, feat)
 
     def stage2_from(self, images: torch.Tensor, feat: torch.Tensor | None, h: torch.Tensor, phi: torch.Tensor,
                     aux: bool = False) -> tuple[LaneOutput, torch.Tensor | None]:
