@@ -5,7 +5,8 @@
   model) and ``clgo_env.atomic`` (atomic file writes) from the env;
   the training and evaluation CLIs (``benchmark``, ``centre_error``, ``tracker_fit``, CLGo's
   ``train`` and its ``data`` stream) may also use ``clgo_env.dataset`` / ``clgo_env.env``;
-* ``agents`` use ``perception``'s types only; no package imports ``run_eval``;
+* ``agents`` use ``perception``'s types only; nothing below ``evaluation`` imports it, and no
+  package imports ``run_eval``;
 * and there is no import cycle between modules.
 Imports inside functions count too."""
 import ast
@@ -14,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("clgo_env", "perception", "agents", "scenarios")
+PACKAGES = ("clgo_env", "perception", "agents", "scenarios", "evaluation")
 
 
 def module_name(path: Path) -> str:
@@ -65,7 +66,7 @@ DETECTOR_SIDE = [m for m in GRAPH if m in ("perception.oracle", "perception.ipm_
 
 @pytest.mark.parametrize("module", sorted(m for m in GRAPH if m.startswith("clgo_env")))
 def test_the_env_imports_nothing_above_it(module):
-    bad = {i for i in GRAPH[module] if i.split(".")[0] in ("perception", "agents", "scenarios", "run_eval")}
+    bad = {i for i in GRAPH[module] if i.split(".")[0] in ("perception", "agents", "scenarios", "evaluation", "run_eval")}
     assert not bad, f"{module} imports {sorted(bad)}"
 
 
@@ -75,8 +76,10 @@ def test_detectors_and_model_use_only_the_camera_model_of_the_env(module):
     assert not bad, f"{module} imports {sorted(bad)}"
 
 
-def test_nobody_imports_run_eval():
+def test_nobody_imports_run_eval_and_only_run_eval_imports_evaluation():
     assert not [m for m, imps in GRAPH.items() if "run_eval" in imps]
+    users = {m for m, imps in GRAPH.items() if any(i.startswith("evaluation") for i in imps)}
+    assert {m for m in users if not m.startswith("evaluation")} <= {"run_eval"}
 
 
 def test_agents_use_only_perception_types():

@@ -1,0 +1,28 @@
+"""Checks made before any episode runs, so that bad input fails at once with one clear line."""
+from __future__ import annotations
+
+from perception.plugins import parse_kwargs
+
+from .episode import cache_detector
+from .jobs import Job
+
+
+def check_setup(a, jobs: list[Job]) -> None:
+    """Fail before any episode runs: unknown names, bad arguments, unreadable weights, scenario
+    errors, and pose sources the detector cannot serve."""
+    import agents
+    from perception.detector import create
+    from scenarios import load
+
+    for sc in {j.scenario for j in jobs}:
+        load(sc)
+    det = create(a.detector, **parse_kwargs(a.detector_arg, "--detector-arg"))
+    cache_detector(a.detector, jobs[0].detector_args if jobs else (), det)
+    needs = sorted({j.pose for j in jobs} & {"predicted", "tracked"})
+    if needs and not getattr(det, "estimates_pose", False):
+        raise ValueError(f"detector {a.detector!r} does not estimate the camera pose (estimates_pose = False), "
+                         f"so --pose {' '.join(needs)} cannot run; use --pose gt fixed, or give it a pose "
+                         f"estimator (ipm-classic: --detector-arg pose_estimator=clgo)")
+    first = load(jobs[0].scenario) if jobs else None
+    agents.create(a.agent, scenario=first, dt=1.0 / first.policy_hz if first else 0.05,
+                  **parse_kwargs(a.agent_arg, "--agent-arg"))

@@ -1,0 +1,125 @@
+"""One closed-loop episode: env + perception pipeline + agent, scored on ground truth."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from gymnasium.wrappers import TimeLimit
+
+import agents
+from clgo_env.atomic import atomic_path
+from clgo_env.draw import DETECTED_COLOUR, draw_lanes
+from clgo_env.env import LaneKeepingEnv
+from clgo_env.scoring import score_episode
+from perception.detector import create
+from perception.metrics import Accumulator
+from perception.pipeline import PerceptionPipeline
+from scenarios import load
+from scenarios.sweeps import apply_sweep
+
+from .jobs import Job, job_config
+
+_DETECTORS: dict = {}  # one detector per (name, args) and process
+
+
+def make_detector(name: str, args: tuple):
+    key = (name, args)
+    if key not in _DETECTORS:
+        _DETECTORS[key] = create(name, **dict(args))
+    return _DETECTORS[key]
+
+
+def load_scenario(job: Job):
+    sc = load(job.scenario)
+    if job.sweep:
+        sc = apply_sweep(sc, *job.sweep)
+    return sc
+
+
+def cache_detector(name: str, args: tuple, det) -> None:
+    """Keep a detector made elsewhere (run_eval's up-front check) for the episodes of this process."""
+    _DETECTORS[(name, args)] = det
+
+
+def lagged(x: np.ndarray) -> np.ndarray:
+    """``x`` one step late: the pose used at step k was estimated from the frame before the k-th
+    physics step, so it is compared with the truth of step k - 1."""
+    return np.concatenate([x[:1], x[:-1]]) if len(x) else x
+
+
+def run_episode(job: Job, out_dir: Path | None = None, scenario=None) -> dict:
+    """One episode; returns its summary and per-step traces (JSON-ready). ``scenario`` replaces
+    the job's scenario file (tests build scenarios in code)."""
+    sc = scenario or load_scenario(job)
+    base = LaneKeepingEnv(sc)
+    env = TimeLimit(base, job.max_steps) if job.max_steps else base
+    det = make_detector(job.detector, job.detector_args)
+    pipe = PerceptionPipeline(det, job.pose)
+    agent = agents.create(job.agent, scenario=sc, dt=1.0 / sc.policy_hz, **dict(job.agent_args))
+    obs, info = env.reset(seed=job.seed)
+    pipe.reset()
+    agent.reset()
+    acc = Accumulator()
+    tr = {k: [] for k in ("t", "offset", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used",
+                          "lat_accel", "speed")}
+    errors, frames = [], []
+    terminated = truncated = False
+    s0, steps = info["s"], 0
+    while not (terminated or truncated):
+        d = pipe(obs, info)
+        if d.error:
+            errors.append({"t": info["t"], "error": d.error})
+        lanes = [l.points for l in d.lanes]
+        acc.add(lanes, [l.prob for l in d.lanes], info["lane_lines"], info["lane_visibility"])
+        pose = d.pose
+        tr["pitch_used"].append(pose.pitch_rad if pose else math.nan)
+        tr["height_used"].append(pose.height_m if pose else math.nan)
+        tr["pitch_est"].append(d.estimated_pose.pitch_rad if d.estimated_pose else math.nan)
+        if job.video:
+            frames.append(_overlay(obs["image"], info, lanes, base.K))
+        action = agent.act(d, obs, info)
+        obs, _, terminated, truncated, info = env.step(action)
+        for k, v in (("t", info["t"]), ("offset", info["lateral_offset"]), ("pitch_true", info["cam_pitch"]),
+                     ("height_true", info["cam_height"]), ("lat_accel", info["lat_accel"]), ("speed", info["speed"])):
+            tr[k].append(float(v))
+        steps += 1
+    expected = sc.route_length_m if not job.max_steps else sc.route_length_m * min(1.0, steps / (sc.duration_s * sc.policy_hz))
+    score = score_episode(tr["t"], tr["offset"], base.road.lane_width, tr["lat_accel"], info["s"] - s0, expected,
+                          terminated, base.dt, info.get("termination", ""))
+    pu, pt = np.array(tr["pitch_used"]), np.array(tr["pitch_true"])
+    hu, ht = np.array(tr["height_used"]), np.array(tr["height_true"])
+    pt_prev, ht_prev = lagged(pt), lagged(ht)
+    lane_metric = acc.summary()
+    result = {
+        "key": job.key, "scenario": sc.name, "detector": job.detector, "pose": job.pose, "agent": job.agent,
+        "episode": job.episode, "seed": job.seed, "sweep": list(job.sweep) or None,
+        "config": job_config(job), **score.to_dict(),
+        "pitch_rms_error_deg": float(np.degrees(np.sqrt(np.nanmean((pu - pt_prev) ** 2)))) if len(pu) else math.nan,
+        "height_rms_error_m": float(np.sqrt(np.nanmean((hu - ht_prev) ** 2))) if len(hu) else math.nan,
+        "lane_f_score": lane_metric["f_score"] * 100, "lane_x_error_near": lane_metric["x_error_near"],
+        "lane_x_error_far": lane_metric["x_error_far"], "lane_z_error_near": lane_metric["z_error_near"],
+        "lane_z_error_far": lane_metric["z_error_far"],
+        "detector_errors": len(errors), "detector_error_examples": errors[:5], "trace": tr,
+    }
+    if job.video and out_dir is not None and frames:
+        _write_video(out_dir / "videos" / f"{job.key}.mp4", frames, int(sc.policy_hz))
+    return result
+
+
+def _overlay(image, info, lanes, K):
+    """True lanes (green) and detected lanes (red), both drawn with the true pose: where they lie."""
+    img = draw_lanes(image.copy(), info["lane_lines"], info["cam_height"], info["cam_pitch"], K,
+                     visibility=info["lane_visibility"])
+    return draw_lanes(img, lanes, info["cam_height"], info["cam_pitch"], K, DETECTED_COLOUR)
+
+
+def _write_video(path: Path, frames, fps: int) -> None:
+    import cv2
+
+    h, w = frames[0].shape[:2]
+    with atomic_path(path) as tmp:
+        vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        for f in frames:
+            vw.write(f)
+        vw.release()

@@ -1,0 +1,96 @@
+"""Evaluation jobs: one episode's full configuration, its fingerprint, and the job list of a run.
+
+A job's key (its episode file name) ends in a fingerprint of everything that can change its result,
+with the contents of every file it reads, so that results are never reused across configurations.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from perception.plugins import parse_kwargs
+
+POSES = ("gt", "fixed", "predicted", "tracked")
+
+
+@dataclass(frozen=True)
+class Job:
+    scenario: str  # name or path
+    detector: str
+    pose: str
+    episode: int
+    seed: int
+    agent: str = "pure-pursuit"
+    detector_args: tuple = ()
+    max_steps: int = 0  # 0 = the scenario's duration
+    video: bool = False
+    sweep: tuple = ()  # (family, value) when part of a sweep
+    agent_args: tuple = ()
+    fingerprint: str = ""  # of every input that can change the result (see job_config)
+
+    @property
+    def key(self) -> str:
+        name = Path(self.scenario).stem
+        sw = f"__{self.sweep[0]}={self.sweep[1]:g}" if self.sweep else ""
+        fp = f"__{self.fingerprint}" if self.fingerprint else ""
+        return f"{name}{sw}__{self.detector.replace(':', '.')}__{self.pose}__{self.agent}__ep{self.episode}{fp}"
+
+
+@functools.lru_cache(maxsize=64)
+def file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def job_config(job: Job) -> dict:
+    """Everything that can change an episode's result, with the contents of the files it reads."""
+    from perception.detector import resolve
+    from scenarios import resolve_path
+
+    files = [str(v) for _, v in job.detector_args if isinstance(v, str) and os.path.isfile(v)]
+    extra = getattr(resolve(job.detector), "fingerprint_files", None)
+    if extra is not None:
+        files += [str(f) for f in extra(dict(job.detector_args))]
+    return {"scenario": job.scenario, "scenario_sha256": file_sha256(str(resolve_path(job.scenario))),
+            "sweep": list(job.sweep) or None, "detector": job.detector,
+            "detector_args": {k: v for k, v in job.detector_args},
+            "detector_files_sha256": {f: file_sha256(f) if os.path.isfile(f) else "missing" for f in sorted(set(files))},
+            "agent": job.agent, "agent_args": {k: v for k, v in job.agent_args}, "pose": job.pose,
+            "episode": job.episode, "seed": job.seed, "max_steps": job.max_steps}
+
+
+def fingerprint(config: dict) -> str:
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def build_jobs(a) -> list[Job]:
+    from scenarios import list_scenarios
+
+    det_args = tuple(sorted(parse_kwargs(a.detector_arg, "--detector-arg").items()))
+    agent_args = tuple(sorted(parse_kwargs(a.agent_arg, "--agent-arg").items()))
+    names = a.scenarios or list_scenarios()
+    jobs = []
+    if a.sweep:
+        from scenarios.sweeps import SWEEPS
+
+        if a.sweep not in SWEEPS:
+            raise ValueError(f"--sweep must be one of {', '.join(SWEEPS)}, got {a.sweep!r}")
+        base, values = SWEEPS[a.sweep]
+        specs = [(a.scenarios[0] if a.scenarios else base, (a.sweep, v)) for v in values]
+    else:
+        specs = [(n, ()) for n in names]
+    for sc, sw in specs:
+        for pose in a.pose:
+            for ep in range(a.episodes):
+                job = Job(sc, a.detector, pose, ep, a.seed + ep, a.agent, det_args, a.max_steps, a.video, sw,
+                          agent_args)
+                jobs.append(dataclasses.replace(job, fingerprint=fingerprint(job_config(job))))
+    return jobs

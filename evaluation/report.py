@@ -1,0 +1,67 @@
+"""The report of a run: per scenario x pipeline rows, the table, results.json / results.csv, plots."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+SUMMARY_FIELDS = ("scenario", "sweep", "detector", "pose", "agent", "episodes", "composite", "rms_offset_m",
+                  "max_abs_offset_m", "departures", "time_out_of_lane_s", "route_completion", "pitch_rms_error_deg",
+                  "height_rms_error_m", "lane_f_score", "lane_x_error_near", "lane_x_error_far", "lane_z_error_near",
+                  "lane_z_error_far", "detector_errors")
+
+
+def aggregate(results: list[dict]) -> list[dict]:
+    groups: dict = {}
+    for r in results:
+        sweep = f"{r['sweep'][0]}={r['sweep'][1]:g}" if r.get("sweep") else ""
+        groups.setdefault((r["scenario"], sweep, r["detector"], r["pose"], r["agent"]), []).append(r)
+    rows = []
+    for (sc, sweep, det, pose, agent), rs in groups.items():
+        row = {"scenario": sc, "sweep": sweep, "detector": det, "pose": pose, "agent": agent, "episodes": len(rs)}
+        for k in SUMMARY_FIELDS[6:]:
+            vals = [r[k] for r in rs]
+            row[k] = float(np.sum(vals)) if k in ("departures", "detector_errors") else float(np.nanmean(vals))
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    cols = [("scenario", 17, "s"), ("sweep", 18, "s"), ("detector", 10, "s"), ("pose", 10, "s"),
+            ("composite", 9, ".1f"), ("rms_offset_m", 8, ".3f"), ("max_abs_offset_m", 8, ".3f"), ("departures", 5, ".0f"),
+            ("pitch_rms_error_deg", 8, ".3f"), ("height_rms_error_m", 8, ".3f"), ("lane_f_score", 7, ".1f"),
+            ("lane_x_error_near", 7, ".3f"), ("detector_errors", 6, ".0f")]
+    heads = ["scenario", "sweep", "detector", "pose", "score", "rms[m]", "max[m]", "dep", "pitch°", "h[m]", "F", "Xnear", "err"]
+    if not any(r["sweep"] for r in rows):
+        cols, heads = [c for c in cols if c[0] != "sweep"], [h for h in heads if h != "sweep"]
+    lines = ["".join(f"{h:>{w}} " if i > 3 else f"{h:<{w}} " for i, (h, (_, w, _)) in enumerate(zip(heads, cols)))]
+    for r in rows:
+        lines.append("".join((f"{r[k]:<{w}} " if f == "s" else f"{r[k]:>{w}{f}} ") for k, w, f in cols))
+    return "\n".join(lines)
+
+
+def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
+    from perception.io import atomic_write_text
+
+    rows = aggregate(results)
+    slim = [{k: v for k, v in r.items() if k != "trace"} for r in results]
+    doc = {"summary": rows, "episodes": slim}
+    if args is not None:
+        doc = {"command": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
+                           if k not in ("workers", "debug")}, **doc}
+    atomic_write_text(out / "results.json", json.dumps(doc, indent=2))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(SUMMARY_FIELDS))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(out / "results.csv", buf.getvalue())
+    from clgo_env.plots import plot_scenarios, plot_sweeps
+
+    plot_scenarios(out / "plots", results)
+    from scenarios.sweeps import UNITS
+
+    plot_sweeps(out / "plots", rows, UNITS)
+    return rows
