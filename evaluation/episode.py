@@ -48,11 +48,12 @@ def lagged(x: np.ndarray) -> np.ndarray:
     return np.concatenate([x[:1], x[:-1]]) if len(x) else x
 
 
-def run_episode(job: Job, out_dir: Path | None = None, scenario=None) -> dict:
+def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size=None) -> dict:
     """One episode; returns its summary and per-step traces (JSON-ready). ``scenario`` replaces
-    the job's scenario file (tests build scenarios in code)."""
+    the job's scenario file (tests build scenarios in code); ``image_size`` (H, W) the camera's
+    (a detector that never looks at the frame, like the oracle, runs as well on 48 x 64)."""
     sc = scenario or load_scenario(job)
-    base = LaneKeepingEnv(sc)
+    base = LaneKeepingEnv(sc, image_size=image_size) if image_size else LaneKeepingEnv(sc)
     env = TimeLimit(base, job.max_steps) if job.max_steps else base
     det = make_detector(job.detector, job.detector_args)
     pipe = PerceptionPipeline(det, job.pose)

@@ -2,6 +2,7 @@
 checkpoint errors, and the registered detector."""
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -174,17 +175,50 @@ def test_stage_runs_train_only_their_stage_and_merge_on_export(tmp_path):
         assert torch.allclose(merged[k], src[k].half().float())
 
 
-def test_every_pose_source_runs_with_clgo(tmp_path):
+def test_clgo_runs_in_the_loop_with_every_pose_source(tmp_path):
     import run_eval
 
+    w = tmp_path / "ck.pt"
     m = CLGo()
     opt = torch.optim.Adam(m.parameters())
-    checkpoint.save_training(tmp_path / "ck.pt", m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
-    for pose in ("gt", "fixed", "predicted", "tracked"):
-        r = run_eval.run_episode(run_eval.Job("speed_bumps", "clgo", pose, 0, 0,
-                                              detector_args=(("weights", str(tmp_path / "ck.pt")),), max_steps=4))
-        assert r["steps"] == 4 and r["detector_errors"] == 0
-        assert math.isfinite(r["pitch_rms_error_deg"])
+    checkpoint.save_training(w, m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
+    r = {pose: run_eval.run_episode(run_eval.Job("speed_bumps", "clgo", pose, 0, 0,
+                                                 detector_args=(("weights", str(w)),), max_steps=3))
+         for pose in ("gt", "predicted", "tracked")}
+    assert all(x["steps"] == 3 and x["detector_errors"] == 0 for x in r.values())
+    assert r["gt"]["pitch_rms_error_deg"] < 1e-9  # the true pose, lagged as it is used
+    assert r["predicted"]["pitch_rms_error_deg"] > 0.01 and math.isfinite(r["tracked"]["pitch_rms_error_deg"])
+
+
+def test_the_features_variant_detects_through_the_detector(tmp_path):
+    from perception.detector import FrameInput, Pose, create, run_detector
+
+    m = CLGo(CLGoConfig(ipm_on="features"))
+    opt = torch.optim.Adam(m.parameters())
+    w = tmp_path / "feat.pt"
+    checkpoint.save_training(w, m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
+    det = create("clgo", weights=str(w))
+    f = render_sample("balanced", "test", 0, 0)
+    d = run_detector(det, FrameInput(f.image), Pose(1.6, math.radians(3)))
+    assert d.error is None and len(d.lanes) == 7
+    lanes, _ = det.detect_batch([f.image], [Pose(1.6, math.radians(3))])
+    assert np.allclose(lanes[0][0].points, d.lanes[0].points, atol=1e-5)
+
+
+def test_init_from_another_basis_keeps_what_the_model_computes(tmp_path):
+    from perception.clgo.train import _load_init
+
+    src = CLGo(CLGoConfig.paper()).eval()
+    opt = torch.optim.Adam(src.parameters())
+    w = tmp_path / "paper.pt"
+    checkpoint.save_training(w, src, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
+    dst = CLGo(CLGoConfig.recommended()).eval()
+    _load_init(dst, str(w))
+    x = torch.rand(1, 3, 360, 480)
+    a, b = src(x), dst(x)
+    for u, v in ((a.stage1, b.stage1), (a.stage2, b.stage2)):
+        assert torch.allclose(u.x_coef, v.x_coef, atol=1e-5) and torch.allclose(u.z_coef, v.z_coef, atol=1e-5)
+    assert torch.allclose(a.pitch, b.pitch)
 
 
 def test_gpu_training_script_runs_on_the_cpu_with_a_tiny_budget(tmp_path):

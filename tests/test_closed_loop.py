@@ -13,7 +13,8 @@ from perception.detector import Detection, Lane3D
 
 @pytest.mark.parametrize("name", scenarios.list_scenarios())
 def test_oracle_pure_pursuit_keeps_every_lane(name):
-    r = run_eval.run_episode(run_eval.Job(name, "oracle", "gt", 0, 0))
+    # the oracle reads the truth, not the frame: a tiny camera keeps the test fast
+    r = run_eval.run_episode(run_eval.Job(name, "oracle", "gt", 0, 0), image_size=(48, 64))
     assert r["departures"] == 0 and not r["terminated"]
     assert r["rms_offset_m"] < 0.15
     assert r["route_completion"] > 0.9

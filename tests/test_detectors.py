@@ -41,8 +41,12 @@ def test_oracle_noise_dropout_latency_and_flat_ground():
     bad = run_detector(flat, FrameInput(img, t), Pose(1.6, math.radians(5))).lanes[0].points
     assert np.abs(bad[:, 1] - ok[:, 1]).max() > 5
     late = detector.create("oracle", latency_frames=2)
-    for _ in range(3):
-        run_detector(late, FrameInput(img, t), None)
+    truths = [GroundTruth([l + np.array([dx, 0.0, 0.0]) for l in t.lanes], t.visibility,
+                          Pose(1.5 + 0.01 * k, 0.02 + 0.001 * k)) for k, dx in enumerate((0.0, 0.5, 1.0, 1.5))]
+    outs = [run_detector(late, FrameInput(img, tr), None) for tr in truths]
+    # two frames late: frame k shows frame k - 2 (the first frames repeat the oldest one there is)
+    assert outs[3].estimated_pose == truths[1].pose and outs[2].estimated_pose == truths[0].pose
+    assert np.allclose(outs[3].lanes[0].points[:, 0], truths[1].lanes[0][:, 0])
 
 
 def test_failing_or_nan_detectors_are_recorded_not_raised():
