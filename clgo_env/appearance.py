@@ -5,6 +5,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .spec import bounded, check_bounds
+
 BGR = tuple[int, int, int]
 
 
@@ -42,23 +44,16 @@ HELD_OUT_LIGHTING = ("overcast", "dusk")
 class Appearance:
     """Everything about how a scene looks that is not geometry."""
 
-    lighting: str = "noon"
-    exposure: float = 1.0  # multiplier on the final image
-    noise_std: float | None = None  # None: the preset's
-    blur_px: int = 0  # Gaussian blur kernel (0 = none, else odd >= 3)
-    shadows: int = 12  # number of shadow casters along 100 m of road
-    patches: int = 8  # asphalt repair patches / stains per 100 m
+    lighting: str = bounded("noon", choices=sorted(LIGHTING))
+    exposure: float = bounded(1.0, 0.3, 2.0)  # multiplier on the final image
+    noise_std: float | None = bounded(None, 0.0, 20.0)  # sensor noise [DN]; None: the preset's
+    blur_px: int = bounded(0, 0, 7, integer=True, choices=(0, 3, 5, 7))  # Gaussian blur kernel (0 = none)
+    shadows: int = bounded(12, 0, 100, integer=True)  # shadow casters along 100 m of road
+    patches: int = bounded(8, 0, 100, integer=True)  # asphalt repair patches / stains per 100 m
     asphalt_jitter: int = 0  # shift of the asphalt grey [DN]
 
     def __post_init__(self):
-        if self.lighting not in LIGHTING:
-            raise ValueError(f"lighting must be one of {sorted(LIGHTING)}, got {self.lighting!r}")
-        if not 0.3 <= self.exposure <= 2.0:
-            raise ValueError(f"exposure must be in [0.3, 2.0], got {self.exposure}")
-        if self.blur_px not in (0, 3, 5, 7):
-            raise ValueError(f"blur_px must be 0, 3, 5 or 7, got {self.blur_px}")
-        if self.noise_std is not None and not 0 <= self.noise_std <= 20:
-            raise ValueError(f"noise_std must be in [0, 20] DN, got {self.noise_std}")
+        check_bounds(self, ("lighting", "exposure", "blur_px", "noise_std"))
 
     @property
     def preset(self) -> Lighting:

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .spec import bounded
+
 MAX_GRADE = 0.08  # +-8 %
 TABLE_STEP_M = 0.05
 
@@ -18,27 +20,27 @@ TABLE_STEP_M = 0.05
 class Hill:
     """A sinusoidal grade component: ``dz/ds = grade * sin(2 pi s / wavelength + phase)``."""
 
-    grade: float  # peak grade [-], |grade| <= 0.08
-    wavelength_m: float
-    phase_rad: float = 0.0
+    grade: float = bounded(lo=-MAX_GRADE, hi=MAX_GRADE)  # peak grade [-]
+    wavelength_m: float = bounded(lo=20.0, hi=1e5)
+    phase_rad: float = bounded(0.0, -10.0, 10.0)
 
 
 @dataclass(frozen=True)
 class Feature:
     """A crest (``height_m > 0``) or dip (< 0): raised cosine from ``s_m`` over ``length_m``."""
 
-    s_m: float
-    length_m: float
-    height_m: float
+    s_m: float = bounded(lo=0.0, hi=1e5)
+    length_m: float = bounded(lo=10.0, hi=2000.0)
+    height_m: float = bounded(lo=-10.0, hi=10.0)
 
 
 @dataclass(frozen=True)
 class Bump:
     """A speed bump: raised cosine of ``height_m`` [m] over ``length_m`` [m] starting at ``s_m``."""
 
-    s_m: float
-    height_m: float = 0.07
-    length_m: float = 0.9
+    s_m: float = bounded(lo=0.0, hi=1e5)
+    height_m: float = bounded(0.07, 0.01, 0.25)
+    length_m: float = bounded(0.9, 0.3, 10.0)
 
 
 @dataclass(frozen=True)
@@ -47,7 +49,7 @@ class ElevationConfig:
     features: tuple[Feature, ...] = ()
     bumps: tuple[Bump, ...] = ()
     #: ISO 8608 roughness coefficient Gd(n0) [m^3] (class A ~ 16e-6, B ~ 64e-6, C ~ 256e-6); 0 = smooth.
-    roughness_m3: float = 0.0
+    roughness_m3: float = bounded(0.0, 0.0, 4096e-6)
     seed: int = 0
 
 

@@ -17,6 +17,7 @@ from highway_env.road.road import Road as HighwayRoad
 from highway_env.road.road import RoadNetwork
 
 from .elevation import ElevationConfig, ElevationProfile
+from .spec import bounded, check_bounds
 
 TABLE_STEP_M = 0.1
 WEAR_CHUNK_M = 2.0  # worn paint comes and goes in chunks of this length, aligned to multiples of it
@@ -27,8 +28,8 @@ class Piece:
     """One piece of the plan-view centreline: ``length_m`` [m] at constant ``curvature`` [1/m]
     (positive = left turn, 0 = straight; |curvature| <= 1/30)."""
 
-    length_m: float
-    curvature: float = 0.0
+    length_m: float = bounded(lo=1.0, hi=1e5)
+    curvature: float = bounded(0.0, -1 / 30, 1 / 30)
 
 
 @dataclass(frozen=True)
@@ -56,14 +57,14 @@ class Marking:
 @dataclass(frozen=True)
 class RoadConfig:
     pieces: tuple[Piece, ...] = (Piece(1000.0),)
-    n_lanes: int = 3
-    lane_width_m: float = 3.5
-    shoulder_m: float = 2.0
+    n_lanes: int = bounded(3, 2, 5, integer=True)
+    lane_width_m: float = bounded(3.5, 3.0, 4.0)
+    shoulder_m: float = bounded(2.0, 0.0, 10.0)
     elevation: ElevationConfig = ElevationConfig()
     #: markings of lines 0..n_lanes; empty = standard (solid yellow left edge, dashed white inner,
     #: solid white right edge)
     markings: tuple[Marking, ...] = ()
-    wear: float = 0.0  # applied to the standard markings
+    wear: float = bounded(0.0, 0.0, 1.0)  # applied to the standard markings
     seed: int = 0
 
     def __post_init__(self):
@@ -74,10 +75,7 @@ class RoadConfig:
                 raise ValueError(f"piece length_m must be > 0, got {p.length_m}")
             if abs(p.curvature) > 1 / 30:
                 raise ValueError(f"piece curvature must be within +-1/30 1/m (radius >= 30 m), got {p.curvature}")
-        if not 2 <= self.n_lanes <= 5:
-            raise ValueError(f"n_lanes must be in [2, 5], got {self.n_lanes}")
-        if not 3.0 <= self.lane_width_m <= 4.0:
-            raise ValueError(f"lane_width_m must be in [3.0, 4.0] m, got {self.lane_width_m}")
+        check_bounds(self, ("n_lanes", "lane_width_m"))
         if self.markings and len(self.markings) != self.n_lanes + 1:
             raise ValueError(f"markings must list n_lanes + 1 = {self.n_lanes + 1} lines, got {len(self.markings)}")
 

@@ -20,35 +20,36 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from .appearance import LIGHTING, Appearance
+from .appearance import Appearance
 from .elevation import Bump, ElevationConfig, Feature, Hill
 from .road import Marking, Piece, RoadConfig
+from .spec import bounded, spec
 from .geometry import MOUNT_HEIGHT_M, MOUNT_PITCH_RAD
 
 
 @dataclass(frozen=True)
 class TrafficVehicle:
-    lane: int
-    s_m: float  # start position along the road [m]
-    speed_mps: float  # constant speed [m/s]
+    lane: int = bounded(lo=0, integer=True)  # hi: the road's last lane
+    s_m: float = bounded(lo=0.0, hi=1e5)  # start position along the road [m]
+    speed_mps: float = bounded(lo=0.0, hi=40.0)  # constant speed [m/s]
 
 
 @dataclass(frozen=True)
 class Scenario:
     name: str
     road: RoadConfig
-    duration_s: float = 30.0
-    seed: int = 0
-    policy_hz: float = 20.0
-    ego_lane: int = 1
-    start_s_m: float = 20.0
-    start_offset_m: float = 0.0
+    duration_s: float = bounded(30.0, 1.0, 600.0)
+    seed: int = bounded(0, 0, 2**31 - 1, integer=True)
+    policy_hz: float = bounded(20.0, 5.0, 100.0)
+    ego_lane: int = bounded(1, 0, integer=True)  # hi: the road's last lane
+    start_s_m: float = bounded(20.0, 0.0, 1e5)
+    start_offset_m: float = bounded(0.0, -1.5, 1.5)
     #: piecewise-linear target speed: ((t [s], speed [m/s]), ...)
     speed_profile: tuple[tuple[float, float], ...] = ((0.0, 20.0),)
     traffic: tuple[TrafficVehicle, ...] = ()
     appearance: Appearance = Appearance()
-    mount_height_m: float = MOUNT_HEIGHT_M
-    mount_pitch_rad: float = MOUNT_PITCH_RAD
+    mount_height_m: float = bounded(MOUNT_HEIGHT_M, 1.0, 2.2)
+    mount_pitch_rad: float = bounded(MOUNT_PITCH_RAD, -5.0, 12.0, unit="deg")  # file: mount_pitch_deg
     source: str = ""  # the file it came from
 
     def target_speed(self, t: float) -> float:
@@ -138,6 +139,20 @@ class _Parser:
             self.fail(f"{where}.{key}", f"{kind} in [{lo}, {hi}]", v)
         return int(v) if integer else float(v)
 
+    def field(self, table, key: str, where: str, cls, name: str | None = None, hi=None):
+        """A number from ``table[key]``, with the default and bounds of ``cls.name`` (``hi``
+        overrides a bound that depends on the file, like the last lane); None if absent and required."""
+        sp = spec(cls, name or key)
+        default = None if sp.required else sp.default
+        lo, top = sp.lo, sp.hi if hi is None else hi
+        if sp.unit == "deg" and default is not None:
+            default = math.degrees(default)
+        v = self.num(table, key, where, -math.inf if lo is None else lo, math.inf if top is None else top,
+                     default, sp.integer)
+        if sp.choices is not None and v not in sp.choices:
+            self.fail(f"{where}.{key}", " or ".join(", ".join(map(str, sp.choices)).rsplit(", ", 1)), v)
+        return math.radians(v) if sp.unit == "deg" and v is not None else v
+
     def lst(self, table, key, where):
         v = table.get(key, [])
         if not isinstance(v, list):
@@ -149,10 +164,10 @@ class _Parser:
                           "traffic", "camera"}, {"name", "road", "ego"})
         if not isinstance(d["name"], str) or not d["name"]:
             self.fail("name", "a non-empty string", d["name"])
-        road = self.road(d["road"], d.get("elevation", {}), self.num(d, "seed", "scenario", 0, 2**31 - 1, 0, True))
+        road = self.road(d["road"], d.get("elevation", {}), self.field(d, "seed", "scenario", Scenario))
         ego = d["ego"]
         self.keys(ego, "ego", {"lane", "start_s_m", "start_offset_m", "speed_profile"}, {"speed_profile"})
-        lane = self.num(ego, "lane", "ego", 0, road.n_lanes - 1, 1, True)
+        lane = self.field(ego, "lane", "ego", Scenario, "ego_lane", hi=road.n_lanes - 1)
         prof = self.lst(ego, "speed_profile", "ego")
         if not prof:
             self.fail("ego.speed_profile", "a non-empty list of [t_s, speed_mps] pairs", prof)
@@ -166,33 +181,29 @@ class _Parser:
             pts.append((float(p[0]), float(p[1])))
         app = d.get("appearance", {})
         self.keys(app, "appearance", {"lighting", "exposure", "noise_std", "blur_px", "shadows", "patches"})
-        if "lighting" in app and app["lighting"] not in LIGHTING:
-            self.fail("appearance.lighting", f"one of {', '.join(sorted(LIGHTING))}", app["lighting"])
-        blur = self.num(app, "blur_px", "appearance", 0, 7, 0, True)
-        if blur not in (0, 3, 5, 7):
-            self.fail("appearance.blur_px", "0, 3, 5 or 7", blur)
-        appearance = Appearance(lighting=app.get("lighting", "noon"),
-                                exposure=self.num(app, "exposure", "appearance", 0.3, 2.0, 1.0),
-                                noise_std=self.num(app, "noise_std", "appearance", 0, 20, None),
-                                blur_px=blur, shadows=self.num(app, "shadows", "appearance", 0, 100, 12, True),
-                                patches=self.num(app, "patches", "appearance", 0, 100, 8, True))
+        lighting = spec(Appearance, "lighting")
+        if "lighting" in app and app["lighting"] not in lighting.choices:
+            self.fail("appearance.lighting", f"one of {', '.join(lighting.choices)}", app["lighting"])
+        appearance = Appearance(lighting=app.get("lighting", lighting.default),
+                                **{k: self.field(app, k, "appearance", Appearance)
+                                   for k in ("exposure", "noise_std", "blur_px", "shadows", "patches")})
         traffic = []
         for i, t in enumerate(self.lst(d, "traffic", "scenario")):
             w = f"traffic[{i}]"
             self.keys(t, w, {"lane", "s_m", "speed_mps"}, {"lane", "s_m", "speed_mps"})
-            traffic.append(TrafficVehicle(self.num(t, "lane", w, 0, road.n_lanes - 1, None, True),
-                                          self.num(t, "s_m", w, 0, 1e5), self.num(t, "speed_mps", w, 0, 40)))
+            traffic.append(TrafficVehicle(self.field(t, "lane", w, TrafficVehicle, hi=road.n_lanes - 1),
+                                          self.field(t, "s_m", w, TrafficVehicle),
+                                          self.field(t, "speed_mps", w, TrafficVehicle)))
         cam = d.get("camera", {})
         self.keys(cam, "camera", {"mount_height_m", "mount_pitch_deg"})
-        duration = self.num(d, "duration_s", "scenario", 1.0, 600.0, 30.0)
-        start_s = self.num(ego, "start_s_m", "ego", 0.0, 1e5, 20.0)
+        duration = self.field(d, "duration_s", "scenario", Scenario)
+        start_s = self.field(ego, "start_s_m", "ego", Scenario)
         sc = Scenario(name=d["name"], road=road, duration_s=duration, seed=road.seed,
-                      policy_hz=self.num(d, "policy_hz", "scenario", 5.0, 100.0, 20.0), ego_lane=lane,
-                      start_s_m=start_s, start_offset_m=self.num(ego, "start_offset_m", "ego", -1.5, 1.5, 0.0),
+                      policy_hz=self.field(d, "policy_hz", "scenario", Scenario), ego_lane=lane,
+                      start_s_m=start_s, start_offset_m=self.field(ego, "start_offset_m", "ego", Scenario),
                       speed_profile=tuple(pts), traffic=tuple(traffic), appearance=appearance,
-                      mount_height_m=self.num(cam, "mount_height_m", "camera", 1.0, 2.2, MOUNT_HEIGHT_M),
-                      mount_pitch_rad=math.radians(self.num(cam, "mount_pitch_deg", "camera", -5.0, 12.0,
-                                                            math.degrees(MOUNT_PITCH_RAD))),
+                      mount_height_m=self.field(cam, "mount_height_m", "camera", Scenario),
+                      mount_pitch_rad=self.field(cam, "mount_pitch_deg", "camera", Scenario, "mount_pitch_rad"),
                       source=str(self.path))
         need = start_s + sc.route_length_m + 150.0
         length = sum(p.length_m for p in road.pieces)
@@ -210,14 +221,14 @@ class _Parser:
         for i, p in enumerate(raw):
             w = f"road.pieces[{i}]"
             self.keys(p, w, {"length_m", "curvature", "radius_m"}, {"length_m"})
-            curv = self.num(p, "curvature", w, -1 / 30, 1 / 30, 0.0)
+            curv = self.field(p, "curvature", w, Piece)
             if "radius_m" in p:
                 rad = p["radius_m"]
                 if isinstance(rad, bool) or not isinstance(rad, (int, float)) or abs(rad) < 30:
                     self.fail(f"{w}.radius_m", "a number with |radius| >= 30 m (positive = left)", rad)
                 curv = 1.0 / rad
-            pieces.append(Piece(self.num(p, "length_m", w, 1.0, 1e5), curv))
-        n = self.num(r, "n_lanes", "road", 2, 5, 3, True)
+            pieces.append(Piece(self.field(p, "length_m", w, Piece), curv))
+        n = self.field(r, "n_lanes", "road", RoadConfig)
         markings = []
         for i, m in enumerate(self.lst(r, "markings", "road")):
             w = f"road.markings[{i}]"
@@ -233,13 +244,11 @@ class _Parser:
         for i, h in enumerate(self.lst(e, "hills", "elevation")):
             w = f"elevation.hills[{i}]"
             self.keys(h, w, {"grade", "wavelength_m", "phase_rad"}, {"grade", "wavelength_m"})
-            hills.append(Hill(self.num(h, "grade", w, -0.08, 0.08), self.num(h, "wavelength_m", w, 20, 1e5),
-                              self.num(h, "phase_rad", w, -10, 10, 0.0)))
+            hills.append(Hill(*(self.field(h, k, w, Hill) for k in ("grade", "wavelength_m", "phase_rad"))))
         for i, f in enumerate(self.lst(e, "features", "elevation")):
             w = f"elevation.features[{i}]"
             self.keys(f, w, {"s_m", "length_m", "height_m"}, {"s_m", "length_m", "height_m"})
-            feat = Feature(self.num(f, "s_m", w, 0, 1e5), self.num(f, "length_m", w, 10, 2000),
-                           self.num(f, "height_m", w, -10, 10))
+            feat = Feature(*(self.field(f, k, w, Feature) for k in ("s_m", "length_m", "height_m")))
             # what the suspension and the camera model can take: a raised cosine of height h over
             # length L has a peak grade pi |h| / L and a crest/dip curvature 2 pi^2 |h| / L^2
             grade = math.pi * abs(feat.height_m) / feat.length_m
@@ -252,13 +261,12 @@ class _Parser:
         for i, b in enumerate(self.lst(e, "bumps", "elevation")):
             w = f"elevation.bumps[{i}]"
             self.keys(b, w, {"s_m", "height_m", "length_m"}, {"s_m"})
-            bumps.append(Bump(self.num(b, "s_m", w, 0, 1e5), self.num(b, "height_m", w, 0.01, 0.25, 0.07),
-                              self.num(b, "length_m", w, 0.3, 10, 0.9)))
+            bumps.append(Bump(*(self.field(b, k, w, Bump) for k in ("s_m", "height_m", "length_m"))))
         elev = ElevationConfig(tuple(hills), tuple(feats), tuple(bumps),
-                               self.num(e, "roughness_m3", "elevation", 0, 4096e-6, 0.0), seed)
+                               self.field(e, "roughness_m3", "elevation", ElevationConfig), seed)
         try:
-            return RoadConfig(pieces=tuple(pieces), n_lanes=n, lane_width_m=self.num(r, "lane_width_m", "road", 3.0, 4.0, 3.5),
-                              shoulder_m=self.num(r, "shoulder_m", "road", 0.0, 10.0, 2.0), elevation=elev,
-                              markings=tuple(markings), wear=self.num(r, "wear", "road", 0, 1, 0.0), seed=seed)
+            return RoadConfig(pieces=tuple(pieces), n_lanes=n, lane_width_m=self.field(r, "lane_width_m", "road", RoadConfig),
+                              shoulder_m=self.field(r, "shoulder_m", "road", RoadConfig), elevation=elev,
+                              markings=tuple(markings), wear=self.field(r, "wear", "road", RoadConfig), seed=seed)
         except ValueError as err:
             raise ScenarioError(f"{self.path}: road: {err}") from None
