@@ -123,81 +123,116 @@ class Renderer:
 
     def render(self, frame: EgoFrame, s_ref: float, h: float, phi: float, obstacles=(),
                rng: np.random.Generator | None = None, masks: bool = False) -> RenderOutput:
-        """Render the view of a camera at pose (h [m], phi [rad]) over ``frame`` (ego origin near ``s_ref``)."""
+        """Render the view of a camera at pose (h [m], phi [rad]) over ``frame`` (ego origin near ``s_ref``).
+
+        Painter's order: the road is cut into stretches that the camera sees (crests hide what lies
+        behind them), drawn far first; each stretch gets its terrain, shoulder and asphalt, repair
+        patches, lane paint, shadows, then the vehicles standing on it. Then the sensor: blur, noise.
+        ``masks``: also the lane-paint and vehicle masks (255 where drawn)."""
         geometry.validate_pose(h, phi)
         H, W = self.config.height, self.config.width
+        img = self._sky_and_terrain(frame, phi)
+        paint_mask = np.zeros((H, W), np.uint8) if masks else None
+        vehicle_mask = np.zeros((H, W), np.uint8) if masks else None
+        s = self.sample_s(s_ref)
+        surface, markings = self._project_edges(frame, s, h, phi)
+        stretches = self._visible_stretches(frame, s, h, phi)
+        for k, (a, b) in enumerate(stretches):
+            seg = np.zeros(len(s) - 1, bool)
+            seg[a:b] = True
+            for strip, color in zip(surface, (self.c_terrain, self.c_shoulder, self.c_asphalt)):
+                strip.fill(img, seg, color)
+            self._draw_casters(img, frame, h, phi, self._patches, s[a], s[b], shade=None)
+            self._draw_markings(img, paint_mask, markings, seg, 0.5 * (s[:-1] + s[1:]))
+            if self.shadow_keep < 1.0:
+                self._draw_casters(img, frame, h, phi, self._shadows, s[a], s[b], shade=self.shadow_keep)
+            # vehicles whose rear stands on this stretch (the farthest stretch also takes those beyond)
+            s_near = s[a] if k < len(stretches) - 1 else -np.inf
+            s_far = s[b] if k > 0 else np.inf
+            for o in sorted(obstacles, key=lambda o: -(o.s_m - s_ref)):
+                rear = o.s_m - o.length_m / 2
+                if s_near <= rear < s_far or (k == 0 and rear >= s_far):
+                    self._draw_vehicle(img, vehicle_mask, frame, h, phi, o)
+        return RenderOutput(self._sensor(img, rng), paint_mask, vehicle_mask)
+
+    # ------------------------------------------------------------------ the steps of render()
+    def _sky_and_terrain(self, frame: EgoFrame, phi: float) -> np.ndarray:
+        """The background (sky gradient over terrain) with its horizon where the camera sees it."""
+        H = self.config.height
         v_h = geometry.horizon_row(phi - frame.slope, self.K)
         off = int(np.clip(round(1.5 * H - v_h), 0, self._background.shape[0] - H))
-        img = self._background[off:off + H].copy()
-        mmask = np.zeros((H, W), np.uint8) if masks else None
-        omask = np.zeros((H, W), np.uint8) if masks else None
+        return self._background[off:off + H].copy()
 
-        s = self.sample_s(s_ref)
+    def _project_edges(self, frame: EgoFrame, s: np.ndarray, h: float, phi: float):
+        """Every edge of the road's strips (lines of constant lateral offset), sampled at ``s`` and
+        projected in one go: the terrain, shoulder and asphalt strips, and per lane line its paint
+        stripes and its footprint (what the paint mask records)."""
         road = self.road
         half = road.half_width
         sh = half + road.config.shoulder_m
-        strips = [(-sh - self.config.terrain_m, sh + self.config.terrain_m), (-sh, sh), (-half - 0.3, half + 0.3)]
-        paint = [e for stripes, foot in self._paint_edges for e in stripes + [foot]]
-        d_all = np.array([d for pair in strips + paint for d in pair])
+        surface = [(-sh - self.config.terrain_m, sh + self.config.terrain_m), (-sh, sh), (-half - 0.3, half + 0.3)]
+        offsets = [d for pair in surface for d in pair]
+        for stripes, foot in self._paint_edges:
+            offsets += [d for pair in stripes + [foot] for d in pair]
         z = road.elevation.z(s)
-        xy = road.position(s[None, :], d_all[:, None])  # [n_d, n_s, 2]
+        xy = road.position(s[None, :], np.array(offsets)[:, None])  # [n_edges, n_s, 2]
         world = np.concatenate([xy, np.broadcast_to(z, xy.shape[:2])[..., None]], axis=-1)
         ego = frame.to_ego(world.reshape(-1, 3)).reshape(world.shape)
         with np.errstate(divide="ignore", invalid="ignore"):
             uv, depth = geometry.project(ego, h, phi, self.K)
         pix = np.round(uv * SCALE)
         pix = np.where(np.isfinite(pix), np.clip(pix, -2**26, 2**26), 0).astype(np.int32)
-        ok = depth > geometry.MIN_DEPTH_M  # [n_d, n_s]
+        front = depth > geometry.MIN_DEPTH_M
+        front_seg = front[:, :-1] & front[:, 1:]  # both ends of a segment in front of the camera
+        edges = iter(range(len(offsets)))
 
-        centre = road.position(s, 0.0)
-        c_ego = frame.to_ego(np.column_stack([centre, z]))
+        def strip() -> _Strip:
+            i, j = next(edges), next(edges)
+            return _Strip(pix[i], pix[j], front_seg[i] & front_seg[j], depth[i])
+
+        surface_strips = [strip() for _ in surface]
+        markings = []
+        for line, (stripes, _) in enumerate(self._paint_edges):
+            markings.append((self.road.markings[line], [strip() for _ in stripes], strip()))
+        return surface_strips, markings
+
+    def _visible_stretches(self, frame: EgoFrame, s: np.ndarray, h: float, phi: float) -> list[tuple[int, int]]:
+        """Runs ``(a, b)`` of segments ``a..b-1`` of the road that the camera sees, far first."""
+        centre = self.road.position(s, 0.0)
+        c_ego = frame.to_ego(np.column_stack([centre, self.road.elevation.z(s)]))
         vis = terrain_visible(c_ego, geometry.camera_centre(h, phi))
-        vis_seg = vis[:-1] & vis[1:]
-        s_mid = 0.5 * (s[:-1] + s[1:])
-        ok_seg = ok[:, :-1] & ok[:, 1:]
-        runs = _runs(vis_seg)[::-1]  # far first
-        obs_depth = [(o, o.s_m - s_ref) for o in obstacles]
+        return _runs(vis[:-1] & vis[1:])[::-1]
 
-        for r_i, (a, b) in enumerate(runs):
-            seg = np.zeros_like(vis_seg)
-            seg[a:b] = True
-            for j, color in zip(range(3), (self.c_terrain, self.c_shoulder, self.c_asphalt)):
-                m = seg & ok_seg[2 * j] & ok_seg[2 * j + 1]
-                _fill_strip(img, pix[2 * j], pix[2 * j + 1], m, color)
-            self._draw_casters(img, frame, h, phi, self._patches, s[a], s[b], shade=None)
-            k = 6
-            for line, (stripes, _foot) in enumerate(self._paint_edges):
-                marking = road.markings[line]
-                painted = road.painted(line, s_mid) & seg
-                color = self.c_yellow if marking.color == "yellow" else self.c_white
-                if marking.wear > 0:
-                    color = tuple(int(c * (1 - 0.5 * marking.wear) + a_ * 0.5 * marking.wear)
-                                  for c, a_ in zip(color, self.c_asphalt))
-                for _ in stripes:
-                    m = painted & ok_seg[k] & ok_seg[k + 1]
-                    _fill_strip(img, pix[k], pix[k + 1], m, color)
-                    k += 2
-                m = painted & ok_seg[k] & ok_seg[k + 1]
-                if mmask is not None:
-                    _fill_strip(mmask, pix[k], pix[k + 1], m, 255)
-                # sub-pixel far paint: a one-pixel centre line where the stripe is thinner than 2 px
-                centre_pix = (pix[k] + pix[k + 1]) // 2
-                width_px = self.K.fx * marking.width_m / np.maximum(depth[k], 1e-3)
-                thin = m & (width_px[:-1] < 2.0)
-                polys = [centre_pix[i0:i1 + 1] for i0, i1 in _runs(thin)]
-                if polys:
-                    cv2.polylines(img, polys, False, color, 1, cv2.LINE_8, SHIFT)
-                    if mmask is not None:
-                        cv2.polylines(mmask, polys, False, 255, 1, cv2.LINE_8, SHIFT)
-                k += 2
-            if self.shadow_keep < 1.0:
-                self._draw_casters(img, frame, h, phi, self._shadows, s[a], s[b], shade=self.shadow_keep)
-            s_near = s[a] if r_i < len(runs) - 1 else -np.inf
-            s_far = s[b] if r_i > 0 else np.inf
-            for o, _ in sorted(obs_depth, key=lambda t: -t[1]):
-                if s_near <= o.s_m - o.length_m / 2 < s_far or (r_i == 0 and o.s_m - o.length_m / 2 >= s_far):
-                    self._draw_vehicle(img, omask, frame, h, phi, o)
+    def _marking_colour(self, marking) -> tuple[int, int, int]:
+        color = self.c_yellow if marking.color == "yellow" else self.c_white
+        if marking.wear > 0:  # worn paint fades towards the asphalt
+            color = tuple(int(c * (1 - 0.5 * marking.wear) + a * 0.5 * marking.wear)
+                          for c, a in zip(color, self.c_asphalt))
+        return color
 
+    def _draw_markings(self, img, paint_mask, markings, seg: np.ndarray, s_mid: np.ndarray) -> None:
+        """The lane paint on the segments ``seg``: each stripe where the line is painted, and a
+        one-pixel centre line where the footprint is thinner than 2 px (sub-pixel far paint)."""
+        for line, (marking, stripes, foot) in enumerate(markings):
+            painted = self.road.painted(line, s_mid) & seg
+            color = self._marking_colour(marking)
+            for stripe in stripes:
+                stripe.fill(img, painted, color)
+            if paint_mask is not None:
+                foot.fill(paint_mask, painted, 255)
+            m = painted & foot.front
+            width_px = self.K.fx * marking.width_m / np.maximum(foot.depth_left, 1e-3)
+            thin = m & (width_px[:-1] < 2.0)
+            centre_pix = (foot.left + foot.right) // 2
+            polys = [centre_pix[i0:i1 + 1] for i0, i1 in _runs(thin)]
+            if polys:
+                cv2.polylines(img, polys, False, color, 1, cv2.LINE_8, SHIFT)
+                if paint_mask is not None:
+                    cv2.polylines(paint_mask, polys, False, 255, 1, cv2.LINE_8, SHIFT)
+
+    def _sensor(self, img: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        """Lens blur, then sensor noise (a random crop of the precomputed noise bank)."""
+        H, W = self.config.height, self.config.width
         if self.app.blur_px:
             img = cv2.GaussianBlur(img, (self.app.blur_px, self.app.blur_px), 0)
         if self._noise is not None and rng is not None:
@@ -205,7 +240,7 @@ class Renderer:
             pos, neg = self._noise
             cv2.add(img, pos[oy:oy + H, ox:ox + W], dst=img)
             cv2.subtract(img, neg[oy:oy + H, ox:ox + W], dst=img)
-        return RenderOutput(img, mmask, omask)
+        return img
 
     # ------------------------------------------------------------------ pieces
     def _draw_casters(self, img, frame, h, phi, casters, s0, s1, shade):
@@ -270,6 +305,21 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     m = np.concatenate([[0], mask.astype(np.int8), [0]])
     d = np.diff(m)
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+@dataclass
+class _Strip:
+    """The band between two projected road edges: fixed-point pixels ``[n_s, 2]`` of each edge,
+    ``front [n_s - 1]`` (segments with all four corners in front of the camera) and the left edge's
+    depth ``[n_s]``."""
+
+    left: np.ndarray
+    right: np.ndarray
+    front: np.ndarray
+    depth_left: np.ndarray
+
+    def fill(self, img: np.ndarray, seg: np.ndarray, color) -> None:
+        _fill_strip(img, self.left, self.right, seg & self.front, color)
 
 
 def _fill_strip(img, left: np.ndarray, right: np.ndarray, seg_mask: np.ndarray, color) -> None:
