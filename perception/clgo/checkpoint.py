@@ -49,7 +49,7 @@ def load_model(path: Path | str | None = None, config: CLGoConfig | None = None)
     state = _read(path)
     if state.get("format") not in (FORMAT, "clgo-train-v1"):
         raise ValueError(f"{path}: not a CLGo weights file (format {state.get('format')!r}, expected {FORMAT!r})")
-    cfg = config or CLGoConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()})
+    cfg = config or CLGoConfig.from_dict(state["config"])
     _check_config(state, cfg, path)
     model = CLGo(cfg)
     try:
@@ -86,7 +86,7 @@ def _reason(e: Exception) -> str:
 
 def _check_config(state: dict, cfg: CLGoConfig, path: Path) -> None:
     # a field missing from an older checkpoint had its (paper) default then
-    saved = {**CLGoConfig().to_dict(), **{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()}}
+    saved = CLGoConfig.from_dict(state["config"]).to_dict()
     mine = cfg.to_dict()
     diff = {k: (saved.get(k), v) for k, v in mine.items() if saved.get(k) != v}
     if diff:

@@ -9,30 +9,7 @@ import torch
 
 from ..types import FrameInput, Lane3D, Pose
 from .checkpoint import DEFAULT_WEIGHTS, load_model
-from .model import Y_SCALE, LaneOutput, lane_points
-
-SAMPLE_STEP_M = 1.0
-
-
-def lanes_from_output(out: LaneOutput, b: int, min_prob: float = 0.0) -> list[Lane3D]:
-    """Query polynomials of batch element ``b`` sampled every metre between their bounds."""
-    prob = out.prob[b]
-    lanes = []
-    for m in range(prob.shape[0]):
-        p = float(prob[m])
-        if p < min_prob:
-            continue
-        t1, t2 = (float(v) * Y_SCALE for v in out.bounds[b, m])
-        t1, t2 = max(t1, 1.0), min(max(t2, t1 + 2.0), 150.0)
-        y = torch.arange(t1, t2 + 1e-6, SAMPLE_STEP_M, dtype=out.x_coef.dtype)
-        if y.numel() < 2:
-            y = torch.tensor([t1, t2], dtype=out.x_coef.dtype)
-        sub = LaneOutput(out.logits[b:b + 1, m:m + 1], out.x_coef[b:b + 1, m:m + 1], out.z_coef[b:b + 1, m:m + 1],
-                         out.bounds[b:b + 1, m:m + 1])
-        X, Z = lane_points(sub, y)
-        lanes.append(Lane3D(torch.stack([X[0, 0], y, Z[0, 0]], -1).numpy().astype(np.float64), p))
-    return lanes
-
+from .model import lanes_from_output
 
 class CLGoDetector:
     """Stage 1 estimates (h, phi) and runs once per frame (cached); stage 2 detects lanes on the

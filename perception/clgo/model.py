@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, asdict, field, fields
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -68,6 +69,16 @@ class CLGoConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CLGoConfig":
+        """From a saved config (JSON lists back to tuples); fields it lacks take their (paper) default,
+        as a checkpoint written before the field existed was trained with it."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown CLGo config field(s) {', '.join(unknown)} (a newer version's checkpoint?)")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
     @property
     def intrinsics(self) -> geometry.Intrinsics:
@@ -277,6 +288,39 @@ class CLGo(nn.Module):
         """Stage 2 on a ready top view ``[B, 3, 208, 108]`` (normalised; image variant only)."""
         lanes2, _, _ = self.stage2(top, aux=aux)
         return lanes2
+
+
+SAMPLE_STEP_M = 1.0
+
+
+def lanes_from_output(out: LaneOutput, b: int, min_prob: float = 0.0) -> list:
+    """The post-processing: query polynomials of batch element ``b`` sampled every metre between
+    their bounds, as :class:`perception.types.Lane3D` (ego ground frame, with their probability)."""
+    from ..types import Lane3D
+
+    prob = out.prob[b]
+    lanes = []
+    for m in range(prob.shape[0]):
+        p = float(prob[m])
+        if p < min_prob:
+            continue
+        t1, t2 = (float(v) * Y_SCALE for v in out.bounds[b, m])
+        t1, t2 = max(t1, 1.0), min(max(t2, t1 + 2.0), 150.0)
+        y = torch.arange(t1, t2 + 1e-6, SAMPLE_STEP_M, dtype=out.x_coef.dtype)
+        if y.numel() < 2:
+            y = torch.tensor([t1, t2], dtype=out.x_coef.dtype)
+        sub = LaneOutput(out.logits[b:b + 1, m:m + 1], out.x_coef[b:b + 1, m:m + 1], out.z_coef[b:b + 1, m:m + 1],
+                         out.bounds[b:b + 1, m:m + 1])
+        X, Z = lane_points(sub, y)
+        lanes.append(Lane3D(torch.stack([X[0, 0], y, Z[0, 0]], -1).numpy().astype(np.float64), p))
+    return lanes
+
+
+def build(config: CLGoConfig | dict | None = None) -> CLGo:
+    """A CLGo from a config (a :class:`CLGoConfig`, a saved config dict, or the recommended one)."""
+    if isinstance(config, dict):
+        config = CLGoConfig.from_dict(config)
+    return CLGo(config or CLGoConfig.recommended())
 
 
 def parse_config_value(key: str, text: str):

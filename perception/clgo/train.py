@@ -202,8 +202,7 @@ def _load_init(model: CLGo, path: str) -> None:
     lane heads of another polynomial basis are converted exactly, and query anchors that the source
     lacks start at 0. Parameters the source lacks or that changed shape keep their initialisation."""
     state = torch.load(path, map_location="cpu", weights_only=True)
-    src_cfg = CLGoConfig(**{**CLGoConfig().to_dict(),
-                            **{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()}})
+    src_cfg = CLGoConfig.from_dict(state["config"])
     weights = {k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()}
     dst_cfg = model.cfg
     n = dst_cfg.degree + 1
@@ -252,7 +251,7 @@ class Trainer:
         cfg = args.config()
         if resuming:
             saved = torch.load(self.ckpt_path, map_location="cpu", weights_only=True)["config"]
-            cfg = CLGoConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+            cfg = CLGoConfig.from_dict(saved)
         self.model = CLGo(cfg)
         if args.init and not resuming:
             _load_init(self.model, args.init)
