@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from clgo_env.scoring import score_episode
-from perception.detector import FrameInput, GroundTruth, Pose, create
+from perception.detector import Pose, create
 from perception.pipeline import PerceptionPipeline
 from scenarios import load
 from scenarios.sweeps import SWEEPS, apply_sweep
