@@ -8,10 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
-SUMMARY_FIELDS = ("scenario", "sweep", "detector", "pose", "agent", "episodes", "composite", "rms_offset_m",
-                  "max_abs_offset_m", "departures", "time_out_of_lane_s", "route_completion", "pitch_rms_error_deg",
-                  "height_rms_error_m", "lane_f_score", "lane_x_error_near", "lane_x_error_far", "lane_z_error_near",
-                  "lane_z_error_far", "detector_errors")
+GROUP_FIELDS = ("scenario", "sweep", "detector", "pose", "agent", "episodes")  # what a row is
+#: per-episode figures a row pools: counts are summed, the rest averaged (NaN-aware)
+METRIC_FIELDS = ("composite", "rms_offset_m", "max_abs_offset_m", "departures", "time_out_of_lane_s",
+                 "route_completion", "pitch_rms_error_deg", "height_rms_error_m", "lane_f_score", "lane_x_error_near",
+                 "lane_x_error_far", "lane_z_error_near", "lane_z_error_far", "detector_errors")
+COUNT_FIELDS = ("departures", "detector_errors")
+SUMMARY_FIELDS = GROUP_FIELDS + METRIC_FIELDS
 
 
 def aggregate(results: list[dict]) -> list[dict]:
@@ -22,9 +25,9 @@ def aggregate(results: list[dict]) -> list[dict]:
     rows = []
     for (sc, sweep, det, pose, agent), rs in groups.items():
         row = {"scenario": sc, "sweep": sweep, "detector": det, "pose": pose, "agent": agent, "episodes": len(rs)}
-        for k in SUMMARY_FIELDS[6:]:
+        for k in METRIC_FIELDS:
             vals = [r[k] for r in rs]
-            row[k] = float(np.sum(vals)) if k in ("departures", "detector_errors") else float(np.nanmean(vals))
+            row[k] = float(np.sum(vals)) if k in COUNT_FIELDS else float(np.nanmean(vals))
         rows.append(row)
     return rows
 

@@ -35,28 +35,33 @@ def main(argv=None) -> None:
     import matplotlib.pyplot as plt
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", type=Path)
+    p.add_argument("logs", type=Path, nargs="+", help="log.csv of one or more runs (e.g. a stage-1 and a stage-2 run)")
     p.add_argument("--out", type=Path, default=Path("docs/clgo_learning_curve.png"))
     a = p.parse_args(argv)
-    d = read_log(a.log)
-    s = d["step"]
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
     k = 20
     smooth = lambda v: np.convolve(np.nan_to_num(v), np.ones(k) / k, mode="valid")  # noqa: E731
-    ax[0].plot(s[k - 1:], smooth(d["loss"]), label="total loss (smoothed)")
+    for path in a.logs:
+        d = read_log(path)
+        name = path.parent.name
+        frames = d["frames"] if "frames" in d else d["step"] * 8  # the first round's logs: batch 8
+        stage = "2" if np.all(np.isnan(d.get("s1_err_h_m", np.full_like(frames, np.nan)))) else "1"
+        if len(frames) > k:
+            ax[0].plot(frames[k - 1:], smooth(d["loss"]), label=f"{name}: training loss (smoothed)")
+        v = ~np.isnan(d.get("val_err_phi_deg", np.full_like(frames, np.nan)))
+        if stage == "1" or "frames" not in d:
+            ax[1].plot(frames[v], d["val_err_phi_deg"][v], "o-", label=f"{name}: pitch error [deg]")
+            ax[1].plot(frames[v], d["val_err_h_m"][v] * 10, "s-", label=f"{name}: height error [dm]")
+        if stage == "2" or "frames" not in d:
+            ax[2].plot(frames[v], d["val_s2_pts"][v], "o-", label=f"{name}: stage 2 |dX|+|dZ| [m], true pose")
+            if "val_s2_precision" in d:
+                ax[2].plot(frames[v], d["val_s2_precision"][v], "^--", label=f"{name}: stage 2 precision (p >= 0.5)")
+    for x, title in zip(ax, ("loss", "pose (validation)", "lanes (validation)")):
+        x.set_xlabel("frames seen")
+        x.set_title(title)
+        x.legend(fontsize=7)
     ax[0].set_yscale("log")
-    ax[0].set_xlabel("step")
-    ax[0].legend()
-    v = ~np.isnan(d.get("val_err_phi_deg", np.full_like(s, np.nan)))
-    ax[1].plot(s[v], d["val_err_phi_deg"][v], "o-", label="val pitch error [deg]")
-    ax[1].plot(s[v], d["val_err_h_m"][v] * 10, "s-", label="val height error [dm]")
-    ax[1].set_xlabel("step")
-    ax[1].legend()
-    ax[2].plot(s[v], d["val_s1_pts"][v], "o-", label="stage 1 |dX|+|dZ| [m]")
-    ax[2].plot(s[v], d["val_s2_pts"][v], "s-", label="stage 2 |dX|+|dZ| [m]")
-    ax[2].set_xlabel("step")
-    ax[2].legend()
-    fig.suptitle(f"CLGo training on the CPU ({a.log})")
+    fig.suptitle("CLGo training on the CPU: 48 balanced test frames (seed 0) as the fixed validation set")
     fig.tight_layout()
     a.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(a.out, dpi=100)
