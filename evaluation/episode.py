@@ -42,10 +42,11 @@ def cache_detector(name: str, args: tuple, det) -> None:
     _DETECTORS[(name, args)] = det
 
 
-def lagged(x: np.ndarray) -> np.ndarray:
-    """``x`` one step late: the pose used at step k was estimated from the frame before the k-th
-    physics step, so it is compared with the truth of step k - 1."""
-    return np.concatenate([x[:1], x[:-1]]) if len(x) else x
+def lagged(x: np.ndarray, first: float) -> np.ndarray:
+    """The truth of the frame each step's pose was used on: ``x[k]`` is recorded after the k-th
+    physics step, but the pose used at step k came from the frame before it (``first`` = the
+    frame at reset)."""
+    return np.concatenate([[first], x[:-1]]) if len(x) else x
 
 
 def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size=None) -> dict:
@@ -67,6 +68,7 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
     errors, frames = [], []
     terminated = truncated = False
     s0, steps = info["s"], 0
+    pitch0, height0 = info["cam_pitch"], info["cam_height"]
     while not (terminated or truncated):
         d = pipe(obs, info)
         if d.error:
@@ -90,7 +92,7 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
                           terminated, base.dt, info.get("termination", ""))
     pu, pt = np.array(tr["pitch_used"]), np.array(tr["pitch_true"])
     hu, ht = np.array(tr["height_used"]), np.array(tr["height_true"])
-    pt_prev, ht_prev = lagged(pt), lagged(ht)
+    pt_prev, ht_prev = lagged(pt, pitch0), lagged(ht, height0)
     lane_metric = acc.summary()
     result = {
         "key": job.key, "scenario": sc.name, "detector": job.detector, "pose": job.pose, "agent": job.agent,

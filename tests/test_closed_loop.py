@@ -93,3 +93,15 @@ def test_run_eval_smoke_resume_and_workers(tmp_path, capsys):
     assert one == two
     assert run_eval.main(["--scenarios", "nowhere", "--detector", "oracle"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
+
+
+def test_pose_plumbing_every_source_hands_the_detector_the_pose_it_names():
+    def run(pose, **args):
+        job = run_eval.Job("hard_accel_brake", "oracle", pose, 0, 0, max_steps=120,
+                           detector_args=tuple(sorted(args.items())))
+        return run_eval.run_episode(job, image_size=(48, 64))["pitch_rms_error_deg"]
+
+    assert run("gt") == 0.0  # the true pose of the frame the lanes were detected in
+    assert run("fixed") > 0.2  # braking and accelerating pitch the camera away from the mount
+    noisy, tracked = run("predicted", pose_noise_pitch_deg=0.5), run("tracked", pose_noise_pitch_deg=0.5)
+    assert 0.25 < noisy < 0.8 and tracked < noisy
