@@ -29,13 +29,14 @@ clean:
 
 # Every figure quoted in the README, regenerated (about 25 minutes on 2 cores).
 report: $(STAMP)
-	$(PY) -m perception.clgo.plot_log runs/clgo/log.csv --out docs/clgo_learning_curve.png || true
+	$(PY) -m perception.clgo.plot_log runs/s1/log.csv runs/s2/log.csv --out docs/clgo_learning_curve.png || true
 	for s in balanced rare visual; do \
 	  $(PY) -m perception.benchmark --detector clgo --split $$s --frames 200 --pose gt,fixed,predicted \
 	    --json results/bench_clgo_$$s.json || exit 1; done
 	$(PY) -m perception.benchmark --detector ipm-classic --detector-arg pose_estimator=clgo --split balanced \
 	  --frames 200 --pose gt,fixed,predicted --json results/bench_ipm_classic_balanced.json
 	$(PY) run_eval.py --out results/default --workers 2
+	$(PY) -m perception.centre_error --json results/centre_error.json
 	$(PY) run_eval.py --detector ipm-classic --detector-arg pose_estimator=clgo --pose gt fixed tracked \
 	  --out results/ipm_classic --workers 2
 	$(PY) run_eval.py --sweep bump-height --pose gt predicted tracked --out results/sweep_bump --workers 2

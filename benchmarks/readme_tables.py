@@ -16,6 +16,7 @@ def offline(path: Path, split: str) -> list[str]:
     for pose in ("gt", "fixed", "predicted"):
         f = d[pose]
         rows.append(f"| {split} | {pose} | {f['height_cm']:.1f} | {f['pitch_deg']:.2f} | {f['f_score']:.1f} | {f['ap']:.1f} | "
+                    f"{f['precision']:.1f} | "
                     f"{f['x_error_near']:.3f} | {f['x_error_far']:.3f} | {f['z_error_near']:.3f} | {f['z_error_far']:.3f} |")
     return rows
 
@@ -30,8 +31,8 @@ def closed_loop(path: Path) -> list[str]:
 
 
 def main() -> None:
-    print("| split | pose | Height | Pitch | F-Score | AP | X near | X far | Z near | Z far |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| split | pose | Height | Pitch | F-Score | AP | Precision | X near | X far | Z near | Z far |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for s in ("balanced", "rare", "visual"):
         p = R / f"bench_clgo_{s}.json"
         if p.exists():

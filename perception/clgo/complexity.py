@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -33,10 +34,14 @@ def main(argv=None) -> None:
     p.add_argument("--head", default="transformer")
     p.add_argument("--ipm-on", default="image")
     a = p.parse_args(argv)
-    c = complexity(CLGoConfig(head=a.head, ipm_on=a.ipm_on))
-    print(f"{'':<18}{'ours':>10}{'paper':>10}{'ratio':>8}")
-    print(f"{'parameters [M]':<18}{c['params_M']:>10.3f}{1.528:>10.3f}{c['params_M'] / 1.528:>8.3f}")
-    print(f"{'MACs [G]':<18}{c['macs_G']:>10.3f}{0.497:>10.3f}{c['macs_G'] / 0.497:>8.3f}")
+    print(f"{'':<34}{'params [M]':>12}{'ratio':>8}{'MACs [G]':>10}{'ratio':>8}")
+    for name, cfg in (("paper variant", CLGoConfig(head=a.head, ipm_on=a.ipm_on)),
+                      ("recommended (shipped)", dataclasses.replace(CLGoConfig.recommended(), head=a.head,
+                                                                    ipm_on=a.ipm_on))):
+        c = complexity(cfg)
+        print(f"{name:<34}{c['params_M']:>12.4f}{c['params_M'] / 1.528:>8.3f}{c['macs_G']:>10.3f}"
+              f"{c['macs_G'] / 0.497:>8.3f}")
+    print(f"{'the paper':<34}{1.528:>12.4f}{1.0:>8.3f}{0.497:>10.3f}{1.0:>8.3f}")
     print(f"stage 1: {c['stage1_params_M']:.3f} M params, {c['stage1_macs_G']:.3f} G MACs; "
           f"stage 2 (+IPM): {c['stage2_params_M']:.3f} M params, {c['stage2_macs_G']:.3f} G MACs")
 
