@@ -46,6 +46,21 @@ def data_rates(repeats: int, frames: int) -> dict:
             "SceneStream (16 views per scene)": statistics.median(new)}
 
 
+def loader_rate(workers: int, batches: int, batch: int = 8) -> float:
+    """Frames/s through a DataLoader over SceneStream with ``workers`` rendering processes."""
+    ds = SceneStream(seed=0, batch=batch, views=16)
+    loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=workers,
+                                         prefetch_factor=4 if workers else None)
+    it = iter(loader)
+    next(it)  # start-up (process spawn, first scenes) is not timed
+    t = time.perf_counter()
+    for _ in range(batches):
+        next(it)
+    rate = batches * batch / (time.perf_counter() - t)
+    del it
+    return rate
+
+
 def step_rate(stage: int, channels_last: bool, bf16: bool, batch: dict, repeats: int, steps: int) -> float:
     torch.manual_seed(0)
     model = CLGo(CLGoConfig.recommended())
@@ -88,6 +103,7 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=64, help="frames per data timing run")
     p.add_argument("--steps", type=int, default=3, help="training steps per compute timing run")
     p.add_argument("--skip-data", action="store_true")
+    p.add_argument("--workers", default="1,2", help="DataLoader worker counts to time (rendering scales with cores)")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     print(f"torch {torch.__version__}, {a.threads} thread(s), medians of {a.repeats} runs\n")
@@ -97,6 +113,12 @@ def main(argv=None) -> int:
         print("| data pipeline (1 process, 1 thread) | frames/s | ratio |\n|---|---|---|")
         for k, v in rates.items():
             print(f"| {k} | {v:.0f} | {v / base:.2f} |")
+        print()
+        counts = [int(w) for w in a.workers.split(",") if w]
+        rates = {w: loader_rate(w, max(8, 4 * w * a.frames // 64)) for w in counts}
+        print("| DataLoader render workers | frames/s | ratio to 1 |\n|---|---|---|")
+        for w, r in rates.items():
+            print(f"| {w} | {r:.0f} | {r / rates[counts[0]]:.2f} |")
         print()
     batch = SceneStream(seed=0, batch=16, views=16).local_batch(0)
     print("| stage | mode | frames/s | ratio to fp32 |\n|---|---|---|---|")
