@@ -61,3 +61,29 @@ def test_async_vector_env():
     obs, r, term, trunc, _ = envs.step(np.zeros((2, 2), np.float32))
     assert r.shape == (2,)
     envs.close()
+
+
+def test_ppo_example_trains_on_small_frames_with_a_tiny_budget(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3", reason="the rl extra (pip install -e '.[rl]') is not installed")
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    import train_ppo
+
+    assert train_ppo.main(["--steps", "64", "--n-steps", "32", "--size", "48x64", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps"] == 64 and summary["steps_per_s"] > 0 and summary["eval_steps"] > 0
+    assert (tmp_path / "ppo_policy.zip").exists()
+
+
+def test_small_camera_frames_show_the_same_scene():
+    big, small = LaneKeepingEnv("flat_straight"), LaneKeepingEnv("flat_straight", image_size=(96, 128))
+    ob, _ = big.reset(seed=0)
+    os_, _ = small.reset(seed=0)
+    assert os_["image"].shape == (96, 128, 3) and small.observation_space["image"].shape == (96, 128, 3)
+    import cv2
+
+    down = cv2.resize(ob["image"], (128, 96), interpolation=cv2.INTER_AREA).astype(float)
+    assert np.abs(down - os_["image"].astype(float)).mean() < 20  # the same road, horizon and lanes
