@@ -28,7 +28,7 @@ from evaluation.check import check_setup
 from evaluation.episode import run_episode  # noqa: F401  (the API tests and notebooks use)
 from evaluation.jobs import POSES, Job, build_jobs, file_sha256, fingerprint, job_config  # noqa: F401
 from evaluation.report import table, write_outputs
-from evaluation.runner import run_jobs
+from evaluation.runner import run_jobs, run_jobs_ray
 
 DEFAULT_DETECTOR = "clgo"
 
@@ -47,6 +47,9 @@ class Args:
     seed: int = 0
     out: Path = Path("results/eval")
     workers: int = 1
+    backend: str = "local"
+    ray_address: str | None = None
+    ray_cpus_per_task: int = 1
     video: bool = False
     sweep: str | None = None
     max_steps: int = 0
@@ -61,6 +64,10 @@ HELP = {
     "sweep": "bump-height | roughness | brake-decel",
     "max_steps": "cap steps per episode (smoke tests)",
     "debug": "show tracebacks instead of one-line errors",
+    "workers": "local backend: episodes in this many processes",
+    "backend": "local (this machine, --workers processes) | ray (one Ray task per episode)",
+    "ray_address": "the Ray cluster to join (default: start a local one)",
+    "ray_cpus_per_task": "CPUs (and torch threads) each episode task declares",
 }
 
 
@@ -74,6 +81,8 @@ def parse_args(argv=None) -> Args:
             p.add_argument(flag, nargs="*", **kw)
         elif f.name == "pose":
             p.add_argument(flag, nargs="+", default=default, choices=POSES)
+        elif f.name == "backend":
+            p.add_argument(flag, default=default, choices=("local", "ray"), help=HELP[f.name])
         elif f.name in ("detector_arg", "agent_arg"):
             p.add_argument(flag, action="append", **kw)
         elif isinstance(default, bool):
@@ -82,7 +91,8 @@ def parse_args(argv=None) -> Args:
             p.add_argument(flag, type=Path if f.name == "out" else type(default) if default is not None else str,
                            default=default, **kw)
     a = Args(**vars(p.parse_args(argv)))
-    for name, v, lo in (("--episodes", a.episodes, 1), ("--workers", a.workers, 1), ("--max-steps", a.max_steps, 0)):
+    for name, v, lo in (("--episodes", a.episodes, 1), ("--workers", a.workers, 1), ("--max-steps", a.max_steps, 0),
+                        ("--ray-cpus-per-task", a.ray_cpus_per_task, 1)):
         if v < lo:
             p.error(f"{name} must be >= {lo}, got {v}")
     return a
@@ -100,7 +110,13 @@ def main(argv=None) -> int:
         return 2
     a.out.mkdir(parents=True, exist_ok=True)
     try:
-        results = run_jobs(jobs, a.out, a.workers)
+        if a.backend == "ray":
+            results = run_jobs_ray(jobs, a.out, a.ray_address, a.ray_cpus_per_task)
+        else:
+            results = run_jobs(jobs, a.out, a.workers)
+    except RuntimeError as e:  # e.g. Ray is not installed
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         if a.debug:
             raise
@@ -110,6 +126,10 @@ def main(argv=None) -> int:
         return 130
     rows = write_outputs(a.out, results, a)
     print(table(rows))
+    failed = [r for r in results if r.get("failed")]
+    if failed:
+        print(f"{len(failed)} of {len(results)} episodes failed (after a retry); see 'failed' in results.json, "
+              f"e.g. {failed[0]['key']}: {failed[0]['error']}", file=sys.stderr)
     print(f"results: {a.out / 'results.json'}  {a.out / 'results.csv'}  plots: {a.out / 'plots'}")
     return 0
 

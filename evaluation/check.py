@@ -14,6 +14,16 @@ def check_setup(a, jobs: list[Job]) -> None:
     from perception.detector import create
     from scenarios import load
 
+    if getattr(a, "backend", "local") == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise RuntimeError("--backend ray needs Ray: pip install -e '.[ray]' (or pip install 'ray>=2.9')") from None
+        if a.ray_address:
+            from .runner import check_reachable
+
+            check_reachable(a.ray_address)
+
     for sc in {j.scenario for j in jobs}:
         load(sc)
     det = create(a.detector, **parse_kwargs(a.detector_arg, "--detector-arg"))

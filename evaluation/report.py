@@ -15,11 +15,14 @@ METRIC_FIELDS = ("composite", "rms_offset_m", "max_abs_offset_m", "departures", 
                  "lane_x_error_far", "lane_z_error_near", "lane_z_error_far", "detector_errors")
 COUNT_FIELDS = ("departures", "detector_errors")
 SUMMARY_FIELDS = GROUP_FIELDS + METRIC_FIELDS
+RUN_ONLY_ARGS = ("workers", "debug", "backend", "ray_address", "ray_cpus_per_task")
 
 
 def aggregate(results: list[dict]) -> list[dict]:
     groups: dict = {}
     for r in results:
+        if r.get("failed"):
+            continue
         sweep = f"{r['sweep'][0]}={r['sweep'][1]:g}" if r.get("sweep") else ""
         groups.setdefault((r["scenario"], sweep, r["detector"], r["pose"], r["agent"]), []).append(r)
     rows = []
@@ -50,11 +53,14 @@ def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
     from perception.io import atomic_write_text
 
     rows = aggregate(results)
-    slim = [{k: v for k, v in r.items() if k != "trace"} for r in results]
+    slim = [{k: v for k, v in r.items() if k != "trace"} for r in results if not r.get("failed")]
     doc = {"summary": rows, "episodes": slim}
-    if args is not None:
+    failed = [r for r in results if r.get("failed")]
+    if failed:
+        doc["failed"] = failed
+    if args is not None:  # what can change a result; not how it was run (workers, backend)
         doc = {"command": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
-                           if k not in ("workers", "debug")}, **doc}
+                           if k not in RUN_ONLY_ARGS}, **doc}
     atomic_write_text(out / "results.json", json.dumps(doc, indent=2))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(SUMMARY_FIELDS))
@@ -63,7 +69,7 @@ def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
     atomic_write_text(out / "results.csv", buf.getvalue())
     from clgo_env.plots import plot_scenarios, plot_sweeps
 
-    plot_scenarios(out / "plots", results)
+    plot_scenarios(out / "plots", [r for r in results if not r.get("failed")])
     from scenarios.sweeps import UNITS
 
     plot_sweeps(out / "plots", rows, UNITS)

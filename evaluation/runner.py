@@ -1,22 +1,49 @@
-"""Running jobs: serially or in a process pool, each episode stored as soon as it ends (resume)."""
+"""Running jobs: serially, in a local process pool, or as Ray tasks; each episode stored (by the
+driver or the local process, atomically) as soon as it ends, so a rerun resumes, whichever backend
+wrote what is there. An episode that raises is retried once, then recorded as failed (not stored:
+a rerun tries it again) and the run goes on."""
 from __future__ import annotations
 
 import json
 import signal
 from pathlib import Path
 
+from clgo_env.atomic import atomic_write_text
+
 from .episode import run_episode
+from .jobs import Job
+
+RETRIES = 1
+
+
+def episode_path(out: Path, job: Job) -> Path:
+    return Path(out) / "episodes" / f"{job.key}.json"
+
+
+def failure(job: Job, error: str) -> dict:
+    """The record of an episode that failed (after its retry)."""
+    return {"key": job.key, "scenario": Path(job.scenario).stem, "detector": job.detector, "pose": job.pose,
+            "agent": job.agent, "episode": job.episode, "failed": True, "error": error}
+
+
+def _attempts(job: Job, out: Path) -> dict:
+    error = ""
+    for _ in range(RETRIES + 1):
+        try:
+            return run_episode(job, out)
+        except Exception as e:  # an episode's failure must not end the run
+            error = f"{type(e).__name__}: {e}"
+    return failure(job, error)
 
 
 def _run_and_store(args):
     job, out = args
-    from perception.io import atomic_write_text
-
-    path = out / "episodes" / f"{job.key}.json"
+    path = episode_path(out, job)
     if path.exists():
         return json.loads(path.read_text())
-    r = run_episode(job, out)
-    atomic_write_text(path, json.dumps(r))
+    r = _attempts(job, out)
+    if not r.get("failed"):
+        atomic_write_text(path, json.dumps(r))
     return r
 
 
@@ -48,3 +75,61 @@ def run_jobs(jobs: list, out: Path, workers: int = 1) -> list[dict]:
     threads = max(1, (os.cpu_count() or 1) // workers)
     with mp.get_context("spawn").Pool(workers, initializer=_worker_init, initargs=(threads,)) as pool:
         return list(tqdm(pool.imap(_run_and_store, work), total=len(work), desc="episodes"))
+
+
+def run_jobs_ray(jobs: list, out: Path, address: str | None = None, cpus_per_task: int = 1) -> list[dict]:
+    """Every job as one Ray task declaring ``cpus_per_task`` CPUs (and that many torch threads);
+    a worker process keeps its detector between tasks. The driver stores each result as it comes
+    in. A task that raises, or whose worker dies, is retried once, then recorded as failed."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--backend ray needs Ray: pip install -e '.[ray]' (or pip install 'ray[default]>=2.9')") from None
+    from tqdm import tqdm
+
+    if not ray.is_initialized():
+        if address:
+            check_reachable(address)
+        ray.init(address=address or None, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    task = ray.remote(num_cpus=cpus_per_task, max_retries=RETRIES, retry_exceptions=True)(_ray_episode)
+    results, pending = {}, {}
+    for i, job in enumerate(jobs):
+        path = episode_path(out, job)
+        if path.exists():
+            results[i] = json.loads(path.read_text())
+        else:
+            pending[task.remote(job, cpus_per_task)] = i
+    with tqdm(total=len(jobs), initial=len(results), desc="episodes (ray)") as bar:
+        while pending:
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            i = pending.pop(ref)
+            try:
+                r = ray.get(ref)
+                atomic_write_text(episode_path(out, jobs[i]), json.dumps(r))
+            except Exception as e:  # RayTaskError (raised twice), WorkerCrashedError (died twice), ...
+                cause = getattr(e, "cause", None) or e
+                r = failure(jobs[i], f"{type(cause).__name__}: {str(cause).strip().splitlines()[-1] if str(cause).strip() else ''}")
+            results[i] = r
+            bar.update(1)
+    return [results[i] for i in range(len(jobs))]
+
+
+def check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A clear error now, instead of Ray's long connection retries, when nothing listens at a
+    ``host:port`` or ``ray://host:port`` address (``auto`` and other forms are left to Ray)."""
+    import socket
+
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise RuntimeError(f"cannot reach the Ray cluster at --ray-address {address} ({e.strerror or e}); "
+                           f"start one with `ray start --head` (see docs/scaling.md)") from None
+
+
+def _ray_episode(job: Job, threads: int) -> dict:
+    _set_threads(threads)
+    return run_episode(job, None)

@@ -35,19 +35,28 @@ COLUMNS = [("Height", "height_cm"), ("Pitch", "pitch_deg"), ("F-Score", "f_score
            ("X near", "x_error_near"), ("X far", "x_error_far"), ("Z near", "z_error_near"), ("Z far", "z_error_far")]
 
 
-def load_frames(split: str, frames: int, seed: int = 0, data: Path | None = None):
-    """Yields (frame, record-with-raw_file) pairs of the test split."""
+def frame_count(split: str, frames: int, data: Path | None = None) -> int:
+    if data:
+        from clgo_env.dataset import ApolloDataset
+
+        n = len(ApolloDataset(data, split, "test"))
+        return min(frames, n) if frames else n
+    return frames
+
+
+def load_frames(split: str, frames: int, seed: int = 0, data: Path | None = None, start: int = 0):
+    """Yields the test split's frames ``start .. frames - 1`` (with their ``raw_file``)."""
     if data:
         from clgo_env.dataset import ApolloDataset
 
         ds = ApolloDataset(data, split, "test")
-        for i in range(min(frames, len(ds)) if frames else len(ds)):
+        for i in range(start, min(frames, len(ds)) if frames else len(ds)):
             yield ds[i]
         return
     from clgo_env.dataset import check_split, render_sample
 
     check_split(split)
-    for i in range(frames):
+    for i in range(start, frames):
         f = render_sample(split, "test", seed, i)
         f.raw_file = f"images/{split}_test/{i:06d}.jpg"
         yield f
@@ -110,26 +119,14 @@ def figures(result: dict) -> dict:
             "recall": r["recall"] * 100, "precision": r["precision"] * 100}
 
 
-def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), seed: int = 0, out: Path | None = None,
-        data: Path | None = None, detector_args: dict | None = None, predictions: Path | None = None) -> dict:
-    for s in sources:
-        if s not in SOURCES:
-            raise ValueError(f"--pose: unknown pose source {s!r}; choose from {', '.join(SOURCES)}")
-    if data is None:
-        from clgo_env.dataset import check_split
-
-        check_split(split)
-    gt_records, preds = [], {s: [] for s in sources}
-    errors = {s: 0 for s in sources}
-    det = None if predictions else create(detector, **(detector_args or {}))
-    if det is not None and "predicted" in sources and not getattr(det, "estimates_pose", False):
-        raise ValueError(f"detector {detector!r} does not estimate the camera pose (estimates_pose = False); "
-                         f"drop 'predicted' from --pose")
+def _detect(det, frames, sources, total: int | None = None, split: str = "") -> tuple[list, dict, dict]:
+    """Ground-truth records, prediction records per pose source, and error counts, frame by frame
+    (``det`` None: ground truth only)."""
+    gt_records, preds, errors = [], {s: [] for s in sources}, {s: 0 for s in sources}
     if det is not None:
         det.reset()  # once: frames are independent scenes; a per-frame reset would repeat noise draws
-    for f in tqdm(load_frames(split, frames, seed, data), total=frames or None, desc=f"benchmark {split}"):
-        rec = f.record()
-        gt_records.append(rec)
+    for f in tqdm(frames, total=total, desc=f"benchmark {split}", disable=total is None):
+        gt_records.append(f.record())
         if det is None:
             continue
         truth = GroundTruth.from_frame(f)
@@ -138,6 +135,58 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
             d = run_detector(det, FrameInput(f.image, truth if reads_truth(det) else None), pose)
             errors[s] += d.error is not None
             preds[s].append(prediction_record(f.raw_file, d))
+    return gt_records, preds, errors
+
+
+def _chunk(detector, detector_args, split, seed, data, sources, start, stop, threads):
+    import torch
+
+    torch.set_num_threads(threads)
+    return _detect(create(detector, **detector_args), load_frames(split, stop, seed, data, start), sources)
+
+
+def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk: int = 0, cpus_per_task: int = 1):
+    """:func:`_detect` over chunks of frames, one Ray task each, concatenated in frame order. The
+    metrics equal a serial run's for any detector whose output depends only on the frame (CLGo,
+    ipm-classic, the noise-free oracle); a detector with its own random state draws per chunk."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--backend ray needs Ray: pip install -e '.[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    size = chunk or max(1, -(-n // max(1, 2 * int(ray.available_resources().get("CPU", 1)))))
+    task = ray.remote(num_cpus=cpus_per_task, max_retries=1, retry_exceptions=True)(_chunk)
+    refs = [task.remote(detector, detector_args, split, seed, data, sources, a, min(n, a + size), cpus_per_task)
+            for a in range(0, n, size)]
+    gt_records, preds, errors = [], {s: [] for s in sources}, {s: 0 for s in sources}
+    for g, p, e in tqdm((ray.get(r) for r in refs), total=len(refs), desc=f"benchmark {split} (ray)"):
+        gt_records += g
+        for s in sources:
+            preds[s] += p[s]
+            errors[s] += e[s]
+    return gt_records, preds, errors
+
+
+def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), seed: int = 0, out: Path | None = None,
+        data: Path | None = None, detector_args: dict | None = None, predictions: Path | None = None,
+        backend: str = "local") -> dict:
+    for s in sources:
+        if s not in SOURCES:
+            raise ValueError(f"--pose: unknown pose source {s!r}; choose from {', '.join(SOURCES)}")
+    if data is None:
+        from clgo_env.dataset import check_split
+
+        check_split(split)
+    det = None if predictions else create(detector, **(detector_args or {}))
+    if det is not None and "predicted" in sources and not getattr(det, "estimates_pose", False):
+        raise ValueError(f"detector {detector!r} does not estimate the camera pose (estimates_pose = False); "
+                         f"drop 'predicted' from --pose")
+    n = frame_count(split, frames, data)
+    if backend == "ray" and det is not None:
+        gt_records, preds, errors = _detect_on_ray(detector, detector_args or {}, split, n, seed, data, sources)
+    else:
+        gt_records, preds, errors = _detect(det, load_frames(split, n, seed, data), sources, n, split)
     results = {}
     if predictions:
         results["external"] = figures(evaluate_records(gt_records, read_records_any(predictions), str(predictions)))
@@ -179,13 +228,15 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, help="an Apollo-layout directory instead of rendering")
     p.add_argument("--predictions", type=Path, help="score this Apollo-format prediction file")
     p.add_argument("--detector-arg", action="append", help="key=value passed to the detector")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="ray: split the frames across Ray tasks (same metrics for deterministic detectors)")
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     a = p.parse_args(argv)
     if a.frames < 0:
         p.error(f"--frames must be >= 0, got {a.frames}")
     try:
         summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
-                      a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions)
+                      a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions, a.backend)
     except (ValueError, KeyError, RuntimeError, OSError, TypeError) as e:
         if a.debug:
             raise

@@ -234,6 +234,8 @@ RUN_EVAL_CASES = {
     "plug-in that does not import": (["--detector", "no_such_module_xyz:Det"], "could not be imported"),
     "plug-in attribute missing": (["--detector", "math:NoSuchDetector"], "could not be imported"),
     "plug-in without detect()": (["--detector", "collections:OrderedDict"], "lacks a detect() method"),
+    "unreachable Ray cluster": (["--detector", "oracle", "--backend", "ray", "--ray-address", "127.0.0.1:1"],
+                                "cannot reach the Ray cluster"),
 }
 
 
