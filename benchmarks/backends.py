@@ -4,9 +4,10 @@
     python benchmarks/backends.py --scenarios flat_straight hard_accel_brake --max-steps 200
 
 Runs ``run_eval.py`` from scratch (a fresh ``--out``) with ``--workers 1``, ``--workers 2`` and
-``--backend ray``, in that order, each into the same output path (moved aside after each run, so
-that the recorded command is the same), and prints wall time, episodes per minute, the ratio to
-``--workers 1`` and whether ``results.json`` is byte-identical to the serial run's.
+``--backend ray`` (or ``--backends`` in the order given), each into the same output path (moved
+aside after each run, so that the recorded command is the same), and prints wall time, episodes
+per minute, the speed relative to the first backend and whether ``results.json`` is
+byte-identical to the first run's.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ def main(argv=None) -> int:
     p.add_argument("--pose", nargs="+", default=["gt", "fixed", "predicted", "tracked"])
     p.add_argument("--max-steps", type=int, default=0)
     p.add_argument("--backends", nargs="+", default=["workers1", "workers2", "ray"])
+    p.add_argument("--keep-first", type=Path, help="copy the first backend's output directory here")
     a = p.parse_args(argv)
     base = [sys.executable, str(ROOT / "run_eval.py"), "--detector", a.detector, "--pose", *a.pose]
     if a.scenarios:
@@ -50,9 +52,13 @@ def main(argv=None) -> int:
         episodes = len(json.loads(doc)["episodes"])
         reference = reference or doc
         rows.append((name, wall, episodes, doc == reference))
+        if a.keep_first and len(rows) == 1:
+            shutil.rmtree(a.keep_first, ignore_errors=True)
+            shutil.copytree(out, a.keep_first)
         shutil.move(str(out), str(work / name))
     print(f"suite: {' '.join(base[2:])}\n")
-    print("| backend | wall [s] | episodes/min | ratio to --workers 1 | results.json identical |\n|---|---|---|---|---|")
+    first = " ".join(flags[rows[0][0]])
+    print(f"| backend | wall [s] | episodes/min | speed vs {first} | results.json identical to {first}'s |\n|---|---|---|---|---|")
     for name, wall, n, same in rows:
         print(f"| {' '.join(flags[name])} | {wall:.0f} | {60 * n / wall:.1f} | {rows[0][1] / wall:.2f} | {same} |")
     shutil.rmtree(work, ignore_errors=True)
