@@ -5,7 +5,8 @@
 The car is driven by the oracle agent (steering on ground truth), so that every detector sees the
 same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
 the detector runs with the true camera pose, and the ego-lane centreline that the agents steer
-by (:func:`agents.centreline.ego_centreline`) is taken from its lanes and compared with the true
+by (:func:`agents.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents
+take them) is compared with the true
 centre of the ego lane (``info["ego_centre"]``). The error is their
 lateral difference at ``Y = 8 m``; a frame where the detector
 gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
@@ -21,6 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 Y_EVAL = 8.0  # [m]
+MIN_PROB = 0.5  # the agents steer by the lanes of at least this probability (agents.base.LaneAgent)
 
 
 def true_centre_x(info: dict, y: float = Y_EVAL) -> float:
@@ -51,7 +53,8 @@ def scenario_errors(name: str, detector, every: int, seed: int) -> dict:
             truth = true_centre_x(info)
             if np.isfinite(truth):
                 det = pipe(obs, info)
-                c = ego_centreline([lane.points for lane in det.lanes]) if not det.error else None
+                lanes = [lane.points for lane in det.lanes if lane.prob >= MIN_PROB]
+                c = ego_centreline(lanes) if not det.error else None
                 if c is None:
                     missing += 1
                 else:
