@@ -4,12 +4,10 @@
 
 The car is driven by the oracle agent (steering on ground truth), so that every detector sees the
 same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
-the detector runs with the true camera pose, and the ego-lane centreline that the agents steer
-by (:func:`agents.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents
-take them) is compared with the true
-centre of the ego lane (``info["ego_centre"]``). The error is their
-lateral difference at ``Y = 8 m``; a frame where the detector
-gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
+the detector runs with the true camera pose, and the ego-lane centreline that the agents steer by
+(:func:`agents.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
+them) is compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
+lateral difference at ``Y = 8 m``; a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
 ``|error|`` [m], missing frames) and the mean over all frames.
 """
 from __future__ import annotations
