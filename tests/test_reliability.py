@@ -98,8 +98,11 @@ def test_ctrl_c_keeps_finished_episodes_and_says_how_to_resume(tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, str(ROOT / "run_eval.py"), "--scenarios", "flat_straight", "hard_accel_brake", "mixed",
            "--detector", "oracle", "--pose", "gt", "--max-steps", "150", "--out", str(out)]
+    # a shell that runs this suite in the background ignores SIGINT, and children inherit that:
+    # restore the default, as a terminal's Ctrl-C would find it
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+                            env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and not ((out / "episodes").exists() and _episodes(out)):
         time.sleep(0.1)
