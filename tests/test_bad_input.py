@@ -13,17 +13,7 @@ from perception import benchmark, evaluate
 from perception.clgo import checkpoint
 from perception.clgo.model import CLGo
 
-GOOD_SCENARIO = '''
-name = "t"
-seed = 1
-duration_s = 10.0
-[road]
-n_lanes = 3
-pieces = [{ length_m = 600.0 }]
-[ego]
-lane = 1
-speed_profile = [[0.0, 20.0]]
-'''
+from tests.test_scenarios import GOOD as GOOD_SCENARIO  # a valid minimal scenario
 
 
 def run_cli(main, argv, capsys) -> str:
