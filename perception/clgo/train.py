@@ -100,6 +100,8 @@ class Args:
     """CLGoConfig overrides for a new model, e.g. 'top_stride=16,dropout=0.1' (default: recommended())"""
     paper: bool = False
     """start from the paper's exact CLGoConfig instead of the recommended one"""
+    weights: str = ""
+    """loss-weight overrides, e.g. 'cam_h=100,cam_phi=60' (default: losses.WEIGHTS)"""
     init: str = ""
     """start from these weights (a shipped file or a checkpoint); new parameters keep their init"""
     pose_noise_p: float = 0.5
@@ -138,6 +140,17 @@ class Args:
     def recipe(self) -> Recipe:
         return Recipe(self.lr, self.head_lr_mult, self.warmup, self.final_lr_frac, self.batch, 1.0,
                       not self.no_aux_loss)
+
+    def loss_weights(self) -> dict:
+        from .losses import WEIGHTS
+
+        w = dict(WEIGHTS)
+        for kv in filter(None, self.weights.split(",")):
+            k, _, v = kv.partition("=")
+            if k.strip() not in w:
+                raise ValueError(f"--weights: {k.strip()!r} is not a loss term ({', '.join(w)})")
+            w[k.strip()] = float(v)
+        return w
 
     def config(self) -> CLGoConfig:
         cfg = CLGoConfig.paper() if self.paper else CLGoConfig.recommended()
@@ -269,6 +282,7 @@ class Trainer:
         if resuming:
             self.step = checkpoint.load_training(self.ckpt_path, self.model, self.opt, self.sched)["step"]
         self.crit = SetCriterion(cfg.intrinsics).to(self.device)
+        self.weights = args.loss_weights()
         self.scaler = torch.amp.GradScaler("cuda") if (args.amp and self.device.type == "cuda") else None
 
     def loader(self):
@@ -293,15 +307,15 @@ class Trainer:
             h, phi = perturbed_pose(batch["h"], batch["phi"], a, gen)
             lanes2, _ = model.stage2_from(images, None, h, phi, aux=aux)
             l2 = self.crit.stage2(lanes2, batch)
-            return total(l2), {f"s2_{k}": v for k, v in l2.items()}
+            return total(l2, self.weights), {f"s2_{k}": v for k, v in l2.items()}
         o = model(images, run_stage2=a.stage == "joint", detach_pose=not a.joint_pose_grad, aux=aux)
         l1 = self.crit.stage1(o.stage1, o.height, o.pitch, batch)
         logs = {f"s1_{k}": v for k, v in l1.items()}
-        loss = total(l1)
+        loss = total(l1, self.weights)
         if a.stage == "joint":
             l2 = self.crit.stage2(o.stage2, batch)
             logs.update({f"s2_{k}": v for k, v in l2.items()})
-            loss = loss + total(l2)
+            loss = loss + total(l2, self.weights)
         return loss, logs
 
     def train_step(self, batch: dict) -> tuple[float, dict]:
