@@ -17,7 +17,6 @@ stage alone on them for a fixed CPU wall time with the given threads:
 from __future__ import annotations
 
 import argparse
-import math
 import dataclasses
 import sys
 import time
@@ -32,7 +31,7 @@ from clgo_env.dataset import render_sample  # noqa: E402
 from perception.clgo.data import collate, frame_to_sample  # noqa: E402
 from perception.clgo.losses import WEIGHTS, SetCriterion, total  # noqa: E402
 from perception.clgo.model import CLGo, CLGoConfig, parse_config_value  # noqa: E402
-from perception.clgo.train import Recipe, make_optimizer  # noqa: E402
+from perception.clgo.train import Recipe, make_optimizer, warmup_cosine  # noqa: E402
 
 
 @torch.no_grad()
@@ -53,14 +52,6 @@ def evaluate_stage1(model: CLGo, crit: SetCriterion, images: torch.Tensor, batch
     m["phi_deg"] = float(torch.rad2deg((o.pitch - batch["phi"]).abs()).mean())
     model.train()
     return m
-
-
-def budget_lr_factor(step: int, progress: float, recipe: Recipe) -> float:
-    """The recipe's warmup (in steps), then its cosine decay over the CPU budget (``progress`` 0..1)."""
-    if step < recipe.warmup:
-        return (step + 1) / recipe.warmup
-    c = 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
-    return recipe.final_lr_frac + (1 - recipe.final_lr_frac) * c
 
 
 def main(argv=None) -> int:
@@ -145,7 +136,7 @@ def main(argv=None) -> int:
         opt.step()
         step += 1
         for group, lr in zip(opt.param_groups, base_lrs):
-            group["lr"] = lr * budget_lr_factor(step, cpu / a.cpu_seconds, recipe)
+            group["lr"] = lr * warmup_cosine(step, cpu / a.cpu_seconds, recipe)  # decay over the CPU budget
     return 0
 
 

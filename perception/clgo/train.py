@@ -61,12 +61,18 @@ class Recipe:
     """DETR's auxiliary losses on every decoder layer"""
 
 
-def lr_factor(step: int, recipe: Recipe, total_steps: int) -> float:
-    """Linear warmup, then cosine decay to ``final_lr_frac`` at ``total_steps``."""
+def warmup_cosine(step: int, progress: float, recipe: Recipe) -> float:
+    """Linear warmup over ``recipe.warmup`` steps, then cosine decay to ``final_lr_frac`` as
+    ``progress`` goes from 0 to 1."""
     if step < recipe.warmup:
         return (step + 1) / recipe.warmup
-    t = min(1.0, (step - recipe.warmup) / max(1, total_steps - recipe.warmup))
-    return recipe.final_lr_frac + (1 - recipe.final_lr_frac) * 0.5 * (1 + math.cos(math.pi * t))
+    c = 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+    return recipe.final_lr_frac + (1 - recipe.final_lr_frac) * c
+
+
+def lr_factor(step: int, recipe: Recipe, total_steps: int) -> float:
+    """Linear warmup, then cosine decay to ``final_lr_frac`` at ``total_steps``."""
+    return warmup_cosine(step, (step - recipe.warmup) / max(1, total_steps - recipe.warmup), recipe)
 
 
 def make_optimizer(module: torch.nn.Module, recipe: Recipe, total_steps: int):
@@ -328,12 +334,12 @@ class Trainer:
         if self.scaler is not None:
             self.scaler.scale(loss).backward()
             self.scaler.unscale_(self.opt)
-            torch.nn.utils.clip_grad_norm_(self.trained.parameters(), 1.0)
+            torch.nn.utils.clip_grad_norm_(self.trained.parameters(), self.args.recipe.clip)
             self.scaler.step(self.opt)
             self.scaler.update()
         else:
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.trained.parameters(), 1.0)
+            torch.nn.utils.clip_grad_norm_(self.trained.parameters(), self.args.recipe.clip)
             self.opt.step()
         self.sched.step()
         self.step += 1
