@@ -56,8 +56,10 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     a = p.parse_args()
     cv2.setNumThreads(1)
-    ours = [clgo_loop(a.steps) for _ in range(a.repeats)]
-    theirs = [highway_loop(a.steps) for _ in range(a.repeats)]
+    ours, theirs = [], []
+    for _ in range(a.repeats):  # alternated, so that a noisy neighbour hits both alike
+        ours.append(clgo_loop(a.steps))
+        theirs.append(highway_loop(a.steps))
     mo, mt = statistics.median(ours), statistics.median(theirs)
     print(f"{'env':<48}{'median steps/s':>15}{'ratio':>8}")
     print(f"{'highway-env lane-keeping-v0 (baseline)':<48}{mt:>15.1f}{1.0:>8.2f}")
@@ -67,14 +69,18 @@ def main() -> None:
     clgo_loop(a.steps)
     prof.disable()
     st = pstats.Stats(prof)
-    buckets = {"vehicle physics (highway-env + pymunk)": ("vehicle.py", "step"),
-               "rendering (render.py)": ("render.py", "render"), "ground truth (dataset.annotate)": ("dataset.py", "annotate"),
-               "perception + agent": ("pipeline.py", "__call__"), "agent": ("base.py", "act")}
+    buckets = {"vehicle physics (highway-env + pymunk)": (("vehicle.py", "advance"), ("vehicle.py", "state")),
+               "rendering (render.py)": (("render.py", "render"),),
+               "ground truth (truth.annotate)": (("truth.py", "annotate"),),
+               "perception (oracle pipeline)": (("pipeline.py", "__call__"),), "agent (pure pursuit)": (("base.py", "act"),)}
     tot = next(v[3] for k, v in st.stats.items() if k[2] == "clgo_loop")
-    print("\nwhere one clgo_env step's time goes (cumulative, of the loop):")
-    for name, (file, fn) in buckets.items():
-        cum = sum(v[3] for k, v in st.stats.items() if k[0].endswith(file) and k[2] == fn)
+    print("\nwhere one clgo_env step's time goes (cumulative, of the loop, under cProfile):")
+    rest = 100.0
+    for name, fns in buckets.items():
+        cum = sum(v[3] for k, v in st.stats.items() for file, fn in fns if k[0].endswith(file) and k[2] == fn)
+        rest -= 100 * cum / tot
         print(f"  {name:<42}{100 * cum / tot:>6.1f} %")
+    print(f"  {'the rest (env.step bookkeeping, info, ...)':<42}{rest:>6.1f} %")
 
 
 if __name__ == "__main__":

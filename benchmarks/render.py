@@ -2,6 +2,8 @@
 
     python benchmarks/render.py [--frames 200] [--repeats 5]
 
+The rows are measured round-robin, ``repeats`` times each.
+
 Rows: the full renderer at 360x480 (shadows, patches, vehicles, noise), a bare road (no shadows,
 patches, vehicles or noise; the baseline every ratio refers to), and 1080x1920 (Apollo size).
 """
@@ -45,10 +47,11 @@ def main() -> None:
     rows = [("bare road 360x480 (baseline)", bare, (360, 480), False, a.frames),
             ("full 360x480", full, (360, 480), True, a.frames),
             ("full 1080x1920", full, (1080, 1920), True, max(10, a.frames // 10))]
-    results = []
-    for name, app, size, obs, n in rows:
-        fps = [measure(app, size, n, obs) for _ in range(a.repeats)]
-        results.append((name, statistics.median(fps), min(fps), max(fps)))
+    fps = {name: [] for name, *_ in rows}
+    for _ in range(a.repeats):  # round-robin, so that a noisy neighbour hits every row alike
+        for name, app, size, obs, n in rows:
+            fps[name].append(measure(app, size, n, obs))
+    results = [(name, statistics.median(v), min(v), max(v)) for name, v in fps.items()]
     base = results[0][1]
     print(f"{'configuration':<30}{'median fps':>12}{'min':>9}{'max':>9}{'ratio':>8}")
     for name, med, lo, hi in results:

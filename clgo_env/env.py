@@ -145,7 +145,8 @@ class LaneKeepingEnv(gym.Env):
             accel = speed_control(self._state.speed, self.scenario.target_speed(self.t + self.dt), p)
         h = self.dt / self.n_sub
         for _ in range(self.n_sub):
-            self._state = self.vehicle.step(h, steer, accel)
+            self.vehicle.advance(h, steer, accel)
+        self._state = self.vehicle.state()
         self._steer = steer
         self.t += self.dt
         st = self._state

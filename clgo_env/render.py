@@ -20,6 +20,10 @@ from .road import EgoFrame, Road, terrain_visible
 SHIFT = 4  # sub-pixel bits for OpenCV polygon vertices
 SCALE = 1 << SHIFT
 DOUBLE_GAP_M = 0.12
+_OUTLINE = np.linspace(0, 2 * np.pi, 9)[:-1]  # the 8 outline angles of a shadow or patch
+_BOX_S = np.array([-1.0, -1, 1, 1, -1, -1, 1, 1])  # a vehicle's 8 corners: half-lengths along s,
+_BOX_D = np.array([-1.0, 1, -1, 1, -1, 1, -1, 1])  # half-widths across, and on the road or on top
+_BOX_UP = np.array([0.0, 0, 0, 0, 1, 1, 1, 1])
 
 
 @dataclass(frozen=True)
@@ -76,6 +80,7 @@ class Renderer:
         self._shadows = _casters(rng, road, appearance.shadows, across=True)
         self._patches = _casters(rng, road, appearance.patches, across=False)
         self._paint_edges = self._marking_edges()
+        self._edges = self._edge_offsets()
 
     # ------------------------------------------------------------------ setup
     def _make_background(self, top, horizon, terrain) -> np.ndarray:
@@ -135,24 +140,24 @@ class Renderer:
         paint_mask = np.zeros((H, W), np.uint8) if masks else None
         vehicle_mask = np.zeros((H, W), np.uint8) if masks else None
         s = self.sample_s(s_ref)
-        surface, markings = self._project_edges(frame, s, h, phi)
-        stretches = self._visible_stretches(frame, s, h, phi)
+        obstacles = sorted(obstacles, key=lambda o: -(o.s_m - s_ref))  # far first
+        surface, markings, stretches, patches, shadows, cars = self._project_scene(frame, s, h, phi, obstacles)
         for k, (a, b) in enumerate(stretches):
             seg = np.zeros(len(s) - 1, bool)
             seg[a:b] = True
             for strip, color in zip(surface, (self.c_terrain, self.c_shoulder, self.c_asphalt)):
                 strip.fill(img, seg, color)
-            self._draw_casters(img, frame, h, phi, self._patches, s[a], s[b], shade=None)
+            self._draw_casters(img, patches, s[a], s[b], shade=None)
             self._draw_markings(img, paint_mask, markings, seg, 0.5 * (s[:-1] + s[1:]))
             if self.shadow_keep < 1.0:
-                self._draw_casters(img, frame, h, phi, self._shadows, s[a], s[b], shade=self.shadow_keep)
+                self._draw_casters(img, shadows, s[a], s[b], shade=self.shadow_keep)
             # vehicles whose rear stands on this stretch (the farthest stretch also takes those beyond)
             s_near = s[a] if k < len(stretches) - 1 else -np.inf
             s_far = s[b] if k > 0 else np.inf
-            for o in sorted(obstacles, key=lambda o: -(o.s_m - s_ref)):
+            for o, corners in zip(obstacles, cars):
                 rear = o.s_m - o.length_m / 2
-                if s_near <= rear < s_far or (k == 0 and rear >= s_far):
-                    self._draw_vehicle(img, vehicle_mask, frame, h, phi, o)
+                if corners is not None and (s_near <= rear < s_far or (k == 0 and rear >= s_far)):
+                    self._draw_vehicle(img, vehicle_mask, corners, o.color)
         return RenderOutput(self._sensor(img, rng), paint_mask, vehicle_mask)
 
     # ------------------------------------------------------------------ the steps of render()
@@ -163,10 +168,10 @@ class Renderer:
         off = int(np.clip(round(1.5 * H - v_h), 0, self._background.shape[0] - H))
         return self._background[off:off + H].copy()
 
-    def _project_edges(self, frame: EgoFrame, s: np.ndarray, h: float, phi: float):
-        """Every edge of the road's strips (lines of constant lateral offset), sampled at ``s`` and
-        projected in one go: the terrain, shoulder and asphalt strips, and per lane line its paint
-        stripes and its footprint (what the paint mask records)."""
+    def _edge_offsets(self) -> tuple[np.ndarray, int]:
+        """Lateral offsets [m] of every edge of the road's strips (lines of constant offset), in
+        pairs: the terrain, shoulder and asphalt strips, then per lane line its paint stripes and
+        its footprint (what the paint mask records); and how many of them are surface edges."""
         road = self.road
         half = road.half_width
         sh = half + road.config.shoulder_m
@@ -174,34 +179,80 @@ class Renderer:
         offsets = [d for pair in surface for d in pair]
         for stripes, foot in self._paint_edges:
             offsets += [d for pair in stripes + [foot] for d in pair]
-        z = road.elevation.z(s)
-        xy = road.position(s[None, :], np.array(offsets)[:, None])  # [n_edges, n_s, 2]
-        world = np.concatenate([xy, np.broadcast_to(z, xy.shape[:2])[..., None]], axis=-1)
-        ego = frame.to_ego(world.reshape(-1, 3)).reshape(world.shape)
+        return np.array(offsets), 2 * len(surface)
+
+    def _project_scene(self, frame: EgoFrame, s: np.ndarray, h: float, phi: float, obstacles):
+        """Everything of the frame projected in one go: the strips' edges and the centreline
+        sampled at ``s``, and the objects near ``[s[0], s[-1]]`` (:meth:`_object_points`).
+
+        Returns the surface strips, per lane line ``(marking, stripes, footprint)``, the visible
+        stretches (runs ``(a, b)`` of segments ``a..b-1`` the camera sees, far first; crests hide
+        what lies behind them), the patches and shadows (:class:`_Casters`) and per obstacle its
+        8 box corners (fixed-point ``[8, 2]``; ``None`` where one lies behind the camera)."""
+        road = self.road
+        edge_d, n_surface = self._edges
+        rows = np.append(edge_d, 0.0)  # the edges, then the centreline (for the crest test)
+        (S_obj, D_obj, up_obj), casters = self._object_points(s[0], s[-1], obstacles)
+        n_s, n_grid = len(s), len(rows) * len(s)
+        grid = road.position(s[None, :], rows[:, None]).reshape(-1, 2)  # the road is sampled once per s
+        world = np.empty((n_grid + len(S_obj), 3))
+        world[:n_grid, :2] = grid
+        world[:n_grid, 2] = np.broadcast_to(road.elevation.z(s), (len(rows), n_s)).ravel()
+        if len(S_obj):
+            world[n_grid:, :2] = road.position(S_obj, D_obj)
+            world[n_grid:, 2] = road.elevation.z(S_obj) + up_obj
+        ego = frame.to_ego(world)
         with np.errstate(divide="ignore", invalid="ignore"):
             uv, depth = geometry.project(ego, h, phi, self.K)
         pix = np.round(uv * SCALE)
         pix = np.where(np.isfinite(pix), np.clip(pix, -2**26, 2**26), 0).astype(np.int32)
         front = depth > geometry.MIN_DEPTH_M
-        front_seg = front[:, :-1] & front[:, 1:]  # both ends of a segment in front of the camera
-        edges = iter(range(len(offsets)))
+
+        # the strips
+        e_pix, e_depth = pix[:n_grid].reshape(len(rows), n_s, 2), depth[:n_grid].reshape(len(rows), n_s)
+        e_front = front[:n_grid].reshape(len(rows), n_s)
+        front_seg = e_front[:, :-1] & e_front[:, 1:]  # both ends of a segment in front of the camera
+        edges = iter(range(len(edge_d)))
 
         def strip() -> _Strip:
             i, j = next(edges), next(edges)
-            return _Strip(pix[i], pix[j], front_seg[i] & front_seg[j], depth[i])
+            return _Strip(e_pix[i], e_pix[j], front_seg[i] & front_seg[j], e_depth[i])
 
-        surface_strips = [strip() for _ in surface]
+        surface_strips = [strip() for _ in range(n_surface // 2)]
         markings = []
         for line, (stripes, _) in enumerate(self._paint_edges):
-            markings.append((self.road.markings[line], [strip() for _ in stripes], strip()))
-        return surface_strips, markings
+            markings.append((road.markings[line], [strip() for _ in stripes], strip()))
+        vis = terrain_visible(ego[n_grid - n_s:n_grid], geometry.camera_centre(h, phi))
+        stretches = _runs(vis[:-1] & vis[1:])[::-1]
 
-    def _visible_stretches(self, frame: EgoFrame, s: np.ndarray, h: float, phi: float) -> list[tuple[int, int]]:
-        """Runs ``(a, b)`` of segments ``a..b-1`` of the road that the camera sees, far first."""
-        centre = self.road.position(s, 0.0)
-        c_ego = frame.to_ego(np.column_stack([centre, self.road.elevation.z(s)]))
-        vis = terrain_visible(c_ego, geometry.camera_centre(h, phi))
-        return _runs(vis[:-1] & vis[1:])[::-1]
+        # the objects
+        i, n_ang = n_grid, len(_OUTLINE)
+        groups = []
+        for c in casters:
+            n = len(c) * n_ang
+            groups.append(_Casters(c[:, 0], np.all(front[i:i + n].reshape(-1, n_ang), axis=1),
+                                   pix[i:i + n].reshape(-1, n_ang, 2), c[:, 4].astype(int)))
+            i += n
+        cars = []
+        for _ in obstacles:
+            cars.append(pix[i:i + 8] if front[i:i + 8].all() else None)
+            i += 8
+        return surface_strips, markings, stretches, groups[0], groups[1], cars
+
+    def _object_points(self, s0: float, s1: float, obstacles):
+        """Road points ``(S, D, height above the road)`` of what stands on the road: the outline
+        (an 8-gon) of every patch and shadow near ``[s0, s1]``, then per obstacle its box corners:
+        base (s0,d0),(s0,d1),(s1,d0),(s1,d1), then the same on top. Also the casters selected."""
+        casters = [c[(c[:, 0] > s0 - 10) & (c[:, 0] < s1 + 10)] for c in (self._patches, self._shadows)]
+        ss = [c[:, 0:1] + c[:, 2:3] * np.cos(_OUTLINE) for c in casters]
+        dd = [c[:, 1:2] + c[:, 3:4] * np.sin(_OUTLINE) for c in casters]
+        up = [np.zeros(len(c) * len(_OUTLINE)) for c in casters]
+        if obstacles:
+            o = np.array([(o.s_m, o.d_m, o.length_m / 2, o.width_m / 2, o.height_m) for o in obstacles])
+            ss.append(o[:, 0:1] + o[:, 2:3] * _BOX_S)
+            dd.append(o[:, 1:2] + o[:, 3:4] * _BOX_D)
+            up.append(o[:, 4:5] * _BOX_UP)
+        return [np.concatenate([x.ravel() for x in parts]) for parts in (ss, dd, up)], casters
 
     def _marking_colour(self, marking) -> tuple[int, int, int]:
         color = self.c_yellow if marking.color == "yellow" else self.c_white
@@ -243,55 +294,55 @@ class Renderer:
         return img
 
     # ------------------------------------------------------------------ pieces
-    def _draw_casters(self, img, frame, h, phi, casters, s0, s1, shade):
-        if casters is None or len(casters) == 0:
+    def _draw_casters(self, img, casters: "_Casters", s0: float, s1: float, shade):
+        """The casters near the stretch ``[s0, s1]``: patches filled with their colour
+        (``shade=None``), or shadows darkening what lies under them by ``shade``."""
+        sel = (casters.s > s0 - 10) & (casters.s < s1 + 10) & casters.front
+        if not sel.any():
             return
-        sel = casters[(casters[:, 0] > s0 - 10) & (casters[:, 0] < s1 + 10)]
-        if len(sel) == 0:
-            return
-        ang = np.linspace(0, 2 * np.pi, 9)[:-1]
-        ss = sel[:, 0:1] + sel[:, 2:3] * np.cos(ang)  # [n, 8] outline of every ellipse at once
-        dd = sel[:, 1:2] + sel[:, 3:4] * np.sin(ang)
-        xy = self.road.position(ss.ravel(), dd.ravel())
-        ego = frame.to_ego(np.column_stack([xy, self.road.elevation.z(ss.ravel())]))
-        uv, dep = geometry.project(ego, h, phi, self.K)
-        uv, dep = uv.reshape(len(sel), len(ang), 2), dep.reshape(len(sel), len(ang))
-        front = np.all(dep > geometry.MIN_DEPTH_M, axis=1)
-        polys = list(np.round(uv[front] * SCALE).astype(np.int32))
-        kinds = sel[front, 4].astype(int).tolist()
-        if not polys:
-            return
+        polys = list(casters.pix[sel])
         if shade is None:
-            for p, kind in zip(polys, kinds):
+            for p, kind in zip(polys, casters.kind[sel].tolist()):
                 cv2.fillPoly(img, [p], self.c_patch[kind % 2], cv2.LINE_8, SHIFT)
             return
-        mask = np.zeros(img.shape[:2], np.uint8)
-        cv2.fillPoly(mask, polys, 255, cv2.LINE_8, SHIFT)
-        dark = cv2.convertScaleAbs(img, alpha=shade)
-        cv2.copyTo(dark, mask, img)
-
-    def _draw_vehicle(self, img, omask, frame, h, phi, o: Obstacle):
-        ss = np.array([o.s_m - o.length_m / 2, o.s_m + o.length_m / 2])
-        dd = np.array([o.d_m - o.width_m / 2, o.d_m + o.width_m / 2])
-        S, D = np.meshgrid(ss, dd, indexing="ij")
-        xy = self.road.position(S.ravel(), D.ravel())
-        zb = self.road.elevation.z(S.ravel())
-        base = np.column_stack([xy, zb])
-        top = base + np.array([0.0, 0.0, o.height_m])
-        ego = frame.to_ego(np.vstack([base, top]))
-        uv, dep = geometry.project(ego, h, phi, self.K)
-        if not np.all(dep > geometry.MIN_DEPTH_M):
+        # only the shadows' bounding box (whole pixels, clipped to the image) is darkened
+        H, W = img.shape[:2]
+        allp = np.concatenate(polys)
+        x0, y0 = (np.maximum(allp.min(axis=0) >> SHIFT, 0) - 1).clip(0).tolist()
+        x1, y1 = ((allp.max(axis=0) >> SHIFT) + 2).tolist()
+        x1, y1 = min(x1, W), min(y1, H)
+        if x1 <= x0 or y1 <= y0:
             return
-        p = np.round(uv * SCALE).astype(np.int32)
+        roi = img[y0:y1, x0:x1]
+        mask = np.zeros(roi.shape[:2], np.uint8)
+        origin = np.array([x0 << SHIFT, y0 << SHIFT], np.int32)
+        cv2.fillPoly(mask, [p - origin for p in polys], 255, cv2.LINE_8, SHIFT)
+        dark = cv2.convertScaleAbs(roi, alpha=shade)
+        cv2.copyTo(dark, mask, roi)
+
+    def _draw_vehicle(self, img, omask, p: np.ndarray, color):
+        """A box from its 8 projected corners (fixed-point): its hull, the darker rear face, the
+        rear window."""
         hull = cv2.convexHull(p)
-        cv2.fillConvexPoly(img, hull, o.color, cv2.LINE_8, SHIFT)
+        cv2.fillConvexPoly(img, hull, color, cv2.LINE_8, SHIFT)
         rear = p[[0, 1, 5, 4]]  # near face: base (s0,d0),(s0,d1), top (s0,d1),(s0,d0)
-        cv2.fillConvexPoly(img, rear, tuple(int(c * 0.6) for c in o.color), cv2.LINE_8, SHIFT)
+        cv2.fillConvexPoly(img, rear, tuple(int(c * 0.6) for c in color), cv2.LINE_8, SHIFT)
         glass = np.array([rear[3] + (rear[0] - rear[3]) * 0.1, rear[2] + (rear[1] - rear[2]) * 0.1,
                           rear[2] + (rear[1] - rear[2]) * 0.4, rear[3] + (rear[0] - rear[3]) * 0.4]).astype(np.int32)
         cv2.fillConvexPoly(img, glass, (40, 35, 30), cv2.LINE_8, SHIFT)
         if omask is not None:
             cv2.fillConvexPoly(omask, hull, 255, cv2.LINE_8, SHIFT)
+
+
+@dataclass
+class _Casters:
+    """Projected caster outlines of one frame: centre arc length ``s [n]``, ``front [n]`` (all 8
+    outline points in front of the camera), fixed-point outlines ``pix [n, 8, 2]``, ``kind [n]``."""
+
+    s: np.ndarray
+    front: np.ndarray
+    pix: np.ndarray
+    kind: np.ndarray
 
 
 @functools.lru_cache(maxsize=4)
@@ -302,9 +353,10 @@ def _unit_noise(height: int, width: int) -> np.ndarray:
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Runs of True segments: (first sample, last sample) with segments first..last-1 True."""
-    m = np.concatenate([[0], mask.astype(np.int8), [0]])
-    d = np.diff(m)
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+    m = np.zeros(len(mask) + 2, bool)
+    m[1:-1] = mask
+    edges = np.flatnonzero(m[1:] != m[:-1]).tolist()  # alternately a run's start and its end
+    return list(zip(edges[0::2], edges[1::2]))
 
 
 @dataclass

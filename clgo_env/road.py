@@ -92,14 +92,14 @@ class EgoFrame:
     slope: float
 
     def to_ego(self, pts: np.ndarray) -> np.ndarray:
-        """World points ``[N, 3]`` -> ego ground frame ``[N, 3]``."""
+        """World points ``[..., 3]`` -> ego ground frame ``[..., 3]``."""
         d = pts - np.array([self.x, self.y, self.z])
         cy, sy = math.cos(self.yaw), math.sin(self.yaw)
         ct, st = math.cos(self.slope), math.sin(self.slope)
-        fwd = d[:, 0] * cy + d[:, 1] * sy
-        right = d[:, 0] * sy - d[:, 1] * cy
-        up = d[:, 2]
-        return np.stack([right, ct * fwd + st * up, -st * fwd + ct * up], axis=1)
+        fwd = d[..., 0] * cy + d[..., 1] * sy
+        right = d[..., 0] * sy - d[..., 1] * cy
+        up = d[..., 2]
+        return np.stack([right, ct * fwd + st * up, -st * fwd + ct * up], axis=-1)
 
     def to_world(self, pts: np.ndarray) -> np.ndarray:
         """Ego ground frame ``[N, 3]`` -> world ``[N, 3]``."""
@@ -227,16 +227,17 @@ class Road:
         ``camera_centre`` = ``(C_y, C_z)`` of the camera in the ego frame, for visibility.
         """
         s = np.arange(s_ref - behind_m, s_ref + ahead_m + 1e-9, step_m)
-        z = self.elevation.z(s)
         offsets = self.lane_offsets() if centre else self.line_offsets()
+        # every line at once: [n_lines, n_s] samples, one projection into the ego frame
+        xy = self.position(s[None, :], offsets[:, None])
+        z = np.broadcast_to(self.elevation.z(s), xy.shape[:2])
+        ego = frame.to_ego(np.concatenate([xy, z[..., None]], axis=-1))
+        visible = terrain_visible(ego, camera_centre)
         out = []
-        for k, d in enumerate(offsets):
-            xy = self.position(s, d)
-            ego = frame.to_ego(np.column_stack([xy, z]))
-            visible = terrain_visible(ego, camera_centre)
+        for k in range(len(offsets)):
             marking = None if centre else self.markings[k]
             painted = np.ones(s.size, bool) if centre else self.painted(k, s)
-            out.append(LaneLine3D(ego, visible, painted, marking, k))
+            out.append(LaneLine3D(ego[k], visible[k], painted, marking, k))
         return out
 
     def painted(self, line: int, s: np.ndarray) -> np.ndarray:
@@ -258,13 +259,16 @@ def standard_markings(n_lanes: int, wear: float = 0.0) -> tuple[Marking, ...]:
 
 
 def terrain_visible(ego: np.ndarray, camera_centre: tuple[float, float]) -> np.ndarray:
-    """Points in front of the camera whose line of sight clears the road surface before them."""
+    """Points in front of the camera whose line of sight clears the road surface before them.
+
+    ``ego`` is one line ``[N, 3]`` or several ``[..., N, 3]``, each ordered near to far; the
+    result has the shape ``ego.shape[:-1]``."""
     cy, cz = camera_centre
-    rho = np.hypot(ego[:, 0], ego[:, 1] - cy)
-    ahead = ego[:, 1] - cy > 1.0
-    elev = np.arctan2(ego[:, 2] - cz, rho)
+    rho = np.hypot(ego[..., 0], ego[..., 1] - cy)
+    ahead = ego[..., 1] - cy > 1.0
+    elev = np.arctan2(ego[..., 2] - cz, rho)
     elev_masked = np.where(ahead, elev, -np.inf)
-    horizon = np.maximum.accumulate(elev_masked)
+    horizon = np.maximum.accumulate(elev_masked, axis=-1)
     return ahead & (elev >= horizon - 1e-3 * np.maximum(1.0, 30.0 / np.maximum(rho, 1.0)))
 
 

@@ -48,20 +48,20 @@ def annotate(road: Road, frame, s0: float, h: float, phi: float, K: geometry.Int
     cc = geometry.camera_centre(h, phi)
     out = {True: ([], [])}
     for centre in (False, True) if centre_lines else (False,):
-        lines, vis = [], []
-        for ln in road.lane_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M, centre=centre):
-            with np.errstate(divide="ignore", invalid="ignore"):
-                uv, depth = geometry.project(ln.points, h, phi, K)
-            inside = (depth > geometry.MIN_DEPTH_M) & (uv[:, 0] >= 0) & (uv[:, 0] <= K.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= K.height - 1)
-            v = ln.visible & inside
-            if occluder_mask is not None and v.any():
-                iu = np.clip(np.round(uv[v, 0]).astype(int), 0, K.width - 1)
-                iv = np.clip(np.round(uv[v, 1]).astype(int), 0, K.height - 1)
-                hidden = occluder_mask[iv, iu] > 0
-                idx = np.flatnonzero(v)
-                v[idx[hidden]] = False
-            keep = ln.points[:, 1] > 0
-            lines.append(ln.points[keep])
-            vis.append(v[keep].astype(np.uint8))
-        out[centre] = (lines, vis)
+        lines = road.lane_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M, centre=centre)
+        points = np.stack([ln.points for ln in lines])  # [n_lines, n_s, 3]: one projection for all
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv, depth = geometry.project(points, h, phi, K)
+        inside = ((depth > geometry.MIN_DEPTH_M) & (uv[..., 0] >= 0) & (uv[..., 0] <= K.width - 1)
+                  & (uv[..., 1] >= 0) & (uv[..., 1] <= K.height - 1))
+        visible = np.stack([ln.visible for ln in lines]) & inside
+        if occluder_mask is not None:
+            for v, line_uv in zip(visible, uv):
+                if v.any():
+                    iu = np.clip(np.round(line_uv[v, 0]).astype(int), 0, K.width - 1)
+                    iv = np.clip(np.round(line_uv[v, 1]).astype(int), 0, K.height - 1)
+                    idx = np.flatnonzero(v)
+                    v[idx[occluder_mask[iv, iu] > 0]] = False
+        keep = points[..., 1] > 0
+        out[centre] = ([p[k] for p, k in zip(points, keep)], [v[k].astype(np.uint8) for v, k in zip(visible, keep)])
     return Frame(image, h, phi, out[False][0], out[False][1], out[True][0], out[True][1])

@@ -189,7 +189,13 @@ class Vehicle:
                 float(self.road.elevation.z(s - self.p.l_rear_m * c)))
 
     def step(self, dt: float, steering: float, accel: float) -> VehicleState:
-        """Advance ``dt`` with steering [rad, positive = left] and acceleration [m/s^2] (clipped)."""
+        """Advance ``dt`` with steering [rad, positive = left] and acceleration [m/s^2] (clipped);
+        the state after it."""
+        self.advance(dt, steering, accel)
+        return self.state()
+
+    def advance(self, dt: float, steering: float, accel: float) -> None:
+        """:meth:`step` without computing the state (for sub-steps whose state nobody reads)."""
         steering = float(np.clip(steering, -self.p.max_steer_rad, self.p.max_steer_rad))
         accel = float(np.clip(accel, -self.p.max_decel_mps2, self.p.max_accel_mps2))
         if self.bike.speed <= 0.0 and accel < 0:
@@ -208,7 +214,6 @@ class Vehicle:
         gf = float(self.road.elevation.grade(self.s + self.p.l_front_m))
         gr = float(self.road.elevation.grade(self.s - self.p.l_rear_m))
         self.pitch.step(dt, accel, zf, zr, gf * v, gr * v)
-        return self.state()
 
     def state(self) -> VehicleState:
         s, d = self.road.frenet(self.bike.position, hint_s=self.s)
