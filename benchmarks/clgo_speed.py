@@ -3,8 +3,10 @@
     python benchmarks/clgo_speed.py [--weights PATH] [--frames 40] [--repeats 5] [--threads 2]
 
 Rows: stage 1 alone (pose + auxiliary lanes), stage 2 alone (IPM + top-view lanes), the full
-model; each in fp32 (the baseline every ratio refers to), channels-last fp32, and bf16 autocast
-where the CPU supports bf16. The paper's figure is 75 FPS on a GPU.
+model; each in fp32 (the baseline every ratio refers to), channels-last fp32, ``fused-cl`` (batch
+norms folded into the convolutions + channels-last: the ``clgo`` detector's default, see
+``CLGo.for_inference``) and bf16 autocast where the CPU supports bf16. The paper's figure is 75 FPS
+on a GPU.
 """
 from __future__ import annotations
 
@@ -60,8 +62,9 @@ def main() -> None:
         return lambda: m(xx, pose=(h, phi))
 
     modes = [("fp32", model, x, None)]
-    cl = _load(a.weights).to(memory_format=torch.channels_last)
-    modes.append(("channels-last", cl, x.contiguous(memory_format=torch.channels_last), None))
+    xcl = x.contiguous(memory_format=torch.channels_last)  # what the detector's HWC frames give
+    modes.append(("channels-last", _load(a.weights).for_inference("channels-last"), xcl, None))
+    modes.append(("fused-cl", _load(a.weights).for_inference("fused-cl"), xcl, None))
     bf16_ok = torch.backends.mkldnn.is_available() and getattr(torch.backends.cpu, "get_cpu_capability", lambda: "")() in (
         "AVX512", "AVX512_BF16", "AMX")
     if bf16_ok:
@@ -69,15 +72,19 @@ def main() -> None:
     rows = []
     with torch.inference_mode():
         for part, maker in (("stage 1", stage1), ("stage 2", stage2), ("full", full)):
+            fns = []
             for name, m, xx, dtype in modes:
                 fn = maker(m, xx)
                 if dtype is not None:
-                    inner = fn
-                    def fn(inner=inner, dtype=dtype):
+                    def fn(inner=fn, dtype=dtype):
                         with torch.autocast("cpu", dtype=dtype):
                             return inner()
-                fps = [bench(fn, a.frames) for _ in range(a.repeats)]
-                rows.append((part, name, statistics.median(fps)))
+                fns.append((name, fn))
+            fps = {name: [] for name, _ in fns}
+            for _ in range(a.repeats):  # round-robin, so that a noisy neighbour hits every mode alike
+                for name, fn in fns:
+                    fps[name].append(bench(fn, a.frames))
+            rows += [(part, name, statistics.median(v)) for name, v in fps.items()]
     base = {part: f for part, name, f in rows if name == "fp32"}
     print(f"threads {a.threads}, batch 1, 360x480; cpu capability: "
           f"{getattr(torch.backends.cpu, 'get_cpu_capability', lambda: '?')()}")

@@ -134,6 +134,33 @@ def test_clgo_detector_interface(tmp_path):
     assert run_detector(s1, FrameInput(f.image), None).error is None
 
 
+def test_inference_layouts_compute_what_the_trained_model_does(batch):
+    """The detector's default layout (batch norms folded, channels-last) gives the lanes and pose of
+    the model as trained, to float rounding; trained batch-norm statistics are what folding uses."""
+    torch.manual_seed(0)
+    ref = CLGo(CLGoConfig.recommended())
+    for mod in ref.modules():  # non-trivial running statistics and affine parameters
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.uniform_(-0.5, 0.5)
+            mod.running_var.uniform_(0.5, 2.0)
+            torch.nn.init.uniform_(mod.weight, 0.5, 1.5)
+            torch.nn.init.uniform_(mod.bias, -0.2, 0.2)
+    ref.eval()
+    x = ref.normalise(batch["image"])
+    pose = (torch.tensor([1.5, 1.7]), torch.tensor([0.02, 0.05]))
+    with torch.inference_mode():
+        want = ref(x, pose=pose)
+        for layout in ("channels-last", "fused-cl"):
+            m = CLGo(ref.cfg)
+            m.load_state_dict(ref.state_dict())
+            got = m.for_inference(layout)(x, pose=pose)
+            for a, b in ((got.height, want.height), (got.pitch, want.pitch), (got.stage2.x_coef, want.stage2.x_coef),
+                         (got.stage2.z_coef, want.stage2.z_coef), (got.stage2.logits, want.stage2.logits)):
+                torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="layout must be one of"):
+        CLGo().for_inference("int8")
+
+
 @pytest.mark.parametrize("stage", ["2", "joint"])
 def test_training_resumes_exactly(tmp_path, stage):
     from perception.clgo.train import parse_args, train

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 
 class BasicBlock(nn.Module):
@@ -15,6 +16,13 @@ class BasicBlock(nn.Module):
         self.down = None
         if stride != 1 or cin != cout:
             self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def fuse_batchnorm(self) -> None:
+        """Fold each batch norm into the convolution before it (inference only; in place)."""
+        self.conv1, self.bn1 = fuse_conv_bn_eval(self.conv1, self.bn1), nn.Identity()
+        self.conv2, self.bn2 = fuse_conv_bn_eval(self.conv2, self.bn2), nn.Identity()
+        if self.down is not None:
+            self.down = nn.Sequential(fuse_conv_bn_eval(self.down[0], self.down[1]))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = torch.relu(self.bn1(self.conv1(x)))
@@ -41,6 +49,15 @@ class Backbone(nn.Module):
                 cin = c
         self.layers = nn.Sequential(*layers)
         self.out_channels = cin
+
+    def fuse_batchnorm(self) -> None:
+        """Fold every batch norm into its convolution, for inference: the same function (to float
+        rounding) in fewer passes over memory. In place; the module must be in eval mode."""
+        if self.training:
+            raise RuntimeError("fuse_batchnorm() folds the running statistics: call eval() first")
+        self.stem[0], self.stem[1] = fuse_conv_bn_eval(self.stem[0], self.stem[1]), nn.Identity()
+        for block in self.layers:
+            block.fuse_batchnorm()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.layers(self.stem(x))

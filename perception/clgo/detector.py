@@ -19,11 +19,13 @@ class CLGoDetector:
     estimates_pose = True
 
     def __init__(self, weights: str | None = None, threads: int | None = None, min_prob: float = 0.0,
-                 stage1_lanes: bool = False):
+                 stage1_lanes: bool = False, layout: str = "fused-cl"):
         # threads: torch's thread count while this detector runs (restored after each call); by
-        # default the caller's (run_eval sizes it per worker)
+        # default the caller's (run_eval sizes it per worker). layout: CLGo.for_inference's; the
+        # default folds the batch norms and runs channels-last (x1.6 the fp32 rate, same lanes to
+        # float rounding)
         self.threads = threads
-        self.model = load_model(weights)
+        self.model = load_model(weights).for_inference(layout)
         self.min_prob = min_prob
         self.stage1_lanes = stage1_lanes
         self.size = tuple(self.model.cfg.image_size)

@@ -251,8 +251,26 @@ class CLGo(nn.Module):
         self.top = cfg.top_view
         self.stage1 = Stage(cfg, with_pose=True)
         self.stage2 = Stage(cfg, with_pose=False, backbone=(cfg.ipm_on == "image"), stride=cfg.top_stride)
+        self.channels_last = False  # set by for_inference
         self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
+
+    def for_inference(self, layout: str = "fused-cl") -> "CLGo":
+        """This model (eval mode) in an inference layout, in place: ``"fp32"`` as trained,
+        ``"channels-last"`` (NHWC convolutions), or ``"fused-cl"`` (batch norms folded into the
+        convolutions, then channels-last: the fastest on the CPU, see benchmarks/clgo_speed.py).
+        A fused model cannot be trained further."""
+        if layout not in INFERENCE_LAYOUTS:
+            raise ValueError(f"layout must be one of {', '.join(INFERENCE_LAYOUTS)}, got {layout!r}")
+        self.eval()
+        if layout == "fused-cl":
+            for stage in (self.stage1, self.stage2):
+                if stage.backbone is not None:
+                    stage.backbone.fuse_batchnorm()
+        if layout in ("channels-last", "fused-cl"):
+            self.to(memory_format=torch.channels_last)
+            self.channels_last = True
+        return self
 
     def normalise(self, images_uint8: torch.Tensor) -> torch.Tensor:
         """``[B, 3, H, W]`` uint8 -> normalised float."""
@@ -278,6 +296,8 @@ class CLGo(nn.Module):
         of stage 1's features ``feat`` (``ipm_on="features"``). Returns the lanes and the top view."""
         if self.cfg.ipm_on == "image":
             top = geometry.ipm_warp(images, h, phi, self.K, self.top)
+            if self.channels_last:  # grid_sample gives NCHW; the convolutions want what they were laid out for
+                top = top.contiguous(memory_format=torch.channels_last)
             return self.stage2_lanes(top, aux=aux), top
         top_feat_view = geometry.TopView(self.top.x_range, self.top.y_range,
                                          max(1, self.top.height // 16), max(1, self.top.width // 16))
@@ -291,6 +311,7 @@ class CLGo(nn.Module):
 
 
 SAMPLE_STEP_M = 1.0
+INFERENCE_LAYOUTS = ("fp32", "channels-last", "fused-cl")
 
 
 def lanes_from_output(out: LaneOutput, b: int, min_prob: float = 0.0) -> list:
