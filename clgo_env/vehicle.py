@@ -185,8 +185,8 @@ class Vehicle:
 
     def _wheel_heights(self, s: float, heading_error: float = 0.0):
         c = math.cos(heading_error)
-        return (float(self.road.elevation.z(s + self.p.l_front_m * c)),
-                float(self.road.elevation.z(s - self.p.l_rear_m * c)))
+        zf, zr = self.road.elevation.z(np.array([s + self.p.l_front_m * c, s - self.p.l_rear_m * c])).tolist()
+        return zf, zr
 
     def step(self, dt: float, steering: float, accel: float) -> VehicleState:
         """Advance ``dt`` with steering [rad, positive = left] and acceleration [m/s^2] (clipped);
@@ -196,8 +196,8 @@ class Vehicle:
 
     def advance(self, dt: float, steering: float, accel: float) -> None:
         """:meth:`step` without computing the state (for sub-steps whose state nobody reads)."""
-        steering = float(np.clip(steering, -self.p.max_steer_rad, self.p.max_steer_rad))
-        accel = float(np.clip(accel, -self.p.max_decel_mps2, self.p.max_accel_mps2))
+        steering = min(max(float(steering), -self.p.max_steer_rad), self.p.max_steer_rad)
+        accel = min(max(float(accel), -self.p.max_decel_mps2), self.p.max_accel_mps2)
         if self.bike.speed <= 0.0 and accel < 0:
             accel = 0.0
         # gravity along a grade slows the car going uphill
@@ -211,8 +211,7 @@ class Vehicle:
         he = self.bike.heading - float(self.road.yaw(self.s))
         v = self.bike.speed * math.cos(he)
         zf, zr = self._wheel_heights(self.s, he)
-        gf = float(self.road.elevation.grade(self.s + self.p.l_front_m))
-        gr = float(self.road.elevation.grade(self.s - self.p.l_rear_m))
+        gf, gr = self.road.elevation.grade(np.array([self.s + self.p.l_front_m, self.s - self.p.l_rear_m])).tolist()
         self.pitch.step(dt, accel, zf, zr, gf * v, gr * v)
 
     def state(self) -> VehicleState:

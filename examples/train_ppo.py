@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -35,7 +36,8 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="96x128", help="camera HEIGHTxWIDTH")
     p.add_argument("--n-steps", type=int, default=512, help="PPO rollout length")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1),
+                   help="torch threads for the policy's updates (default: 2, or 1 on a one-core machine)")
     p.add_argument("--out", type=Path, default=None, help="save the policy and a summary here")
     a = p.parse_args(argv)
     try:
