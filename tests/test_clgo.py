@@ -264,3 +264,24 @@ def test_gpu_training_script_runs_on_the_cpu_with_a_tiny_budget(tmp_path):
         assert (out / stage / "checkpoint.pt").exists() and (out / stage / "log.csv").exists()
     model = checkpoint.load_model(out / "clgo.pt")
     assert model.cfg == CLGoConfig.recommended()
+
+
+def test_compare_reports_the_validation_figures_of_each_weights_file(tmp_path, capsys):
+    import json
+
+    from perception.clgo import compare
+
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        m = CLGo(CLGoConfig.recommended())
+        opt = torch.optim.Adam(m.parameters())
+        checkpoint.save_training(tmp_path / f"ck{seed}.pt", m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
+        paths.append(str(checkpoint.export_weights(tmp_path / f"ck{seed}.pt", tmp_path / f"w{seed}.pt")))
+    assert compare.main([*paths, "--frames", "2", "--threads", "1", "--json", str(tmp_path / "c.json")]) == 0
+    out = capsys.readouterr().out
+    assert "height [cm]" in out and all(p in out for p in paths)
+    res = json.loads((tmp_path / "c.json").read_text())["weights"]
+    assert set(res) == set(paths) and res[paths[0]] != res[paths[1]]  # different weights, different figures
+    assert all(0 <= r["val_s2_precision"] <= 1 for r in res.values())
+    assert compare.main([str(tmp_path / "missing.pt"), "--frames", "1"]) == 2

@@ -1,0 +1,64 @@
+"""Weights side by side on the trainer's fixed validation set (balanced test frames, seed 0): the
+numbers that decide whether new weights replace the shipped ones.
+
+    python -m perception.clgo.compare perception/clgo/weights/clgo.pt runs/new.pt [--frames 48] [--json out.json]
+
+Columns (lower is better unless marked): stage 1's height and pitch error, stage 1's auxiliary
+lanes and stage 2's lanes (mean |dX| + |dZ| [m] of matched lanes) with the true pose and with the
+predicted pose, and stage 2's precision and recall at probability 0.5 (higher is better).
+Accepts exported weights and training checkpoints alike.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import torch
+
+from clgo_env.atomic import atomic_write_text
+from .checkpoint import load_model
+from .losses import SetCriterion
+from .train import VAL_KEYS, validate, validation_set
+
+COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [deg]", 1.0),
+           "val_s1_pts": ("s1 lanes [m]", 1.0), "val_s2_pts": ("s2 lanes gt [m]", 1.0),
+           "val_s2_pts_pred": ("s2 lanes pred [m]", 1.0), "val_s2_precision": ("precision", 1.0),
+           "val_s2_recall": ("recall", 1.0)}
+
+
+def compare(paths: list[str], frames: int = 48) -> dict[str, dict[str, float]]:
+    """Validation figures of every weights file in ``paths`` (keys of ``train.VAL_KEYS``)."""
+    val = validation_set(frames)
+    out = {}
+    for path in paths:
+        model = load_model(path)
+        out[path] = validate(model, SetCriterion(model.cfg.intrinsics), val)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m perception.clgo.compare", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("weights", nargs="+")
+    p.add_argument("--frames", type=int, default=48, help="validation frames (the trainer logs 48)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", default=None, help="also write the figures here")
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    try:
+        res = compare(a.weights, a.frames)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    width = max(len(w) for w in a.weights) + 2
+    print(f"{'weights':<{width}}" + "".join(f"{COLUMNS[k][0]:>19}" for k in VAL_KEYS))
+    for path, r in res.items():
+        print(f"{path:<{width}}" + "".join(f"{r[k] * COLUMNS[k][1]:>19.3f}" for k in VAL_KEYS))
+    if a.json:
+        atomic_write_text(a.json, json.dumps({"frames": a.frames, "weights": res}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
