@@ -16,7 +16,6 @@ import time
 
 import torch
 
-from clgo_env import geometry
 from perception.clgo.checkpoint import DEFAULT_WEIGHTS, load_model
 from perception.clgo.model import CLGo
 
@@ -37,37 +36,27 @@ def _load(weights: str) -> CLGo:
         return CLGo().eval()  # speed does not depend on the weights
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
-    p.add_argument("--frames", type=int, default=40)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--threads", type=int, default=2)
-    a = p.parse_args()
-    torch.set_num_threads(a.threads)
-    model = _load(a.weights)
+def measure(weights: str, frames: int, repeats: int, threads: int) -> list[tuple[str, str, float]]:
+    """``(part, mode, median fps)`` for every part and mode (round-robin over the modes)."""
+    torch.set_num_threads(threads)
+    model = _load(weights)
     x = torch.randn(1, 3, 360, 480)
     h, phi = torch.tensor([1.6]), torch.tensor([0.05])
 
     def stage1(m, xx):
         return lambda: m(xx, run_stage2=False)
 
-    def stage2(m, xx):
-        def f():
-            top = geometry.ipm_warp(xx, h, phi, m.K, m.top)
-            return m.stage2(top)
-        return f
+    def stage2(m, xx):  # the detector's path: IPM, then stage 2
+        return lambda: m.stage2_from(xx, None, h, phi)
 
     def full(m, xx):
         return lambda: m(xx, pose=(h, phi))
 
     modes = [("fp32", model, x, None)]
     xcl = x.contiguous(memory_format=torch.channels_last)  # what the detector's HWC frames give
-    modes.append(("channels-last", _load(a.weights).for_inference("channels-last"), xcl, None))
-    modes.append(("fused-cl", _load(a.weights).for_inference("fused-cl"), xcl, None))
-    bf16_ok = torch.backends.mkldnn.is_available() and getattr(torch.backends.cpu, "get_cpu_capability", lambda: "")() in (
-        "AVX512", "AVX512_BF16", "AMX")
-    if bf16_ok:
+    modes.append(("channels-last", _load(weights).for_inference("channels-last"), xcl, None))
+    modes.append(("fused-cl", _load(weights).for_inference("fused-cl"), xcl, None))
+    if bf16_supported():
         modes.append(("bf16 autocast", model, x, torch.bfloat16))
     rows = []
     with torch.inference_mode():
@@ -81,10 +70,26 @@ def main() -> None:
                             return inner()
                 fns.append((name, fn))
             fps = {name: [] for name, _ in fns}
-            for _ in range(a.repeats):  # round-robin, so that a noisy neighbour hits every mode alike
+            for _ in range(repeats):  # round-robin, so that a noisy neighbour hits every mode alike
                 for name, fn in fns:
-                    fps[name].append(bench(fn, a.frames))
+                    fps[name].append(bench(fn, frames))
             rows += [(part, name, statistics.median(v)) for name, v in fps.items()]
+    return rows
+
+
+def bf16_supported() -> bool:
+    return torch.backends.mkldnn.is_available() and getattr(torch.backends.cpu, "get_cpu_capability", lambda: "")() in (
+        "AVX512", "AVX512_BF16", "AMX")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--weights", default=str(DEFAULT_WEIGHTS))
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", type=int, default=2)
+    a = p.parse_args()
+    rows = measure(a.weights, a.frames, a.repeats, a.threads)
     base = {part: f for part, name, f in rows if name == "fp32"}
     print(f"threads {a.threads}, batch 1, 360x480; cpu capability: "
           f"{getattr(torch.backends.cpu, 'get_cpu_capability', lambda: '?')()}")
