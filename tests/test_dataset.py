@@ -79,3 +79,27 @@ def test_lane_lines_sampled_densely_and_hidden_behind_crest():
     far = pts[:, 1] > 75  # behind the 3 m crest at 50 m: hidden
     assert not vis[far & (pts[:, 1] < 95)].any()
     assert vis[(pts[:, 1] > 5) & (pts[:, 1] < 40)].all()
+
+
+def test_the_hills_split_draws_the_scenarios_terrain_on_common_roads():
+    """hills: common roads (standard widths) with steep long hills and mostly a crest or dip."""
+    roads = [dataset.sample_road(dataset.frame_rng("hills", "test", 0, i), "hills") for i in range(40)]
+    for r in roads:
+        assert 0.04 <= r.elevation.hills[0].grade <= 0.07 and 250 <= r.elevation.hills[0].wavelength_m <= 500
+        assert 3.0 <= r.lane_width_m <= 4.0 and 2 <= r.n_lanes <= 4
+        assert all(1.0 <= abs(f.height_m) <= 2.5 for f in r.elevation.features)
+    assert sum(bool(r.elevation.features) for r in roads) >= 24  # p = 0.8
+    balanced = [dataset.sample_road(dataset.frame_rng("balanced", "test", 0, i), "balanced") for i in range(40)]
+    assert max(r.elevation.hills[0].grade for r in balanced) <= 0.04
+    f = dataset.render_sample("hills", "test", 0, 0)
+    assert f.image.shape == (360, 480, 3) and len(f.lane_lines) >= 3
+
+
+def test_training_mix_is_checked():
+    from perception.clgo.train import parse_args
+
+    assert parse_args(["--mix", "balanced=0.5,hills=0.5"]).scene_mix() == (("balanced", 0.5), ("hills", 0.5))
+    with pytest.raises(SystemExit):
+        parse_args(["--mix", "balanced=0.5,hillz=0.5"])
+    with pytest.raises(SystemExit):
+        parse_args(["--mix", "balanced=-1"])

@@ -18,7 +18,7 @@ from ..render import Obstacle, RenderConfig, Renderer
 from ..road import Marking, Piece, Road, RoadConfig
 from ..truth import Frame, annotate
 
-SPLITS = ("balanced", "rare", "visual")
+SPLITS = ("balanced", "rare", "visual", "hills")
 PARTS = ("train", "test")
 HEIGHT_RANGE = (1.4, 1.8)  # Apollo's [m]
 PITCH_RANGE_DEG = (0.0, 10.0)  # Apollo's
@@ -74,6 +74,13 @@ COMMON_ROADS = RoadRanges(lanes=(2, 5), p_curve=0.6, curvature=(0.0, 1 / 300), g
 RARE_ROADS = RoadRanges(lanes=(4, 6), p_curve=1.0, curvature=(1 / 150, 1 / 40), grade=(0.05, 0.08),
                         wavelength_m=(120.0, 300.0), p_feature=0.6, feature_height_m=(0.5, 3.0),
                         lane_width_m=(3.0, 4.0), normal_width=False)
+#: the hills split: the common roads (standard widths, gentle curves) over the built-in scenarios'
+#: kind of terrain: long steep hills and, mostly, a crest or dip on top (rolling_hills: 6 %, a 2 m
+#: crest; mixed: 5 %, a 1.5 m dip), where the road ahead leaves the plane under the car the most
+HILLS_ROADS = RoadRanges(lanes=(2, 5), p_curve=0.6, curvature=(0.0, 1 / 300), grade=(0.04, 0.07),
+                         wavelength_m=(250.0, 500.0), p_feature=0.8, feature_height_m=(1.0, 2.5),
+                         lane_width_m=(3.6, 0.08), normal_width=True)
+ROADS = {"balanced": COMMON_ROADS, "visual": COMMON_ROADS, "rare": RARE_ROADS, "hills": HILLS_ROADS}
 FIRST_PIECE_M = (0.0, 60.0)  # a straight of random length, then a 260 m curve, then 100 m straight
 CURVE_PIECE_M, LAST_PIECE_M = 260.0, 100.0
 FEATURE_START_M, FEATURE_LENGTH_M = (20.0, 120.0), (60.0, 150.0)
@@ -84,7 +91,7 @@ SHOULDER_M = (0.5, 3.0)
 
 
 def sample_road(rng: np.random.Generator, split: str) -> RoadConfig:
-    r = RARE_ROADS if split == "rare" else COMMON_ROADS
+    r = ROADS[check_split(split)]
     n_lanes = int(rng.integers(*r.lanes))
     curved = r.p_curve >= 1.0 or rng.random() < r.p_curve
     curv = rng.choice([-1, 1]) * rng.uniform(*r.curvature) if curved else 0.0

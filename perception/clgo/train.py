@@ -114,6 +114,8 @@ class Args:
     """stage 2: share of frames whose IPM pose is perturbed"""
     pose_noise_pitch_deg: float = 0.3
     pose_noise_height_m: float = 0.05
+    mix: str = "balanced=0.7,rare=0.3"
+    """the training scenes' split mixture, 'split=share,...' (splits of clgo_env.dataset)"""
     seed: int = 0
     threads: int = 1
     workers: int = 1
@@ -147,6 +149,20 @@ class Args:
         return Recipe(self.lr, self.head_lr_mult, self.warmup, self.final_lr_frac, self.batch, 1.0,
                       not self.no_aux_loss)
 
+    def scene_mix(self) -> tuple[tuple[str, float], ...]:
+        from clgo_env.dataset import check_split
+
+        mix = []
+        for kv in filter(None, self.mix.split(",")):
+            name, _, share = kv.partition("=")
+            try:
+                mix.append((check_split(name.strip()), float(share)))
+            except ValueError as e:
+                raise ValueError(f"--mix {self.mix!r}: {e} (expected 'split=share,...', e.g. balanced=0.7,rare=0.3)") from None
+        if not mix or any(w < 0 for _, w in mix) or sum(w for _, w in mix) <= 0:
+            raise ValueError(f"--mix {self.mix!r}: expected 'split=share,...' with shares >= 0 and a positive sum")
+        return tuple(mix)
+
     def loss_weights(self) -> dict:
         from .losses import WEIGHTS
 
@@ -178,6 +194,10 @@ def parse_args(argv=None) -> Args:
     args = Args(**vars(p.parse_args(argv)))
     if args.stage not in STAGES:
         p.error(f"--stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
+    try:
+        args.scene_mix()
+    except ValueError as e:
+        p.error(str(e))
     return args
 
 
@@ -298,7 +318,7 @@ class Trainer:
 
             ds = _ApolloStream(ApolloDataset(a.apollo_dir, a.apollo_split, "train"), a.seed, self.step, a.batch)
         else:
-            ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views)
+            ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views, mix=a.scene_mix())
         return torch.utils.data.DataLoader(ds, batch_size=None, num_workers=a.workers,
                                            prefetch_factor=4 if a.workers else None,
                                            persistent_workers=False, pin_memory=self.device.type == "cuda",
