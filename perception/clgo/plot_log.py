@@ -1,6 +1,7 @@
 """Learning curve of a CLGo training run from its CSV log.
 
     python -m perception.clgo.plot_log runs/clgo/log.csv --out docs/clgo_learning_curve.png
+    python -m perception.clgo.plot_log --chain runs/s1/log.csv runs/s1_c3/log.csv runs/s2/log.csv runs/s2_c3/log.csv
 """
 from __future__ import annotations
 
@@ -37,7 +38,10 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("logs", type=Path, nargs="+", help="log.csv of one or more runs (e.g. a stage-1 and a stage-2 run)")
     p.add_argument("--out", type=Path, default=Path("docs/clgo_learning_curve.png"))
+    p.add_argument("--chain", action="store_true",
+                   help="each run continues the previous run of its stage (--init from it): frames seen add up")
     a = p.parse_args(argv)
+    offset = {"1": 0.0, "2": 0.0}
     fig, ax = plt.subplots(1, 3, figsize=(15, 4))
     k = 20
     smooth = lambda v: np.convolve(np.nan_to_num(v), np.ones(k) / k, mode="valid")  # noqa: E731
@@ -46,6 +50,9 @@ def main(argv=None) -> None:
         name = path.parent.name
         frames = d["frames"] if "frames" in d else d["step"] * 8  # the first round's logs: batch 8
         stage = "2" if np.all(np.isnan(d.get("s1_err_h_m", np.full_like(frames, np.nan)))) else "1"
+        if a.chain:
+            frames = frames + offset[stage]
+            offset[stage] = float(frames[-1])
         if len(frames) > k:
             ax[0].plot(frames[k - 1:], smooth(d["loss"]), label=f"{name}: training loss (smoothed)")
         v = ~np.isnan(d.get("val_err_phi_deg", np.full_like(frames, np.nan)))
