@@ -18,9 +18,10 @@ from .model import LaneOutput, lane_points
 
 A_CLS, A_PTS, A_BND = 1.0, 5.0, 5.0
 #: weights of the summed terms (anything else in the dict is logged only)
-#: pose weights: h in m, phi in rad (20 per m and 60 per rad: 0.2 per cm, ~1 per degree); the first
-#: round's 5 and 10 left the pose far behind the lanes (A/B in docs/training.md)
-WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 20.0, "cam_phi": 60.0, "grd": 1.0, "img": A_PTS}
+#: pose weights: h in m, phi in rad (100 per m and 60 per rad: 1 per cm, ~1 per degree). The first
+#: round's 5 and 10 left the pose far behind the lanes; 20 per m kept the height near a constant
+#: guess (both A/Bs in docs/training.md)
+WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 100.0, "cam_phi": 60.0, "grd": 1.0, "img": A_PTS}
 NO_LANE_WEIGHT = 0.4
 MIN_RAY_DEPTH = 0.5  # [m] points closer than this below the camera height are left out of L_grd
 
