@@ -79,6 +79,9 @@ class Renderer:
         self._noise = self._make_noise(rng, appearance.noise_std if appearance.noise_std is not None else L.noise_std)
         self._shadows = _casters(rng, road, appearance.shadows, across=True)
         self._patches = _casters(rng, road, appearance.patches, across=False)
+        # their 8-gon outlines (s, d) [n, 8], fixed in the world: computed once
+        self._outlines = [(c[:, 0:1] + c[:, 2:3] * np.cos(_OUTLINE), c[:, 1:2] + c[:, 3:4] * np.sin(_OUTLINE))
+                          for c in (self._patches, self._shadows)]
         self._paint_edges = self._marking_edges()
         self._edges = self._edge_offsets()
 
@@ -243,9 +246,10 @@ class Renderer:
         """Road points ``(S, D, height above the road)`` of what stands on the road: the outline
         (an 8-gon) of every patch and shadow near ``[s0, s1]``, then per obstacle its box corners:
         base (s0,d0),(s0,d1),(s1,d0),(s1,d1), then the same on top. Also the casters selected."""
-        casters = [c[(c[:, 0] > s0 - 10) & (c[:, 0] < s1 + 10)] for c in (self._patches, self._shadows)]
-        ss = [c[:, 0:1] + c[:, 2:3] * np.cos(_OUTLINE) for c in casters]
-        dd = [c[:, 1:2] + c[:, 3:4] * np.sin(_OUTLINE) for c in casters]
+        near = [(c[:, 0] > s0 - 10) & (c[:, 0] < s1 + 10) for c in (self._patches, self._shadows)]
+        casters = [c[m] for c, m in zip((self._patches, self._shadows), near)]
+        ss = [o[0][m] for o, m in zip(self._outlines, near)]
+        dd = [o[1][m] for o, m in zip(self._outlines, near)]
         up = [np.zeros(len(c) * len(_OUTLINE)) for c in casters]
         if obstacles:
             o = np.array([(o.s_m, o.d_m, o.length_m / 2, o.width_m / 2, o.height_m) for o in obstacles])
