@@ -33,7 +33,7 @@ def closed_loop(path: Path) -> list[str]:
 def main() -> None:
     print("| split | pose | Height | Pitch | F-Score | AP | Precision | X near | X far | Z near | Z far |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for s in ("balanced", "rare", "visual"):
+    for s in ("balanced", "rare", "visual", "hills"):
         p = R / f"bench_clgo_{s}.json"
         if p.exists():
             print("\n".join(offline(p, s)))
