@@ -105,19 +105,21 @@ def frame_pair_stats(pred_lanes, gt_lanes, gt_visibility=None) -> PairStats:
     n_match = np.zeros((G, P))
     cost = np.zeros((G, P), dtype=np.int64)
     errors = np.zeros((G, P, 4))
-    for i, (gx, gz, gv) in enumerate(g):
-        for j, (px, pz, pv) in enumerate(p):
-            with np.errstate(invalid="ignore"):
-                dx, dz = np.abs(gx - px), np.abs(gz - pz)
-                d = np.sqrt(dx ** 2 + dz ** 2)
-            d[~(gv & pv)] = DIST_TH
-            n_match[i, j] = np.sum(d < DIST_TH)
-            cost[i, j] = int(np.sum(d))
-            both = gv & pv
-            for r, sl in enumerate((slice(0, NEAR_IDX), slice(NEAR_IDX, None))):
-                nb = both[sl].sum()
-                errors[i, j, r] = np.where(both[sl], dx[sl], 0.0).sum() / nb if nb else DIST_TH
-                errors[i, j, 2 + r] = np.where(both[sl], dz[sl], 0.0).sum() / nb if nb else DIST_TH
+    if G and P:  # every GT x prediction pair at once: [G, P, samples]
+        gx, gz, gv = (np.stack(a)[:, None] for a in zip(*g))
+        px, pz, pv = (np.stack(a)[None] for a in zip(*p))
+        with np.errstate(invalid="ignore"):
+            dx, dz = np.abs(gx - px), np.abs(gz - pz)
+            d = np.sqrt(dx ** 2 + dz ** 2)
+        both = gv & pv
+        d[~both] = DIST_TH
+        n_match = np.sum(d < DIST_TH, axis=-1).astype(float)
+        cost = np.trunc(np.sum(d, axis=-1)).astype(np.int64)
+        for r, sl in enumerate((slice(0, NEAR_IDX), slice(NEAR_IDX, None))):
+            nb = both[..., sl].sum(axis=-1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                errors[..., r] = np.where(nb > 0, np.where(both[..., sl], dx[..., sl], 0.0).sum(axis=-1) / nb, DIST_TH)
+                errors[..., 2 + r] = np.where(nb > 0, np.where(both[..., sl], dz[..., sl], 0.0).sum(axis=-1) / nb, DIST_TH)
     gvc = np.array([v.sum() for _, _, v in g], float)
     pvc = np.array([v.sum() for _, _, v in p], float)
     return PairStats(G, gvc, pvc, n_match, cost, errors)
