@@ -219,22 +219,28 @@ class Road:
         return EgoFrame(float(x), float(y), float(self.elevation.z(s)),
                         float(self.yaw(s) + heading_rel), float(math.atan(self.elevation.grade(s))))
 
-    def lane_lines(self, frame: EgoFrame, s_ref: float, camera_centre: tuple[float, float],
-                   ahead_m: float = 125.0, behind_m: float = 2.0, step_m: float = 0.5,
-                   centre: bool = False) -> list[LaneLine3D]:
-        """Lane lines (or centre lines) around ``s_ref`` in ``frame``, sampled every ``step_m``.
+    def sample_lines(self, frame: EgoFrame, s_ref: float, camera_centre: tuple[float, float],
+                     ahead_m: float = 125.0, behind_m: float = 2.0, step_m: float = 0.5,
+                     centre: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every lane line (or centre line) around ``s_ref`` at once: arc lengths ``s [N]``, points in
+        ``frame`` ``[n_lines, N, 3]`` and their terrain visibility ``[n_lines, N]``.
 
         ``camera_centre`` = ``(C_y, C_z)`` of the camera in the ego frame, for visibility.
         """
         s = np.arange(s_ref - behind_m, s_ref + ahead_m + 1e-9, step_m)
         offsets = self.lane_offsets() if centre else self.line_offsets()
-        # every line at once: [n_lines, n_s] samples, one projection into the ego frame
         xy = self.position(s[None, :], offsets[:, None])
         z = np.broadcast_to(self.elevation.z(s), xy.shape[:2])
         ego = frame.to_ego(np.concatenate([xy, z[..., None]], axis=-1))
-        visible = terrain_visible(ego, camera_centre)
+        return s, ego, terrain_visible(ego, camera_centre)
+
+    def lane_lines(self, frame: EgoFrame, s_ref: float, camera_centre: tuple[float, float],
+                   ahead_m: float = 125.0, behind_m: float = 2.0, step_m: float = 0.5,
+                   centre: bool = False) -> list[LaneLine3D]:
+        """:meth:`sample_lines` as one :class:`LaneLine3D` per line, with its paint."""
+        s, ego, visible = self.sample_lines(frame, s_ref, camera_centre, ahead_m, behind_m, step_m, centre)
         out = []
-        for k in range(len(offsets)):
+        for k in range(len(ego)):
             marking = None if centre else self.markings[k]
             painted = np.ones(s.size, bool) if centre else self.painted(k, s)
             out.append(LaneLine3D(ego[k], visible[k], painted, marking, k))

@@ -48,13 +48,13 @@ def annotate(road: Road, frame, s0: float, h: float, phi: float, K: geometry.Int
     cc = geometry.camera_centre(h, phi)
     out = {True: ([], [])}
     for centre in (False, True) if centre_lines else (False,):
-        lines = road.lane_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M, centre=centre)
-        points = np.stack([ln.points for ln in lines])  # [n_lines, n_s, 3]: one projection for all
+        _, points, visible = road.sample_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M,
+                                               centre=centre)  # [n_lines, n_s, 3]: one projection for all
         with np.errstate(divide="ignore", invalid="ignore"):
             uv, depth = geometry.project(points, h, phi, K)
         inside = ((depth > geometry.MIN_DEPTH_M) & (uv[..., 0] >= 0) & (uv[..., 0] <= K.width - 1)
                   & (uv[..., 1] >= 0) & (uv[..., 1] <= K.height - 1))
-        visible = np.stack([ln.visible for ln in lines]) & inside
+        visible = visible & inside
         if occluder_mask is not None:
             for v, line_uv in zip(visible, uv):
                 if v.any():
