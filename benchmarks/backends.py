@@ -23,6 +23,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def run_eval_timed(args: list[str], out: Path) -> tuple[float, bytes]:
+    """``run_eval.py ARGS --out OUT`` from the repository root: its wall time [s] and its
+    ``results.json``. Raises :class:`subprocess.CalledProcessError` (with stderr) when it fails."""
+    t = time.perf_counter()
+    r = subprocess.run([sys.executable, str(ROOT / "run_eval.py"), *args, "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    r.check_returncode()
+    return wall, (out / "results.json").read_bytes()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenarios", nargs="*", default=None)
@@ -32,7 +43,7 @@ def main(argv=None) -> int:
     p.add_argument("--backends", nargs="+", default=["workers1", "workers2", "ray"])
     p.add_argument("--keep-first", type=Path, help="copy the first backend's output directory here")
     a = p.parse_args(argv)
-    base = [sys.executable, str(ROOT / "run_eval.py"), "--detector", a.detector, "--pose", *a.pose]
+    base = ["--detector", a.detector, "--pose", *a.pose]
     if a.scenarios:
         base += ["--scenarios", *a.scenarios]
     if a.max_steps:
@@ -42,13 +53,11 @@ def main(argv=None) -> int:
     out = work / "out"
     rows, reference = [], None
     for name in a.backends:
-        t = time.perf_counter()
-        r = subprocess.run(base + ["--out", str(out)] + flags[name], cwd=ROOT, capture_output=True, text=True)
-        wall = time.perf_counter() - t
-        if r.returncode != 0:
-            print(r.stderr[-2000:], file=sys.stderr)
-            return r.returncode
-        doc = (out / "results.json").read_bytes()
+        try:
+            wall, doc = run_eval_timed(base + flags[name], out)
+        except subprocess.CalledProcessError as e:
+            print(e.stderr[-2000:], file=sys.stderr)
+            return e.returncode
         episodes = len(json.loads(doc)["episodes"])
         reference = reference or doc
         rows.append((name, wall, episodes, doc == reference))
@@ -56,7 +65,7 @@ def main(argv=None) -> int:
             shutil.rmtree(a.keep_first, ignore_errors=True)
             shutil.copytree(out, a.keep_first)
         shutil.move(str(out), str(work / name))
-    print(f"suite: {' '.join(base[2:])}\n")
+    print(f"suite: {' '.join(base)}\n")
     first = " ".join(flags[rows[0][0]])
     print(f"| backend | wall [s] | episodes/min | speed vs {first} | results.json identical to {first}'s |\n|---|---|---|---|---|")
     for name, wall, n, same in rows:

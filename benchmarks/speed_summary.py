@@ -24,7 +24,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
@@ -65,13 +64,13 @@ def _clgo(repeats: int, frames: int) -> tuple[float, float]:
 
 
 def _run_eval(args: list[str], out: Path) -> tuple[float, dict]:
-    t = time.perf_counter()
-    r = subprocess.run([sys.executable, str(ROOT / "run_eval.py"), *args, "--out", str(out)], cwd=ROOT,
-                       capture_output=True, text=True)
-    wall = time.perf_counter() - t
-    if r.returncode != 0:
-        raise RuntimeError(f"run_eval.py {' '.join(args)} failed:\n{r.stderr[-2000:]}")
-    return wall, json.loads((out / "results.json").read_text())
+    from backends import run_eval_timed
+
+    try:
+        wall, doc = run_eval_timed(args, out)
+    except subprocess.CalledProcessError as e:
+        raise RuntimeError(f"run_eval.py {' '.join(args)} failed:\n{e.stderr[-2000:]}") from None
+    return wall, json.loads(doc)
 
 
 def _closed_loop(work: Path) -> float:
