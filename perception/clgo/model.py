@@ -251,7 +251,6 @@ class CLGo(nn.Module):
         self.top = cfg.top_view
         self.stage1 = Stage(cfg, with_pose=True)
         self.stage2 = Stage(cfg, with_pose=False, backbone=(cfg.ipm_on == "image"), stride=cfg.top_stride)
-        self.channels_last = False  # set by for_inference
         self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
 
@@ -269,8 +268,14 @@ class CLGo(nn.Module):
                     stage.backbone.fuse_batchnorm()
         if layout in ("channels-last", "fused-cl"):
             self.to(memory_format=torch.channels_last)
-            self.channels_last = True
         return self
+
+    @property
+    def channels_last(self) -> bool:
+        """Whether stage 2's convolutions are laid out channels-last (``for_inference``, or
+        ``.to(memory_format=torch.channels_last)`` as the trainer does)."""
+        bb = self.stage2.backbone
+        return bb is not None and bb.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
 
     def normalise(self, images_uint8: torch.Tensor) -> torch.Tensor:
         """``[B, 3, H, W]`` uint8 -> normalised float."""

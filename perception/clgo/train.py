@@ -296,8 +296,7 @@ class Trainer:
             _load_init(self.model, args.init)
         self.model.to(self.device)
         if args.channels_last:
-            self.model = self.model.to(memory_format=torch.channels_last)
-            self.model.channels_last = True  # the top view too (stage 2 steps ~7 % faster)
+            self.model = self.model.to(memory_format=torch.channels_last)  # the top view follows (CLGo.channels_last)
         trained = {"1": self.model.stage1, "2": self.model.stage2, "joint": self.model}[args.stage]
         for p in self.model.parameters():
             p.requires_grad_(False)
