@@ -285,3 +285,21 @@ def test_compare_reports_the_validation_figures_of_each_weights_file(tmp_path, c
     assert set(res) == set(paths) and res[paths[0]] != res[paths[1]]  # different weights, different figures
     assert all(0 <= r["val_s2_precision"] <= 1 for r in res.values())
     assert compare.main([str(tmp_path / "missing.pt"), "--frames", "1"]) == 2
+
+
+def test_lane_end_targets_are_reachable_by_the_bounds_head():
+    """A fully visible lane (the truth runs 125 m ahead) asks for an end the head can output; a lane
+    hidden beyond a crest at 50 m asks for 50 m. (An unreachable 1.25 saturated the head's sigmoid
+    and every predicted lane ended at 104 m: overlong lanes fail the metric's precision test.)"""
+    from perception.clgo.data import FAR_END_M, lane_targets
+    from perception.clgo.model import BOUND_MAX, Y_SCALE
+
+    y = np.arange(3.0, 125.5, 0.5)
+    lane = np.stack([np.full_like(y, 1.8), y, np.zeros_like(y)], -1)
+    crest = (y <= 50.0).astype(np.uint8)
+    _, _, bounds, mask = lane_targets([lane, lane * [-1, 1, 1]], [np.ones_like(y), crest])
+    assert mask[:2].all()
+    ends = sorted(bounds[:2, 1] * 100)
+    assert ends == pytest.approx([50.0, FAR_END_M])
+    # inside the head's output range and short of its saturation (a sigmoid of 0.98: a logit of 3.9)
+    assert bounds.max() * 100 / Y_SCALE < 0.98 * BOUND_MAX

@@ -5,7 +5,8 @@ numbers that decide whether new weights replace the shipped ones.
 
 Columns (lower is better unless marked): stage 1's height and pitch error, stage 1's auxiliary
 lanes and stage 2's lanes (mean |dX| + |dZ| [m] of matched lanes) with the true pose and with the
-predicted pose, and stage 2's precision and recall at probability 0.5 (higher is better).
+predicted pose, stage 2's precision and recall at probability 0.5 (higher is better), and the
+error of stage 2's far lane ends with the true pose [m].
 Accepts exported weights and training checkpoints alike.
 """
 from __future__ import annotations
@@ -24,7 +25,7 @@ from .train import VAL_KEYS, validate, validation_set
 COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [deg]", 1.0),
            "val_s1_pts": ("s1 lanes [m]", 1.0), "val_s2_pts": ("s2 lanes gt [m]", 1.0),
            "val_s2_pts_pred": ("s2 lanes pred [m]", 1.0), "val_s2_precision": ("precision", 1.0),
-           "val_s2_recall": ("recall", 1.0)}
+           "val_s2_recall": ("recall", 1.0), "val_s2_end_m": ("s2 far end gt [m]", 1.0)}
 
 
 def compare(paths: list[str], frames: int = 48) -> dict[str, dict[str, float]]:

@@ -11,11 +11,17 @@ from clgo_env.dataset import Frame, render_sample, render_view, sample_scene
 Y_STEPS = (3.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 65.0, 80.0, 100.0)
 MAX_LANES = 7
 X_LIMIT_M = 10.0  # the top view's and the metric's lateral range
+#: [m] the farthest lane end a target asks for: the metric's last Y sample (102 m). The ground truth
+#: runs 125 m ahead, beyond what the bounds head can output (1.05 x 100 m) and what the top view
+#: shows (101 m); an unreachable target saturated the head's sigmoid, and every lane then ended at
+#: 104 m whatever the image showed (docs/training.md, "The far end of the lanes")
+FAR_END_M = 102.0
 
 
 def lane_targets(lanes: list[np.ndarray], visibility: list[np.ndarray], y_steps=Y_STEPS, max_lanes=MAX_LANES,
                  x_limit: float = X_LIMIT_M):
-    """Per GT lane: X, Z at ``y_steps`` (``xz [N, K, 2]``), ``valid [N, K]``, ``bounds [N, 2]`` (Y/100).
+    """Per GT lane: X, Z at ``y_steps`` (``xz [N, K, 2]``), ``valid [N, K]``, ``bounds [N, 2]`` (Y/100,
+    the first and last visible Y, the last at most :data:`FAR_END_M`).
 
     Only visible points count, and only samples with ``|X| <= x_limit`` (outside the top view
     there is nothing to see, and the metric ignores them); a lane is cut where its Y stops
@@ -37,7 +43,7 @@ def lane_targets(lanes: list[np.ndarray], visibility: list[np.ndarray], y_steps=
         valid = (y >= p[0, 1]) & (y <= p[-1, 1]) & (np.abs(x) <= x_limit)
         if not valid.any():
             continue
-        out.append((np.stack([x, z], -1), valid, np.array([p[0, 1], p[-1, 1]]) / 100.0))
+        out.append((np.stack([x, z], -1), valid, np.minimum([p[0, 1], p[-1, 1]], FAR_END_M) / 100.0))
     out.sort(key=lambda t: abs(t[0][t[1]][0, 0]))
     out = out[:max_lanes]
     n, K = len(out), len(y)

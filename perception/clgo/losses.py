@@ -117,7 +117,9 @@ class SetCriterion(nn.Module):
     def lane_metrics(self, out: LaneOutput, targets: dict, threshold: float = 0.5) -> dict:
         """Diagnostics of a lane output against its targets: ``pts`` = mean ``|dX| + |dZ|`` [m] of the
         matched queries over their valid samples (``pts_near``: over the samples at Y <= 20 m); ``precision`` / ``recall`` of ``p >= threshold``
-        (a positive query counts as right when it is matched to a GT lane)."""
+        (a positive query counts as right when it is matched to a GT lane); ``end_m`` = mean
+        ``|far end - target far end|`` [m] of the matched queries (an overlong lane fails the metric's
+        precision test however well it fits)."""
         b, q, g = self._gather(self.matcher(out, targets))
         X, Z = lane_points(out, targets["y"])
         valid = targets["valid"][b, g].float()
@@ -127,7 +129,8 @@ class SetCriterion(nn.Module):
         pts_near = float((d * near).sum() / near.sum().clamp(min=1)) if len(b) else float("nan")
         positive = out.prob >= threshold
         hits = int(positive[b, q].sum())
-        return {"pts": pts, "pts_near": pts_near, "precision": hits / max(1, int(positive.sum())),
+        end = float((out.bounds[b, q, 1] - targets["bounds"][b, g, 1]).abs().mean() * 100) if len(b) else float("nan")
+        return {"pts": pts, "pts_near": pts_near, "end_m": end, "precision": hits / max(1, int(positive.sum())),
                 "recall": hits / max(1, int(targets["lane_mask"].sum()))}
 
 

@@ -23,6 +23,7 @@ Y_SCALE = 100.0  # [m] lane polynomials take y = Y / Y_SCALE
 X_SCALE = 10.0  # [m] predicted X coefficients are in units of X_SCALE
 H_RANGE = (1.0, 2.2)  # [m] output range of the height head
 PITCH_RANGE = (-0.1745, 0.3491)  # [rad] (-10 deg, 20 deg) output range of the pitch head
+BOUND_MAX = 1.05  # lane bounds (Y / Y_SCALE) are squashed into (0, BOUND_MAX)
 
 
 @dataclass(frozen=True)
@@ -160,7 +161,7 @@ class LaneHead(nn.Module):
     def forward(self, q: torch.Tensor) -> LaneOutput:
         r = self.reg(q)
         n = self.degree + 1
-        t = torch.sigmoid(r[..., 2 * n:]) * 1.05
+        t = torch.sigmoid(r[..., 2 * n:]) * BOUND_MAX
         bounds = torch.stack([torch.minimum(t[..., 0], t[..., 1]), torch.maximum(t[..., 0], t[..., 1])], -1)
         x_coef, z_coef = r[..., :n], r[..., n:2 * n]
         if self.x_anchor is not None:

@@ -226,14 +226,14 @@ def validate(model: CLGo, crit: SetCriterion, val: list[dict], device="cpu") -> 
             "val_err_h_m": float((o.height - b["h"]).abs().mean()),
             "val_err_phi_deg": float(torch.rad2deg((o.pitch - b["phi"]).abs()).mean()),
             "val_s1_pts": m1["pts"], "val_s2_pts": mg["pts"], "val_s2_pts_pred": mp["pts"],
-            "val_s2_precision": mg["precision"], "val_s2_recall": mg["recall"]}))
+            "val_s2_precision": mg["precision"], "val_s2_recall": mg["recall"], "val_s2_end_m": mg["end_m"]}))
     model.train(was)
     n = sum(k for k, _ in rows)
     return {key: sum(k * r[key] for k, r in rows) / n for key in rows[0][1]}
 
 
 VAL_KEYS = ("val_err_h_m", "val_err_phi_deg", "val_s1_pts", "val_s2_pts", "val_s2_pts_pred",
-            "val_s2_precision", "val_s2_recall")
+            "val_s2_precision", "val_s2_recall", "val_s2_end_m")
 
 
 def _load_init(model: CLGo, path: str) -> None:
@@ -389,8 +389,11 @@ class Trainer:
                 if self.step % a.val_every == 0 or self.step == a.steps:
                     row.update(validate(self.model, self.crit, val, self.device))
                 if self.step % 10 == 0 or "val_err_h_m" in row:
-                    if writer is None:
+                    if writer is None:  # a resumed run keeps its log's columns (older logs lack newer keys)
                         fields = list(dict.fromkeys(list(row) + list(VAL_KEYS)))
+                        if log_path.stat().st_size:
+                            with open(log_path, newline="") as old:
+                                fields = next(csv.reader(old))
                         writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
                         if log_path.stat().st_size == 0:
                             writer.writeheader()
