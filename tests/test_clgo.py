@@ -283,7 +283,7 @@ def test_compare_reports_the_validation_figures_of_each_weights_file(tmp_path, c
     assert "height [cm]" in out and all(p in out for p in paths)
     res = json.loads((tmp_path / "c.json").read_text())["weights"]
     assert set(res) == set(paths) and res[paths[0]] != res[paths[1]]  # different weights, different figures
-    assert all(0 <= r["val_s2_precision"] <= 1 for r in res.values())
+    assert all(0 <= r["val_s2_precision"] <= 1 and 0 <= r["metric_precision_gt"] <= 100 for r in res.values())
     assert compare.main([str(tmp_path / "missing.pt"), "--frames", "1"]) == 2
 
 

@@ -5,8 +5,12 @@ numbers that decide whether new weights replace the shipped ones.
 
 Columns (lower is better unless marked): stage 1's height and pitch error, stage 1's auxiliary
 lanes and stage 2's lanes (mean |dX| + |dZ| [m] of matched lanes) with the true pose and with the
-predicted pose, stage 2's precision and recall at probability 0.5 (higher is better), and the
-error of stage 2's far lane ends with the true pose [m].
+predicted pose, stage 2's query-level precision and recall at probability 0.5 (higher is better),
+the error of stage 2's far lane ends with the true pose [m], and the benchmark's own figures on the
+same frames (``perception.benchmark``, the standard 3D-lane metric): F-score and precision [%] at
+the best threshold with the true and the predicted pose (higher is better). The query-level
+precision counts a query right when it is matched to a lane at all; the metric's also needs 75 % of
+the lane's length within 1.5 m, so an overlong lane fails it.
 Accepts exported weights and training checkpoints alike.
 """
 from __future__ import annotations
@@ -25,16 +29,25 @@ from .train import VAL_KEYS, validate, validation_set
 COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [deg]", 1.0),
            "val_s1_pts": ("s1 lanes [m]", 1.0), "val_s2_pts": ("s2 lanes gt [m]", 1.0),
            "val_s2_pts_pred": ("s2 lanes pred [m]", 1.0), "val_s2_precision": ("precision", 1.0),
-           "val_s2_recall": ("recall", 1.0), "val_s2_end_m": ("s2 far end gt [m]", 1.0)}
+           "val_s2_recall": ("recall", 1.0), "val_s2_end_m": ("s2 far end gt [m]", 1.0),
+           "metric_f_gt": ("F gt [%]", 1.0), "metric_precision_gt": ("P gt [%]", 1.0),
+           "metric_f_pred": ("F pred [%]", 1.0), "metric_precision_pred": ("P pred [%]", 1.0)}
+KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metric_precision_pred")
 
 
 def compare(paths: list[str], frames: int = 48) -> dict[str, dict[str, float]]:
-    """Validation figures of every weights file in ``paths`` (keys of ``train.VAL_KEYS``)."""
+    """Validation figures of every weights file in ``paths`` (:data:`KEYS`)."""
+    from perception import benchmark
+
     val = validation_set(frames)
     out = {}
     for path in paths:
         model = load_model(path)
         out[path] = validate(model, SetCriterion(model.cfg.intrinsics), val)
+        res = benchmark.run("clgo", "balanced", frames, ("gt", "predicted"), detector_args={"weights": path})["results"]
+        for src, tag in (("gt", "gt"), ("predicted", "pred")):
+            out[path][f"metric_f_{tag}"] = res[src]["f_score"]
+            out[path][f"metric_precision_{tag}"] = res[src]["precision"]
     return out
 
 
@@ -53,9 +66,9 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     width = max(len(w) for w in a.weights) + 2
-    print(f"{'weights':<{width}}" + "".join(f"{COLUMNS[k][0]:>19}" for k in VAL_KEYS))
+    print(f"{'weights':<{width}}" + "".join(f"{COLUMNS[k][0]:>19}" for k in KEYS))
     for path, r in res.items():
-        print(f"{path:<{width}}" + "".join(f"{r[k] * COLUMNS[k][1]:>19.3f}" for k in VAL_KEYS))
+        print(f"{path:<{width}}" + "".join(f"{r[k] * COLUMNS[k][1]:>19.3f}" for k in KEYS))
     if a.json:
         atomic_write_text(a.json, json.dumps({"frames": a.frames, "weights": res}, indent=1))
     return 0
