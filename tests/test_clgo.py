@@ -248,6 +248,35 @@ def test_init_from_another_basis_keeps_what_the_model_computes(tmp_path):
     assert torch.allclose(a.pitch, b.pitch)
 
 
+def test_pose_rows_branch_starts_as_a_no_op_and_then_moves_the_pose(tmp_path):
+    """Weights without the stride-16 pose branch load into a model with it and give the same pose;
+    once its last layer is non-zero the branch changes the pose (it is wired in), in every layout."""
+    import dataclasses
+
+    from perception.clgo.train import _load_init
+
+    torch.manual_seed(0)
+    src = CLGo(CLGoConfig.recommended()).eval()
+    opt = torch.optim.Adam(src.parameters())
+    w = tmp_path / "plain.pt"
+    checkpoint.save_training(w, src, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
+    dst = CLGo(dataclasses.replace(CLGoConfig.recommended(), pose_rows=True)).eval()
+    _load_init(dst, str(w))
+    x = torch.rand(2, 3, 360, 480)
+    with torch.no_grad():
+        a, b = src(x, run_stage2=False), dst(x, run_stage2=False)
+        torch.testing.assert_close(a.pitch, b.pitch)
+        torch.testing.assert_close(a.height, b.height)
+        torch.nn.init.normal_(dst.stage1.pose_rows.mlp[-1].weight, std=0.5)
+        moved = dst(x, run_stage2=False)
+        assert (moved.pitch - a.pitch).abs().min() > 1e-4
+        fused = CLGo(dst.cfg)
+        fused.load_state_dict(dst.state_dict())
+        torch.testing.assert_close(fused.for_inference("fused-cl")(x, run_stage2=False).pitch, moved.pitch,
+                                   rtol=1e-4, atol=1e-5)
+    assert sum(p.numel() for p in dst.stage1.pose_rows.parameters()) < 0.05 * sum(p.numel() for p in src.parameters())
+
+
 def test_gpu_training_script_runs_on_the_cpu_with_a_tiny_budget(tmp_path):
     import subprocess
     import sys

@@ -59,5 +59,15 @@ class Backbone(nn.Module):
         for block in self.layers:
             block.fuse_batchnorm()
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.layers(self.stem(x))
+    @property
+    def tap_index(self) -> int:
+        """Layers before the last channel group: their output is the stride-16 map."""
+        return len(self.layers) - sum(1 for b in self.layers if b.conv1.out_channels == self.out_channels)
+
+    def forward(self, x: torch.Tensor, tap: bool = False):
+        """The last map; ``tap``: ``(last map, the stride-16 map before the last channel group)``."""
+        if not tap:
+            return self.layers(self.stem(x))
+        k = self.tap_index
+        mid = self.layers[:k](self.stem(x))
+        return self.layers[k:](mid), mid

@@ -49,6 +49,7 @@ class CLGoConfig:
     query_anchors: bool = False  # per-query X offsets spread across the road, added to a_0 (anchor-like)
     top_stride: int = 32  # stage 2's backbone stride on the top view (16: 13x7 tokens instead of 7x4)
     poly_basis: str = "monomial"  # monomial | legendre: the basis the head's outputs are in (same cubics)
+    pose_rows: bool = False  # refine the pose from a row profile of stride-16 features (PoseRows)
 
     @classmethod
     def paper(cls) -> "CLGoConfig":
@@ -179,11 +180,33 @@ class PoseHead(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(d, d), nn.ReLU(inplace=True), nn.Linear(d, d), nn.ReLU(inplace=True),
                                  nn.Linear(d, 2))
 
-    def forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        o = torch.sigmoid(self.mlp(q))
+    def forward(self, q: torch.Tensor, correction: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``correction [B, 2]`` (PoseRows'): added before the squash."""
+        z = self.mlp(q)
+        o = torch.sigmoid(z if correction is None else z + correction)
         h = H_RANGE[0] + (H_RANGE[1] - H_RANGE[0]) * o[..., 0]
         phi = PITCH_RANGE[0] + (PITCH_RANGE[1] - PITCH_RANGE[0]) * o[..., 1]
         return h, phi
+
+
+class PoseRows(nn.Module):
+    """A finer look at the pose: stride-16 backbone features, reduced to ``c`` channels and averaged
+    over the image width, give one profile per image row band (the horizon and the lanes' vanishing
+    point are row positions: a 0.2 deg pitch moves them ~2 px, 1/16 of a stride-32 token). With the
+    pose query, the profile makes a correction to the pose head's pre-squash outputs. The last
+    layer starts at zero, so a model initialised from weights without this branch computes what
+    they did."""
+
+    def __init__(self, cin: int, rows: int, d: int, c: int = 16, hidden: int = 64):
+        super().__init__()
+        self.reduce = nn.Sequential(nn.Conv2d(cin, c, 1), nn.ReLU(inplace=True))
+        self.mlp = nn.Sequential(nn.Linear(c * rows + d, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 2))
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)
+
+    def forward(self, mid: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        profile = self.reduce(mid.float()).mean(dim=3).flatten(1)  # [B, c * rows]; fp32 like the heads
+        return self.mlp(torch.cat([profile, q], dim=1))
 
 
 class Stage(nn.Module):
@@ -204,11 +227,21 @@ class Stage(nn.Module):
         self.lanes = LaneHead(cfg.d_model, cfg.degree, cfg.n_queries if cfg.query_anchors else 0, cfg.x_range,
                               cfg.poly_basis)
         self.pose = PoseHead(cfg.d_model) if with_pose else None
+        self.pose_rows = None
+        if with_pose and cfg.pose_rows and backbone:
+            rows = -(-cfg.image_size[0] // 16)  # the stride-16 map's height (ceil: padded convolutions)
+            self.pose_rows = PoseRows(cfg.channels[-2], rows, cfg.d_model)
         self.n_queries = cfg.n_queries
 
     def forward(self, x: torch.Tensor, features: torch.Tensor | None = None, aux: bool = False):
         """``aux``: also decode every earlier decoder layer (DETR's auxiliary losses)."""
-        feat = self.backbone(x) if features is None else features
+        mid = None
+        if features is not None:
+            feat = features
+        elif self.pose_rows is not None:
+            feat, mid = self.backbone(x, tap=True)
+        else:
+            feat = self.backbone(x)
         if aux and isinstance(self.body, LaneTransformer):
             layers = self.body(feat, all_layers=True)
             q = layers[-1]
@@ -222,7 +255,10 @@ class Stage(nn.Module):
             q = q.float()
             lanes = self.lanes(q[:, : self.n_queries])
             lanes.aux = extra
-            pose = self.pose(q[:, self.n_queries]) if self.pose is not None else None
+            pose = None
+            if self.pose is not None:
+                qp = q[:, self.n_queries]
+                pose = self.pose(qp, self.pose_rows(mid, qp) if mid is not None else None)
         return lanes, pose, feat
 
 
