@@ -316,6 +316,30 @@ def test_compare_reports_the_validation_figures_of_each_weights_file(tmp_path, c
     assert compare.main([str(tmp_path / "missing.pt"), "--frames", "1"]) == 2
 
 
+def test_kl_bound_loss_is_zero_at_the_target_and_keeps_its_gradient_when_saturated(batch):
+    """The KL bound loss: 0 for bounds equal to their targets; on a saturated head (logit 8) with a
+    short-lane target its gradient on the logit stays ~(t - target), where the L1's has vanished."""
+    from perception.clgo.model import BOUND_MAX
+
+    out = perfect_output(batch)
+    t = batch["bounds"].clamp(0.01, 1.0)
+    batch = {**batch, "bounds": t}
+    out.bound_logits = torch.logit(t / BOUND_MAX)
+    out.bounds = t.clone()
+    crit = {k: SetCriterion(CLGoConfig().intrinsics, bound_loss=k) for k in ("l1", "kl")}
+    idx = crit["kl"].matcher(out, batch)
+    assert float(crit["kl"].lane_losses(out, batch, idx)["bnd"]) < 1e-5
+    grads = {}
+    for k, c in crit.items():
+        z = torch.full_like(out.bound_logits, 8.0, requires_grad=True)
+        sat = LaneOutput(out.logits, out.x_coef, out.z_coef, torch.sigmoid(z) * BOUND_MAX, bound_logits=z)
+        c.lane_losses(sat, batch, idx)["bnd"].backward()
+        grads[k] = z.grad.abs().sum()
+    assert grads["kl"] > 100 * grads["l1"]
+    with pytest.raises(ValueError, match="bound_loss must be one of"):
+        SetCriterion(CLGoConfig().intrinsics, bound_loss="l2")
+
+
 def test_lane_end_targets_are_reachable_by_the_bounds_head():
     """A fully visible lane (the truth runs 125 m ahead) asks for an end the head can output; a lane
     hidden beyond a crest at 50 m asks for 50 m. (An unreachable 1.25 saturated the head's sigmoid

@@ -14,7 +14,7 @@ from torch import nn
 from clgo_env import geometry
 
 from .matcher import HungarianMatcher
-from .model import LaneOutput, lane_points
+from .model import BOUND_MAX, LaneOutput, lane_points
 
 A_CLS, A_PTS, A_BND = 1.0, 5.0, 5.0
 #: weights of the summed terms (anything else in the dict is logged only)
@@ -26,9 +26,21 @@ NO_LANE_WEIGHT = 0.4
 MIN_RAY_DEPTH = 0.5  # [m] points closer than this below the camera height are left out of L_grd
 
 
+BOUND_LOSSES = ("l1", "kl")
+
+
 class SetCriterion(nn.Module):
-    def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None):
+    """``bound_loss``: how the lane bounds are scored. ``"l1"``: |t - target| (the paper's L1);
+    ``"kl"``: the KL divergence between Bernoulli(t / BOUND_MAX) and Bernoulli(target / BOUND_MAX),
+    i.e. a soft-target cross-entropy on the bounds' logits less its minimum. Both are 0 at a perfect
+    prediction; the KL's gradient on the logit is ``(t - target) / BOUND_MAX``, where the L1's is
+    scaled by the sigmoid's slope and vanishes as the head saturates (docs/training.md)."""
+
+    def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None, bound_loss: str = "l1"):
         super().__init__()
+        if bound_loss not in BOUND_LOSSES:
+            raise ValueError(f"bound_loss must be one of {', '.join(BOUND_LOSSES)}, got {bound_loss!r}")
+        self.bound_loss = bound_loss
         self.K = K
         self.matcher = matcher or HungarianMatcher(A_CLS, A_PTS, A_BND)
         self.register_buffer("cls_weight", torch.tensor([NO_LANE_WEIGHT, 1.0]), persistent=False)
@@ -52,8 +64,19 @@ class SetCriterion(nn.Module):
         nv = valid.sum(-1).clamp(min=1)
         d = (X[b, q] - targets["xz"][b, g, :, 0]).abs() + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
         loss_pts = ((d * valid).sum(-1) / nv).sum() / n_lanes
-        loss_bnd = (out.bounds[b, q] - targets["bounds"][b, g]).abs().sum(-1).sum() / n_lanes
+        loss_bnd = self._bound_loss(out, targets, b, q, g) / n_lanes
         return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd}
+
+    def _bound_loss(self, out: LaneOutput, targets: dict, b, q, g) -> torch.Tensor:
+        t = targets["bounds"][b, g]
+        if self.bound_loss == "l1":
+            return (out.bounds[b, q] - t).abs().sum()
+        if out.bound_logits is None:
+            raise ValueError("bound_loss='kl' needs the lane output's bound_logits (LaneHead sets them)")
+        y = (t / BOUND_MAX).clamp(1e-4, 1 - 1e-4)
+        z = out.bound_logits[b, q].float()
+        entropy = -(y * y.log() + (1 - y) * torch.log1p(-y))
+        return (F.binary_cross_entropy_with_logits(z, y, reduction="none") - entropy).sum()
 
     def pose_losses(self, h, phi, targets: dict) -> dict:
         eh = (h - targets["h"]).abs()

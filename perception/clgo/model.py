@@ -98,6 +98,7 @@ class LaneOutput:
     z_coef: torch.Tensor  # [B, M, R+1]
     bounds: torch.Tensor  # [B, M, 2] normalised (t1, t2)
     aux: list["LaneOutput"] = field(default_factory=list)  # earlier decoder layers (training only)
+    bound_logits: torch.Tensor | None = None  # [B, M, 2] pre-squash (t1, t2): bounds = sigmoid * BOUND_MAX
 
     @property
     def prob(self) -> torch.Tensor:
@@ -162,14 +163,15 @@ class LaneHead(nn.Module):
     def forward(self, q: torch.Tensor) -> LaneOutput:
         r = self.reg(q)
         n = self.degree + 1
-        t = torch.sigmoid(r[..., 2 * n:]) * BOUND_MAX
-        bounds = torch.stack([torch.minimum(t[..., 0], t[..., 1]), torch.maximum(t[..., 0], t[..., 1])], -1)
+        z = r[..., 2 * n:]  # the sigmoid is monotonic: sorting the logits sorts the bounds
+        bound_logits = torch.stack([torch.minimum(z[..., 0], z[..., 1]), torch.maximum(z[..., 0], z[..., 1])], -1)
+        bounds = torch.sigmoid(bound_logits) * BOUND_MAX
         x_coef, z_coef = r[..., :n], r[..., n:2 * n]
         if self.x_anchor is not None:
             x_coef = torch.cat([x_coef[..., :1] + self.x_anchor[:, None], x_coef[..., 1:]], -1)
         if self.to_monomial is not None:
             x_coef, z_coef = x_coef @ self.to_monomial, z_coef @ self.to_monomial
-        return LaneOutput(self.cls(q), x_coef, z_coef, bounds)
+        return LaneOutput(self.cls(q), x_coef, z_coef, bounds, bound_logits=bound_logits)
 
 
 class PoseHead(nn.Module):

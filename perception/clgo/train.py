@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from . import checkpoint
 from .data import SceneStream, collate, frame_to_sample
-from .losses import SetCriterion, total
+from .losses import BOUND_LOSSES, SetCriterion, total
 from .model import CLGo, CLGoConfig, parse_config_value
 
 STAGES = ("1", "2", "joint")
@@ -101,6 +101,8 @@ class Args:
     warmup: int = 100
     final_lr_frac: float = 0.05
     head_lr_mult: float = 1.0
+    bound_loss: str = "l1"
+    """how lane bounds are scored: l1 (the paper's) or kl (no vanishing gradient at a saturated head)"""
     no_aux_loss: bool = False
     set: str = ""
     """CLGoConfig overrides for a new model, e.g. 'top_stride=16,dropout=0.1' (default: recommended())"""
@@ -194,6 +196,8 @@ def parse_args(argv=None) -> Args:
     args = Args(**vars(p.parse_args(argv)))
     if args.stage not in STAGES:
         p.error(f"--stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
+    if args.bound_loss not in BOUND_LOSSES:
+        p.error(f"--bound-loss must be one of {', '.join(BOUND_LOSSES)}, got {args.bound_loss!r}")
     try:
         args.scene_mix()
     except ValueError as e:
@@ -307,7 +311,7 @@ class Trainer:
         self.step = 0
         if resuming:
             self.step = checkpoint.load_training(self.ckpt_path, self.model, self.opt, self.sched)["step"]
-        self.crit = SetCriterion(cfg.intrinsics).to(self.device)
+        self.crit = SetCriterion(cfg.intrinsics, bound_loss=args.bound_loss).to(self.device)
         self.weights = args.loss_weights()
         self.scaler = torch.amp.GradScaler("cuda") if (args.amp and self.device.type == "cuda") else None
 
