@@ -356,3 +356,19 @@ def test_lane_end_targets_are_reachable_by_the_bounds_head():
     assert ends == pytest.approx([50.0, FAR_END_M])
     # inside the head's output range and short of its saturation (a sigmoid of 0.98: a logit of 3.9)
     assert bounds.max() * 100 / Y_SCALE < 0.98 * BOUND_MAX
+
+
+def test_plot_log_table_quotes_the_validation_rows_of_a_resumed_run(tmp_path):
+    """--table prints one row per validation step of a run's log (a resumed run's repeated steps
+    once, the last written), with its stage's columns only."""
+    from perception.clgo.plot_log import table
+
+    log = tmp_path / "s2" / "log.csv"
+    log.parent.mkdir()
+    head = "step,stage,frames,loss,s2_pts,val_err_h_m,val_err_phi_deg,val_s2_pts,val_s2_end_m\n"
+    rows = ["10,2,160,5.0,0.4,,,,", "20,2,320,4.0,0.3,0.9,0.9,0.31,9.5", "20,2,320,4.0,0.3,0.9,0.9,0.30,9.0",
+            "30,2,480,3.0,0.3,0.9,0.9,0.29,8.25"]
+    log.write_text(head + "\n".join(rows) + "\n")
+    lines = table(log).splitlines()
+    assert lines[2] == "| frames | s2 lanes gt [m] | s2 far end [m] |"
+    assert lines[4:] == ["| 320 | 0.300 | 9.000 |", "| 480 | 0.290 | 8.250 |"]

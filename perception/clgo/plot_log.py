@@ -2,6 +2,9 @@
 
     python -m perception.clgo.plot_log runs/clgo/log.csv --out docs/clgo_learning_curve.png
     python -m perception.clgo.plot_log --chain runs/s1/log.csv runs/s1_c3/log.csv runs/s2/log.csv runs/s2_c3/log.csv
+    python -m perception.clgo.plot_log --table runs/s2_a/log.csv runs/s2_b/log.csv    # an A/B's curves as text
+
+``--table`` prints each run's validation rows (Markdown) instead of plotting.
 """
 from __future__ import annotations
 
@@ -29,6 +32,26 @@ def read_log(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
+TABLE_COLUMNS = (("val_err_h_m", "height [cm]", 100.0), ("val_err_phi_deg", "pitch [deg]", 1.0),
+                 ("val_s1_pts", "s1 lanes [m]", 1.0), ("val_s2_pts", "s2 lanes gt [m]", 1.0),
+                 ("val_s2_precision", "s2 precision", 1.0), ("val_s2_recall", "s2 recall", 1.0),
+                 ("val_s2_end_m", "s2 far end [m]", 1.0))
+
+
+def table(path: Path, stage: str | None = None) -> str:
+    """One run's validation rows as a Markdown table: frames seen, then the figures of its stage."""
+    d = read_log(path)
+    v = ~np.isnan(d.get("val_err_phi_deg", np.full_like(d["step"], np.nan)))
+    stage = stage or ("2" if np.all(np.isnan(d.get("s1_err_h_m", np.full_like(d["step"], np.nan)))) else "1")
+    keys = [c for c in TABLE_COLUMNS if c[0] in d and (c[0].startswith("val_s2") if stage == "2" else not c[0].startswith("val_s2"))]
+    frames = d["frames"] if "frames" in d else d["step"] * 8
+    lines = [f"{path}", "", "| frames | " + " | ".join(name for _, name, _ in keys) + " |",
+             "|---" * (len(keys) + 1) + "|"]
+    for i in np.flatnonzero(v):
+        lines.append(f"| {int(frames[i])} | " + " | ".join(f"{d[k][i] * scale:.3f}" for k, _, scale in keys) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     import matplotlib
 
@@ -40,7 +63,11 @@ def main(argv=None) -> None:
     p.add_argument("--out", type=Path, default=Path("docs/clgo_learning_curve.png"))
     p.add_argument("--chain", action="store_true",
                    help="each run continues the previous run of its stage (--init from it): frames seen add up")
+    p.add_argument("--table", action="store_true", help="print each run's validation rows instead of plotting")
     a = p.parse_args(argv)
+    if a.table:
+        print("\n\n".join(table(path) for path in a.logs))
+        return
     offset = {"1": 0.0, "2": 0.0}
     fig, ax = plt.subplots(1, 3, figsize=(15, 4))
     k = 20
