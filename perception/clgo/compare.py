@@ -6,7 +6,8 @@ numbers that decide whether new weights replace the shipped ones.
 Columns (lower is better unless marked): stage 1's height and pitch error, stage 1's auxiliary
 lanes and stage 2's lanes (mean |dX| + |dZ| [m] of matched lanes) with the true pose and with the
 predicted pose, stage 2's query-level precision and recall at probability 0.5 (higher is better),
-the error of stage 2's far lane ends with the true pose [m], and the benchmark's own figures on the
+the error of stage 2's far lane ends with the true pose [m], stage 2's |dX| + |dZ| at Y <= 20 m
+with the true pose [m] (what the agent steers by), and the benchmark's own figures on the
 same frames (``perception.benchmark``, the standard 3D-lane metric): F-score and precision [%] at
 the best threshold with the true and the predicted pose (higher is better). The query-level
 precision counts a query right when it is matched to a lane at all; the metric's also needs 75 % of
@@ -30,6 +31,7 @@ COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [de
            "val_s1_pts": ("s1 lanes [m]", 1.0), "val_s2_pts": ("s2 lanes gt [m]", 1.0),
            "val_s2_pts_pred": ("s2 lanes pred [m]", 1.0), "val_s2_precision": ("precision", 1.0),
            "val_s2_recall": ("recall", 1.0), "val_s2_end_m": ("s2 far end gt [m]", 1.0),
+           "val_s2_near": ("s2 near gt [m]", 1.0),
            "metric_f_gt": ("F gt [%]", 1.0), "metric_precision_gt": ("P gt [%]", 1.0),
            "metric_f_pred": ("F pred [%]", 1.0), "metric_precision_pred": ("P pred [%]", 1.0)}
 KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metric_precision_pred")

@@ -35,7 +35,7 @@ def read_log(path: Path) -> dict[str, np.ndarray]:
 TABLE_COLUMNS = (("val_err_h_m", "height [cm]", 100.0), ("val_err_phi_deg", "pitch [deg]", 1.0),
                  ("val_s1_pts", "s1 lanes [m]", 1.0), ("val_s2_pts", "s2 lanes gt [m]", 1.0),
                  ("val_s2_precision", "s2 precision", 1.0), ("val_s2_recall", "s2 recall", 1.0),
-                 ("val_s2_end_m", "s2 far end [m]", 1.0))
+                 ("val_s2_end_m", "s2 far end [m]", 1.0), ("val_s2_near", "s2 near [m]", 1.0))
 
 
 def table(path: Path, stage: str | None = None) -> str:

@@ -230,14 +230,15 @@ def validate(model: CLGo, crit: SetCriterion, val: list[dict], device="cpu") -> 
             "val_err_h_m": float((o.height - b["h"]).abs().mean()),
             "val_err_phi_deg": float(torch.rad2deg((o.pitch - b["phi"]).abs()).mean()),
             "val_s1_pts": m1["pts"], "val_s2_pts": mg["pts"], "val_s2_pts_pred": mp["pts"],
-            "val_s2_precision": mg["precision"], "val_s2_recall": mg["recall"], "val_s2_end_m": mg["end_m"]}))
+            "val_s2_precision": mg["precision"], "val_s2_recall": mg["recall"], "val_s2_end_m": mg["end_m"],
+            "val_s2_near": mg["pts_near"]}))
     model.train(was)
     n = sum(k for k, _ in rows)
     return {key: sum(k * r[key] for k, r in rows) / n for key in rows[0][1]}
 
 
 VAL_KEYS = ("val_err_h_m", "val_err_phi_deg", "val_s1_pts", "val_s2_pts", "val_s2_pts_pred",
-            "val_s2_precision", "val_s2_recall", "val_s2_end_m")
+            "val_s2_precision", "val_s2_recall", "val_s2_end_m", "val_s2_near")
 
 
 def _load_init(model: CLGo, path: str) -> None:
