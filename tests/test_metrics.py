@@ -117,3 +117,24 @@ def test_cli_errors_and_json(tmp_path, capsys):
     pr.write_text(json.dumps(bad) + "\n")
     assert evaluate_main([str(gt), str(pr)]) == 2
     assert "laneLines_prob" in capsys.readouterr().err
+
+
+def test_precision_audit_sorts_false_positives_by_cause():
+    """A lane in the right place that runs on past its GT lane's visible end is 'too long' (and
+    right once cut there); one 1.2 m off on its far half is 'off'; one where there is no lane is
+    'unmatched'."""
+    from perception.precision_audit import audit_frame
+
+    y = np.arange(0.0, 110.0, 1.0)
+    line = lambda x, y=y: np.stack([np.full_like(y, x), y, np.zeros_like(y)], -1)  # noqa: E731
+    gt = [line(-1.8), line(1.8), line(5.4)]
+    vis = [np.ones_like(y), (y <= 45.0).astype(float), np.ones_like(y)]
+    bent = line(5.4)
+    bent[:, 0] += np.where(y > 40, 1.6, 0.0)
+    preds = [line(-1.8), line(1.8), bent, line(-8.0)]
+    causes, cut = audit_frame(preds, np.array([0.9, 0.9, 0.9, 0.9]), [*gt], vis, 0.5)
+    assert causes == ["right", "too long", "off", "unmatched"]
+    assert cut[1][:, 1].max() <= 45.0 and cut[0][:, 1].max() == 109.0
+    acc = metrics.Accumulator()
+    acc.add(cut, [0.9] * 4, gt, vis)
+    assert acc.counts[0, 1] == 2  # the cut lane now counts as right; the off and unmatched ones do not

@@ -1,0 +1,124 @@
+"""Why a detector's precision is what it is: its false positives sorted by cause.
+
+    python -m perception.precision_audit [--detector clgo] [--split balanced] [--frames 200] [--pose gt]
+
+Runs the detector on the test frames (as ``perception.benchmark`` does) and, at the metric's best
+threshold (``docs/metric.md``), sorts every prediction the metric does not count as right:
+
+* **unmatched**: the assignment gave it no ground-truth lane (a lane where there is none);
+* **off**: matched, but fewer than 75 % of its samples lie within 1.5 m of that lane;
+* **too long**: matched, and most of its failing samples lie past the ends of the lane's visible
+  part (behind a crest or a vehicle, or beyond the lane's end): it is in the right place but runs on.
+
+Then it scores the same predictions once more with every matched one cut at its lane's visible
+far end: the F-score and precision a perfect far-end estimate would give (the rest unchanged).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from tqdm import tqdm
+
+from . import metrics as M
+
+CAUSES = ("right", "unmatched", "off", "too long")
+
+
+def audit_frame(pred_lanes: list[np.ndarray], probs: np.ndarray, gt_lanes, gt_visibility, threshold: float):
+    """Causes of the predictions above ``threshold`` (a list of :data:`CAUSES`), and the predictions
+    with each matched one cut at its GT lane's visible far end."""
+    keep = np.flatnonzero(probs > threshold)
+    st = M.frame_pair_stats(pred_lanes, gt_lanes, gt_visibility)
+    gts = M.prepare_gt(gt_lanes, gt_visibility)
+    assigned = {}
+    if st.n_gt and len(keep):
+        rows, cols = linear_sum_assignment(st.cost[:, keep])
+        assigned = {int(keep[c]): int(r) for r, c in zip(rows, cols) if st.cost[r, keep[c]] < M.DIST_TH * len(M.Y_SAMPLES)}
+    causes, cut = [], list(pred_lanes)
+    if st.n_gt and len(pred_lanes):  # the far-end oracle: over all predictions, as the metric's thresholds see them
+        rows, cols = linear_sum_assignment(st.cost)
+        for g, j in zip(rows, cols):
+            lane = np.asarray(pred_lanes[j], float)
+            inside = lane[:, 1] <= gts[g][:, 1].max()
+            if inside.sum() >= 2:
+                cut[j] = lane[inside]
+    for j in keep:
+        j = int(j)
+        if j not in assigned:
+            causes.append("unmatched")
+            continue
+        g = assigned[j]
+        if st.n_match[g, j] / st.pred_vis_count[j] >= M.RATIO_TH:
+            causes.append("right")
+            continue
+        gx, gz, gv = M.resample_lane(gts[g])
+        px, pz, pv = M.resample_lane(np.asarray(pred_lanes[j], float))
+        beyond = int((pv & ~gv).sum())
+        far = int((pv & gv & (np.hypot(gx - px, gz - pz) >= M.DIST_TH)).sum())
+        causes.append("too long" if beyond >= far else "off")
+    return causes, cut
+
+
+def run(detector, frames, pose_source: str = "gt", total: int | None = None) -> dict:
+    from .detector import FrameInput, GroundTruth, run_detector
+
+    records = []
+    plain = M.Accumulator()
+    for f in tqdm(frames, total=total, desc="precision audit", disable=total is None):
+        truth = GroundTruth.from_frame(f)
+        d = run_detector(detector, FrameInput(f.image, None), truth.pose if pose_source == "gt" else None)
+        lanes, probs = [l.points for l in d.lanes], np.array([l.prob for l in d.lanes], float)
+        plain.add(lanes, probs, f.lane_lines, f.lane_visibility)
+        records.append((lanes, probs, f.lane_lines, f.lane_visibility))
+    summary = plain.summary()
+    counts = dict.fromkeys(CAUSES, 0)
+    oracle = M.Accumulator()
+    for lanes, probs, gl, gv in records:
+        causes, cut = audit_frame(lanes, probs, gl, gv, summary["best_threshold"])
+        for c in causes:
+            counts[c] += 1
+        oracle.add(cut, probs, gl, gv)
+    return {"as_is": summary, "causes": counts, "far_ends_cut": oracle.summary()}
+
+
+def main(argv=None) -> int:
+    from .benchmark import frame_count, load_frames
+    from .detector import create
+    from .plugins import parse_kwargs
+
+    p = argparse.ArgumentParser(prog="python -m perception.precision_audit", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--detector", default="clgo")
+    p.add_argument("--detector-arg", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--split", default="balanced")
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pose", default="gt", choices=("gt", "predicted"))
+    a = p.parse_args(argv)
+    try:
+        det = create(a.detector, **parse_kwargs(a.detector_arg))
+        if a.pose == "predicted" and not getattr(det, "estimates_pose", False):
+            raise ValueError(f"detector {a.detector!r} does not estimate the camera pose")
+        n = frame_count(a.split, a.frames)
+        res = run(det, load_frames(a.split, n, a.seed), a.pose, n)
+    except (ValueError, KeyError, TypeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    s, c, o = res["as_is"], res["causes"], res["far_ends_cut"]
+    wrong = sum(v for k, v in c.items() if k != "right")
+    print(f"detector {a.detector}, split {a.split}, {n} frames, seed {a.seed}, {a.pose} pose; "
+          f"best threshold {s['best_threshold']:.2f}: F {s['f_score'] * 100:.1f}, precision {s['precision'] * 100:.1f} %, "
+          f"recall {s['recall'] * 100:.1f} %")
+    print(f"\n| predictions | count |\n|---|---|\n| right | {c['right']} |")
+    for k in CAUSES[1:]:
+        print(f"| {k} | {c[k]} ({c[k] / max(1, wrong) * 100:.0f} % of the wrong) |")
+    print(f"\nwith every matched lane cut at its GT lane's visible far end: F {o['f_score'] * 100:.1f}, "
+          f"precision {o['precision'] * 100:.1f} %, recall {o['recall'] * 100:.1f} % (threshold {o['best_threshold']:.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
