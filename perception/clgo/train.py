@@ -442,6 +442,10 @@ class _ApolloStream(torch.utils.data.IterableDataset):
             n += W
 
 
+#: CLGoConfig fields that only shape stage 1: a stage-2 run may differ in them and still merge
+STAGE1_ONLY_CONFIG = ("pose_rows",)
+
+
 def export(args: Args) -> Path:
     dest = Path(args.export)
     ck = Path(args.out) / "checkpoint.pt"
@@ -449,8 +453,14 @@ def export(args: Args) -> Path:
         return checkpoint.export_weights(ck, dest)
     state = torch.load(ck, map_location="cpu", weights_only=True)
     s2 = torch.load(Path(args.stage2_from) / "checkpoint.pt", map_location="cpu", weights_only=True)
-    if s2["config"] != state["config"]:
-        raise ValueError(f"{args.stage2_from}: another CLGo config than {args.out}; cannot merge stage 2")
+    # configs compared as the model reads them (a field an older checkpoint lacks had its default),
+    # and only where stage 2 is concerned: the merged file carries stage 1's run's config
+    c1, c2 = (CLGoConfig.from_dict(c["config"]).to_dict() for c in (state, s2))
+    diff = sorted(k for k in c1 if k not in STAGE1_ONLY_CONFIG and c1[k] != c2[k])
+    if diff:
+        raise ValueError(f"{args.stage2_from}: another CLGo config than {args.out} ({', '.join(diff)}); "
+                         f"cannot merge stage 2")
+    state["config"] = c1
     state["model"] = {k: (s2["model"][k] if k.startswith("stage2.") else v) for k, v in state["model"].items()}
     tmp = dest.with_suffix(".merge.tmp")
     torch.save(state, tmp)
