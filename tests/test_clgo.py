@@ -11,7 +11,7 @@ from perception.clgo import checkpoint
 from perception.clgo.data import collate, frame_to_sample
 from perception.clgo.losses import SetCriterion, total
 from perception.clgo.matcher import HungarianMatcher
-from perception.clgo.model import CLGo, CLGoConfig, LaneOutput
+from perception.clgo.model import BOUND_MAX, CLGo, CLGoConfig, LaneOutput
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +33,7 @@ def perfect_output(batch, M=7):
         batch["xz"][b, :n] = torch.stack([X[b, :n], Z[b, :n]], -1)
         out.logits[b, :n] = torch.tensor([-10.0, 10.0])
         out.bounds[b, :n] = batch["bounds"][b, :n]
+    out.bound_logits = torch.logit(out.bounds / BOUND_MAX, eps=1e-6)
     return out
 
 
@@ -61,7 +62,8 @@ def test_perfect_prediction_has_zero_regression_loss(batch):
 def test_matching_is_invariant_to_permuting_queries(batch):
     out = perfect_output(batch)
     perm = torch.randperm(7, generator=torch.Generator().manual_seed(0))
-    shuffled = LaneOutput(out.logits[:, perm], out.x_coef[:, perm], out.z_coef[:, perm], out.bounds[:, perm])
+    shuffled = LaneOutput(out.logits[:, perm], out.x_coef[:, perm], out.z_coef[:, perm], out.bounds[:, perm],
+                          bound_logits=out.bound_logits[:, perm])
     m = HungarianMatcher()
     a, b = m(out, batch), m(shuffled, batch)
     for (qa, ga), (qb, gb) in zip(a, b):

@@ -30,13 +30,14 @@ BOUND_LOSSES = ("l1", "kl")
 
 
 class SetCriterion(nn.Module):
-    """``bound_loss``: how the lane bounds are scored. ``"l1"``: |t - target| (the paper's L1);
-    ``"kl"``: the KL divergence between Bernoulli(t / BOUND_MAX) and Bernoulli(target / BOUND_MAX),
+    """``bound_loss``: how the lane bounds are scored. ``"kl"`` (the default, chosen by an equal-frames
+    A/B in docs/training.md): the KL divergence between Bernoulli(t / BOUND_MAX) and Bernoulli(target / BOUND_MAX),
     i.e. a soft-target cross-entropy on the bounds' logits less its minimum. Both are 0 at a perfect
     prediction; the KL's gradient on the logit is ``(t - target) / BOUND_MAX``, where the L1's is
-    scaled by the sigmoid's slope and vanishes as the head saturates (docs/training.md)."""
+    scaled by the sigmoid's slope and vanishes as the head saturates. ``"l1"``: |t - target| (the
+    paper's L1)."""
 
-    def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None, bound_loss: str = "l1"):
+    def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None, bound_loss: str = "kl"):
         super().__init__()
         if bound_loss not in BOUND_LOSSES:
             raise ValueError(f"bound_loss must be one of {', '.join(BOUND_LOSSES)}, got {bound_loss!r}")

@@ -101,8 +101,8 @@ class Args:
     warmup: int = 100
     final_lr_frac: float = 0.05
     head_lr_mult: float = 1.0
-    bound_loss: str = "l1"
-    """how lane bounds are scored: l1 (the paper's) or kl (no vanishing gradient at a saturated head)"""
+    bound_loss: str = "kl"
+    """how lane bounds are scored: kl (no vanishing gradient at a saturated head) or l1 (the paper's)"""
     no_aux_loss: bool = False
     set: str = ""
     """CLGoConfig overrides for a new model, e.g. 'top_stride=16,dropout=0.1' (default: recommended())"""
