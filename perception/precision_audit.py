@@ -25,11 +25,13 @@ from tqdm import tqdm
 from . import metrics as M
 
 CAUSES = ("right", "unmatched", "off", "too long")
+SHORT_END_M = 90.0  # [m] a lane whose visible part ends before this is "short" in the far-end report
 
 
 def audit_frame(pred_lanes: list[np.ndarray], probs: np.ndarray, gt_lanes, gt_visibility, threshold: float):
-    """Causes of the predictions above ``threshold`` (a list of :data:`CAUSES`), and the predictions
-    with each matched one cut at its GT lane's visible far end."""
+    """Causes of the predictions above ``threshold`` (a list of :data:`CAUSES`), the predictions
+    with each matched one cut at its GT lane's visible far end, and the (predicted far end, GT
+    visible far end) [m] of each matched prediction above the threshold."""
     keep = np.flatnonzero(probs > threshold)
     st = M.frame_pair_stats(pred_lanes, gt_lanes, gt_visibility)
     gts = M.prepare_gt(gt_lanes, gt_visibility)
@@ -37,7 +39,7 @@ def audit_frame(pred_lanes: list[np.ndarray], probs: np.ndarray, gt_lanes, gt_vi
     if st.n_gt and len(keep):
         rows, cols = linear_sum_assignment(st.cost[:, keep])
         assigned = {int(keep[c]): int(r) for r, c in zip(rows, cols) if st.cost[r, keep[c]] < M.DIST_TH * len(M.Y_SAMPLES)}
-    causes, cut = [], list(pred_lanes)
+    causes, cut, ends = [], list(pred_lanes), []
     if st.n_gt and len(pred_lanes):  # the far-end oracle: over all predictions, as the metric's thresholds see them
         rows, cols = linear_sum_assignment(st.cost)
         for g, j in zip(rows, cols):
@@ -51,6 +53,7 @@ def audit_frame(pred_lanes: list[np.ndarray], probs: np.ndarray, gt_lanes, gt_vi
             causes.append("unmatched")
             continue
         g = assigned[j]
+        ends.append((float(np.asarray(pred_lanes[j])[:, 1].max()), float(gts[g][:, 1].max())))
         if st.n_match[g, j] / st.pred_vis_count[j] >= M.RATIO_TH:
             causes.append("right")
             continue
@@ -59,7 +62,7 @@ def audit_frame(pred_lanes: list[np.ndarray], probs: np.ndarray, gt_lanes, gt_vi
         beyond = int((pv & ~gv).sum())
         far = int((pv & gv & (np.hypot(gx - px, gz - pz) >= M.DIST_TH)).sum())
         causes.append("too long" if beyond >= far else "off")
-    return causes, cut
+    return causes, cut, ends
 
 
 def run(detector, frames, pose_source: str = "gt", total: int | None = None) -> dict:
@@ -76,12 +79,19 @@ def run(detector, frames, pose_source: str = "gt", total: int | None = None) -> 
     summary = plain.summary()
     counts = dict.fromkeys(CAUSES, 0)
     oracle = M.Accumulator()
+    ends = []
     for lanes, probs, gl, gv in records:
-        causes, cut = audit_frame(lanes, probs, gl, gv, summary["best_threshold"])
+        causes, cut, e = audit_frame(lanes, probs, gl, gv, summary["best_threshold"])
         for c in causes:
             counts[c] += 1
         oracle.add(cut, probs, gl, gv)
-    return {"as_is": summary, "causes": counts, "far_ends_cut": oracle.summary()}
+        ends.extend(e)
+    e = np.array(ends).reshape(-1, 2)
+    short = e[:, 1] < SHORT_END_M
+    end_stats = {name: {"lanes": int(m.sum()), "median_pred_end_m": float(np.median(e[m, 0])) if m.any() else float("nan"),
+                        "median_gt_end_m": float(np.median(e[m, 1])) if m.any() else float("nan")}
+                 for name, m in (("short", short), ("long", ~short))}
+    return {"as_is": summary, "causes": counts, "far_ends_cut": oracle.summary(), "ends": end_stats}
 
 
 def main(argv=None) -> int:
@@ -115,6 +125,10 @@ def main(argv=None) -> int:
     print(f"\n| predictions | count |\n|---|---|\n| right | {c['right']} |")
     for k in CAUSES[1:]:
         print(f"| {k} | {c[k]} ({c[k] / max(1, wrong) * 100:.0f} % of the wrong) |")
+    for name, label in (("short", f"visible to < {SHORT_END_M:g} m"), ("long", f"visible to >= {SHORT_END_M:g} m")):
+        st = res["ends"][name]
+        print(f"matched lanes {label}: {st['lanes']}, median far end predicted {st['median_pred_end_m']:.1f} m, "
+              f"true {st['median_gt_end_m']:.1f} m")
     print(f"\nwith every matched lane cut at its GT lane's visible far end: F {o['f_score'] * 100:.1f}, "
           f"precision {o['precision'] * 100:.1f} %, recall {o['recall'] * 100:.1f} % (threshold {o['best_threshold']:.2f})")
     return 0

@@ -132,9 +132,10 @@ def test_precision_audit_sorts_false_positives_by_cause():
     bent = line(5.4)
     bent[:, 0] += np.where(y > 40, 1.6, 0.0)
     preds = [line(-1.8), line(1.8), bent, line(-8.0)]
-    causes, cut = audit_frame(preds, np.array([0.9, 0.9, 0.9, 0.9]), [*gt], vis, 0.5)
+    causes, cut, ends = audit_frame(preds, np.array([0.9, 0.9, 0.9, 0.9]), [*gt], vis, 0.5)
     assert causes == ["right", "too long", "off", "unmatched"]
     assert cut[1][:, 1].max() <= 45.0 and cut[0][:, 1].max() == 109.0
+    assert ends == [(109.0, 109.0), (109.0, 45.0), (109.0, 109.0)]  # (predicted, visible) far ends of the matched
     acc = metrics.Accumulator()
     acc.add(cut, [0.9] * 4, gt, vis)
     assert acc.counts[0, 1] == 2  # the cut lane now counts as right; the off and unmatched ones do not
