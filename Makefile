@@ -29,7 +29,8 @@ clean:
 
 # Every figure quoted in the README, regenerated (about 25 minutes on 2 cores).
 report: $(STAMP)
-	$(PY) -m perception.clgo.plot_log --chain runs/s1/log.csv runs/s1_h100/log.csv runs/s1_c3/log.csv runs/s2/log.csv runs/s2_c3/log.csv --out docs/clgo_learning_curve.png || true
+	$(PY) -m perception.clgo.plot_log --chain runs/s1/log.csv runs/s1_h100/log.csv runs/s1_c3/log.csv runs/s2/log.csv runs/s2_c3/log.csv runs/s2_endD/log.csv --out docs/clgo_learning_curve.png || true
+	$(PY) -m perception.precision_audit
 	for s in balanced rare visual hills; do \
 	  $(PY) -m perception.benchmark --detector clgo --split $$s --frames 200 --pose gt,fixed,predicted \
 	    --json results/bench_clgo_$$s.json || exit 1; done
