@@ -1,13 +1,13 @@
 """Ego-lane centre error at 8 m along the built-in scenarios, with the true pose.
 
-    python -m perception.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2]
+    python -m perception.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8]
 
 The car is driven by the oracle agent (steering on ground truth), so that every detector sees the
 same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
 the detector runs with the true camera pose, and the ego-lane centreline that the agents steer by
 (:func:`agents.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
 them) is compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
-lateral difference at ``Y = 8 m``; a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
+lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit's lookahead); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
 ``|error|`` [m], missing frames) and the mean over all frames.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ def true_centre_x(info: dict, y: float = Y_EVAL) -> float:
     return float(np.interp(y, c[:, 1], c[:, 0], left=np.nan, right=np.nan))
 
 
-def scenario_errors(name: str, detector, every: int, seed: int) -> dict:
+def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL) -> dict:
     import agents
     from agents.centreline import ego_centreline
     from clgo_env.env import LaneKeepingEnv
@@ -48,7 +48,7 @@ def scenario_errors(name: str, detector, every: int, seed: int) -> dict:
     done = False
     while not done:
         if k % every == 0:
-            truth = true_centre_x(info)
+            truth = true_centre_x(info, y_eval)
             if np.isfinite(truth):
                 det = pipe(obs, info)
                 lanes = [lane.points for lane in det.lanes if lane.prob >= MIN_PROB]
@@ -56,7 +56,7 @@ def scenario_errors(name: str, detector, every: int, seed: int) -> dict:
                 if c is None:
                     missing += 1
                 else:
-                    errors.append(c.x_at(Y_EVAL) - truth)
+                    errors.append(c.x_at(y_eval) - truth)
         obs, _, terminated, truncated, info = env.step(agent.act(None, obs, info))
         done = terminated or truncated
         k += 1
@@ -79,6 +79,7 @@ def main(argv=None) -> int:
     p.add_argument("--scenarios", nargs="+", default=list_scenarios())
     p.add_argument("--every", type=int, default=2, help="evaluate every N-th camera frame")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--y", type=float, default=Y_EVAL, help="the distance ahead [m] at which the centre is compared")
     p.add_argument("--json", help="write the per-scenario figures here")
     a = p.parse_args(argv)
     try:
@@ -86,8 +87,8 @@ def main(argv=None) -> int:
     except (ValueError, KeyError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    rows = [scenario_errors(s, det, a.every, a.seed) for s in tqdm(a.scenarios, desc="scenarios")]
-    print(f"ego-lane centre error at Y = {Y_EVAL:g} m, detector {a.detector}, true pose\n")
+    rows = [scenario_errors(s, det, a.every, a.seed, a.y) for s in tqdm(a.scenarios, desc="scenarios")]
+    print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, true pose\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] |\n|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['scenario']} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
