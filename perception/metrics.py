@@ -125,25 +125,29 @@ def frame_pair_stats(pred_lanes, gt_lanes, gt_visibility=None) -> PairStats:
     return PairStats(G, gvc, pvc, n_match, cost, errors)
 
 
+def matched_pairs(stats: PairStats, keep: np.ndarray) -> list[tuple[int, int]]:
+    """``(gt, prediction)`` index pairs of the minimum-cost assignment among the predictions
+    ``keep``, without the pairs whose cost reaches the no-match bound."""
+    cols = np.flatnonzero(keep)
+    if not stats.n_gt or not len(cols):
+        return []
+    cost = stats.cost[:, cols]
+    rows, cc = linear_sum_assignment(cost)
+    return [(int(i), int(cols[jj])) for i, jj in zip(rows, cc) if cost[i, jj] < DIST_TH * len(Y_SAMPLES)]
+
+
 def frame_result(stats: PairStats, keep: np.ndarray) -> tuple[int, int, int, int, list]:
     """Counts ``(r, p, n_gt, n_pred)`` and the matched pairs' errors for the predictions ``keep``."""
-    cols = np.flatnonzero(keep)
     r = p = 0
     errs = []
-    if stats.n_gt and len(cols):
-        cost = stats.cost[:, cols]
-        rows, cc = linear_sum_assignment(cost)
-        for i, jj in zip(rows, cc):
-            j = cols[jj]
-            if cost[i, jj] >= DIST_TH * len(Y_SAMPLES):
-                continue
-            with np.errstate(divide="ignore", invalid="ignore"):
-                if stats.n_match[i, j] / stats.gt_vis_count[i] >= RATIO_TH:
-                    r += 1
-                if stats.n_match[i, j] / stats.pred_vis_count[j] >= RATIO_TH:
-                    p += 1
-            errs.append(stats.errors[i, j])
-    return r, p, stats.n_gt, len(cols), errs
+    for i, j in matched_pairs(stats, keep):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if stats.n_match[i, j] / stats.gt_vis_count[i] >= RATIO_TH:
+                r += 1
+            if stats.n_match[i, j] / stats.pred_vis_count[j] >= RATIO_TH:
+                p += 1
+        errs.append(stats.errors[i, j])
+    return r, p, stats.n_gt, int(np.count_nonzero(keep)), errs
 
 
 # ---------------------------------------------------------------------------------------------
