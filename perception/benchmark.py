@@ -119,7 +119,7 @@ def figures(result: dict) -> dict:
             "recall": r["recall"] * 100, "precision": r["precision"] * 100}
 
 
-def _detect(det, frames, sources, total: int | None = None, split: str = "") -> tuple[list, dict, dict]:
+def detect(det, frames, sources, total: int | None = None, split: str = "") -> tuple[list, dict, dict]:
     """Ground-truth records, prediction records per pose source, and error counts, frame by frame
     (``det`` None: ground truth only)."""
     gt_records, preds, errors = [], {s: [] for s in sources}, {s: 0 for s in sources}
@@ -142,11 +142,11 @@ def _chunk(detector, detector_args, split, seed, data, sources, start, stop, thr
     import torch
 
     torch.set_num_threads(threads)
-    return _detect(create(detector, **detector_args), load_frames(split, stop, seed, data, start), sources)
+    return detect(create(detector, **detector_args), load_frames(split, stop, seed, data, start), sources)
 
 
 def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk: int = 0, cpus_per_task: int = 1):
-    """:func:`_detect` over chunks of frames, one Ray task each, concatenated in frame order. The
+    """:func:`detect` over chunks of frames, one Ray task each, concatenated in frame order. The
     metrics equal a serial run's for any detector whose output depends only on the frame (CLGo,
     ipm-classic, the noise-free oracle); a detector with its own random state draws per chunk."""
     try:
@@ -186,7 +186,7 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
     if backend == "ray" and det is not None:
         gt_records, preds, errors = _detect_on_ray(detector, detector_args or {}, split, n, seed, data, sources)
     else:
-        gt_records, preds, errors = _detect(det, load_frames(split, n, seed, data), sources, n, split)
+        gt_records, preds, errors = detect(det, load_frames(split, n, seed, data), sources, n, split)
     results = {}
     if predictions:
         results["external"] = figures(evaluate_records(gt_records, read_records_any(predictions), str(predictions)))

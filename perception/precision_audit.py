@@ -19,8 +19,6 @@ import argparse
 import sys
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
-from tqdm import tqdm
 
 from . import metrics as M
 
@@ -32,55 +30,46 @@ def audit_frame(pred_lanes: list[np.ndarray], probs: np.ndarray, gt_lanes, gt_vi
     """Causes of the predictions above ``threshold`` (a list of :data:`CAUSES`), the predictions
     with each matched one cut at its GT lane's visible far end, and the (predicted far end, GT
     visible far end) [m] of each matched prediction above the threshold."""
-    keep = np.flatnonzero(probs > threshold)
+    pred_lanes = [np.asarray(l, float) for l in pred_lanes]
     st = M.frame_pair_stats(pred_lanes, gt_lanes, gt_visibility)
     gts = M.prepare_gt(gt_lanes, gt_visibility)
-    assigned = {}
-    if st.n_gt and len(keep):
-        rows, cols = linear_sum_assignment(st.cost[:, keep])
-        assigned = {int(keep[c]): int(r) for r, c in zip(rows, cols) if st.cost[r, keep[c]] < M.DIST_TH * len(M.Y_SAMPLES)}
-    causes, cut, ends = [], list(pred_lanes), []
-    if st.n_gt and len(pred_lanes):  # the far-end oracle: over all predictions, as the metric's thresholds see them
-        rows, cols = linear_sum_assignment(st.cost)
-        for g, j in zip(rows, cols):
-            lane = np.asarray(pred_lanes[j], float)
-            inside = lane[:, 1] <= gts[g][:, 1].max()
-            if inside.sum() >= 2:
-                cut[j] = lane[inside]
-    for j in keep:
-        j = int(j)
+    cut = list(pred_lanes)  # the far-end oracle: over all predictions, as the metric's thresholds see them
+    for g, j in M.matched_pairs(st, np.ones(len(pred_lanes), bool)):
+        inside = pred_lanes[j][:, 1] <= gts[g][:, 1].max()
+        if inside.sum() >= 2:
+            cut[j] = pred_lanes[j][inside]
+    keep = probs > threshold
+    assigned = {j: g for g, j in M.matched_pairs(st, keep)}
+    causes, ends = [], []
+    for j in np.flatnonzero(keep):
         if j not in assigned:
             causes.append("unmatched")
             continue
         g = assigned[j]
-        ends.append((float(np.asarray(pred_lanes[j])[:, 1].max()), float(gts[g][:, 1].max())))
+        ends.append((float(pred_lanes[j][:, 1].max()), float(gts[g][:, 1].max())))
         if st.n_match[g, j] / st.pred_vis_count[j] >= M.RATIO_TH:
             causes.append("right")
             continue
         gx, gz, gv = M.resample_lane(gts[g])
-        px, pz, pv = M.resample_lane(np.asarray(pred_lanes[j], float))
+        px, pz, pv = M.resample_lane(pred_lanes[j])
         beyond = int((pv & ~gv).sum())
         far = int((pv & gv & (np.hypot(gx - px, gz - pz) >= M.DIST_TH)).sum())
         causes.append("too long" if beyond >= far else "off")
     return causes, cut, ends
 
 
-def run(detector, frames, pose_source: str = "gt", total: int | None = None) -> dict:
-    from .detector import FrameInput, GroundTruth, run_detector
-
-    records = []
+def audit_records(gt_records: list[dict], pred_records: list[dict]) -> dict:
+    """The audit over Apollo-format records (``perception.benchmark.detect``'s)."""
+    frames = [(p["laneLines"], np.asarray(p["laneLines_prob"], float), g["laneLines"], g["laneLines_visibility"])
+              for g, p in zip(gt_records, pred_records)]
     plain = M.Accumulator()
-    for f in tqdm(frames, total=total, desc="precision audit", disable=total is None):
-        truth = GroundTruth.from_frame(f)
-        d = run_detector(detector, FrameInput(f.image, None), truth.pose if pose_source == "gt" else None)
-        lanes, probs = [l.points for l in d.lanes], np.array([l.prob for l in d.lanes], float)
-        plain.add(lanes, probs, f.lane_lines, f.lane_visibility)
-        records.append((lanes, probs, f.lane_lines, f.lane_visibility))
+    for lanes, probs, gl, gv in frames:
+        plain.add(lanes, probs, gl, gv)
     summary = plain.summary()
     counts = dict.fromkeys(CAUSES, 0)
     oracle = M.Accumulator()
     ends = []
-    for lanes, probs, gl, gv in records:
+    for lanes, probs, gl, gv in frames:
         causes, cut, e = audit_frame(lanes, probs, gl, gv, summary["best_threshold"])
         for c in causes:
             counts[c] += 1
@@ -95,7 +84,7 @@ def run(detector, frames, pose_source: str = "gt", total: int | None = None) -> 
 
 
 def main(argv=None) -> int:
-    from .benchmark import frame_count, load_frames
+    from .benchmark import detect, frame_count, load_frames
     from .detector import create
     from .plugins import parse_kwargs
 
@@ -113,7 +102,8 @@ def main(argv=None) -> int:
         if a.pose == "predicted" and not getattr(det, "estimates_pose", False):
             raise ValueError(f"detector {a.detector!r} does not estimate the camera pose")
         n = frame_count(a.split, a.frames)
-        res = run(det, load_frames(a.split, n, a.seed), a.pose, n)
+        gt_records, preds, _ = detect(det, load_frames(a.split, n, a.seed), (a.pose,), n, a.split)
+        res = audit_records(gt_records, preds[a.pose])
     except (ValueError, KeyError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
