@@ -39,17 +39,21 @@ KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metri
 
 def compare(paths: list[str], frames: int = 48) -> dict[str, dict[str, float]]:
     """Validation figures of every weights file in ``paths`` (:data:`KEYS`)."""
-    from perception import benchmark
+    from perception.benchmark import detect, load_frames
+    from perception.detector import create
+    from perception.metrics import evaluate_records
 
-    val = validation_set(frames)
+    rendered = list(load_frames("balanced", frames, 0))  # the validation frames, rendered once for both
+    val = validation_set(frames, rendered)
     out = {}
     for path in paths:
         model = load_model(path)
         out[path] = validate(model, SetCriterion(model.cfg.intrinsics), val)
-        res = benchmark.run("clgo", "balanced", frames, ("gt", "predicted"), detector_args={"weights": path})["results"]
+        gt_records, preds, _ = detect(create("clgo", weights=path), rendered, ("gt", "predicted"))
         for src, tag in (("gt", "gt"), ("predicted", "pred")):
-            out[path][f"metric_f_{tag}"] = res[src]["f_score"]
-            out[path][f"metric_precision_{tag}"] = res[src]["precision"]
+            lanes = evaluate_records(gt_records, preds[src], f"{src} predictions")["laneLines"]
+            out[path][f"metric_f_{tag}"] = lanes["f_score"] * 100
+            out[path][f"metric_precision_{tag}"] = lanes["precision"] * 100
     return out
 
 

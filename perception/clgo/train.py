@@ -205,11 +205,13 @@ def parse_args(argv=None) -> Args:
     return args
 
 
-def validation_set(n: int) -> list[dict]:
-    """The fixed validation set: balanced test frames 0..n-1, seed 0."""
+def validation_set(n: int, frames: list | None = None) -> list[dict]:
+    """The fixed validation set: balanced test frames 0..n-1, seed 0 (``frames``: those frames,
+    already rendered)."""
     from clgo_env.dataset import render_sample
 
-    return [frame_to_sample(render_sample("balanced", "test", 0, i)) for i in range(n)]
+    frames = frames if frames is not None else [render_sample("balanced", "test", 0, i) for i in range(n)]
+    return [frame_to_sample(f) for f in frames]
 
 
 @torch.no_grad()
