@@ -32,6 +32,15 @@ def read_log(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
+def run_stage(d: dict[str, np.ndarray]) -> str:
+    """"1" or "2": the stage a log's run trained (a stage-2 run logs no stage-1 pose error)."""
+    return "2" if np.all(np.isnan(d.get("s1_err_h_m", np.full_like(d["step"], np.nan)))) else "1"
+
+
+def frames_seen(d: dict[str, np.ndarray]) -> np.ndarray:
+    return d["frames"] if "frames" in d else d["step"] * 8  # the first round's logs: batch 8
+
+
 TABLE_COLUMNS = (("val_err_h_m", "height [cm]", 100.0), ("val_err_phi_deg", "pitch [deg]", 1.0),
                  ("val_s1_pts", "s1 lanes [m]", 1.0), ("val_s2_pts", "s2 lanes gt [m]", 1.0),
                  ("val_s2_precision", "s2 precision", 1.0), ("val_s2_recall", "s2 recall", 1.0),
@@ -42,9 +51,9 @@ def table(path: Path, stage: str | None = None) -> str:
     """One run's validation rows as a Markdown table: frames seen, then the figures of its stage."""
     d = read_log(path)
     v = ~np.isnan(d.get("val_err_phi_deg", np.full_like(d["step"], np.nan)))
-    stage = stage or ("2" if np.all(np.isnan(d.get("s1_err_h_m", np.full_like(d["step"], np.nan)))) else "1")
+    stage = stage or run_stage(d)
     keys = [c for c in TABLE_COLUMNS if c[0] in d and (c[0].startswith("val_s2") if stage == "2" else not c[0].startswith("val_s2"))]
-    frames = d["frames"] if "frames" in d else d["step"] * 8
+    frames = frames_seen(d)
     lines = [f"{path}", "", "| frames | " + " | ".join(name for _, name, _ in keys) + " |",
              "|---" * (len(keys) + 1) + "|"]
     for i in np.flatnonzero(v):
@@ -75,8 +84,8 @@ def main(argv=None) -> None:
     for path in a.logs:
         d = read_log(path)
         name = path.parent.name
-        frames = d["frames"] if "frames" in d else d["step"] * 8  # the first round's logs: batch 8
-        stage = "2" if np.all(np.isnan(d.get("s1_err_h_m", np.full_like(frames, np.nan)))) else "1"
+        frames = frames_seen(d)
+        stage = run_stage(d)
         if a.chain:
             frames = frames + offset[stage]
             offset[stage] = float(frames[-1])
