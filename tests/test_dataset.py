@@ -95,6 +95,23 @@ def test_the_hills_split_draws_the_scenarios_terrain_on_common_roads():
     assert f.image.shape == (360, 480, 3) and len(f.lane_lines) >= 3
 
 
+def test_the_curves_split_draws_tight_curves_on_two_or_three_lanes():
+    """curves: 2-3 lanes, radius 50-300 m, a turn of at most 120 deg, the common terrain and widths."""
+    roads = [dataset.sample_road(dataset.frame_rng("curves", "test", 0, i), "curves") for i in range(40)]
+    for r in roads:
+        curve = r.pieces[1]
+        assert 50 <= 1 / abs(curve.curvature) <= 300 and curve.length_m * abs(curve.curvature) <= np.radians(120) + 1e-9
+        assert r.n_lanes in (2, 3) and 3.0 <= r.lane_width_m <= 4.0 and r.elevation.hills[0].grade <= 0.04
+    assert min(1 / abs(r.pieces[1].curvature) for r in roads) < 100  # the tight end is drawn
+    # the training-only broad split: tight curves on any number of lanes, steep hills
+    broad = [dataset.sample_road(dataset.frame_rng("broad", "train", 0, i), "broad") for i in range(60)]
+    assert {r.n_lanes for r in broad} == {2, 3, 4, 5}
+    assert max(r.elevation.hills[0].grade for r in broad) > 0.05
+    assert min(1 / abs(r.pieces[1].curvature) for r in broad if r.pieces[1].curvature) < 100
+    f = dataset.render_sample("curves", "test", 0, 0)
+    assert f.image.shape == (360, 480, 3) and len(f.lane_lines) >= 3
+
+
 def test_training_mix_is_checked():
     from perception.clgo.train import parse_args
 

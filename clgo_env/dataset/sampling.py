@@ -7,6 +7,7 @@ is observable from the image, as in Apollo.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +19,8 @@ from ..render import Obstacle, RenderConfig, Renderer
 from ..road import Marking, Piece, Road, RoadConfig
 from ..truth import Frame, annotate
 
-SPLITS = ("balanced", "rare", "visual", "hills")
+#: appended only: a split's index seeds its frames, so the frames of the earlier splits never change
+SPLITS = ("balanced", "rare", "visual", "hills", "curves", "broad")
 PARTS = ("train", "test")
 HEIGHT_RANGE = (1.4, 1.8)  # Apollo's [m]
 PITCH_RANGE_DEG = (0.0, 10.0)  # Apollo's
@@ -63,6 +65,7 @@ class RoadRanges:
     feature_height_m: tuple[float, float]  # |height|
     lane_width_m: tuple[float, float]  # (low, high) uniform, or (mean, std) normal when ``normal_width``
     normal_width: bool
+    max_turn_rad: float = float("inf")  # the curve piece ends after this much heading change
 
 
 #: the balanced and visual splits: gentle curves and hills, standard lane widths (so that camera
@@ -80,7 +83,18 @@ RARE_ROADS = RoadRanges(lanes=(4, 6), p_curve=1.0, curvature=(1 / 150, 1 / 40), 
 HILLS_ROADS = RoadRanges(lanes=(2, 5), p_curve=0.6, curvature=(0.0, 1 / 300), grade=(0.04, 0.07),
                          wavelength_m=(250.0, 500.0), p_feature=0.8, feature_height_m=(1.0, 2.5),
                          lane_width_m=(3.6, 0.08), normal_width=True)
-ROADS = {"balanced": COMMON_ROADS, "visual": COMMON_ROADS, "rare": RARE_ROADS, "hills": HILLS_ROADS}
+#: the curves split: the common roads on 2-3 lanes through a tight curve (radius 50-300 m) of at most
+#: 120 degrees, the curves a car meets on rural and urban roads (the other common splits curve no
+#: tighter than 300 m; rare's tight curves come only with 4-5 lanes and steep hills)
+CURVES_ROADS = dataclasses.replace(COMMON_ROADS, lanes=(2, 4), p_curve=1.0, curvature=(1 / 300, 1 / 50),
+                                   max_turn_rad=float(np.radians(120.0)))
+#: the broad split, for training: every road a car drives, tight curves on any number of lanes over
+#: gentle or steep hills with crests and dips, any lane width
+BROAD_ROADS = RoadRanges(lanes=(2, 6), p_curve=0.8, curvature=(0.0, 1 / 50), grade=(0.0, 0.07),
+                         wavelength_m=(150.0, 600.0), p_feature=0.5, feature_height_m=(0.5, 2.5),
+                         lane_width_m=(3.0, 4.0), normal_width=False, max_turn_rad=float(np.radians(150.0)))
+ROADS = {"balanced": COMMON_ROADS, "visual": COMMON_ROADS, "rare": RARE_ROADS, "hills": HILLS_ROADS,
+         "curves": CURVES_ROADS, "broad": BROAD_ROADS}
 FIRST_PIECE_M = (0.0, 60.0)  # a straight of random length, then a 260 m curve, then 100 m straight
 CURVE_PIECE_M, LAST_PIECE_M = 260.0, 100.0
 FEATURE_START_M, FEATURE_LENGTH_M = (20.0, 120.0), (60.0, 150.0)
@@ -98,7 +112,8 @@ def sample_road(rng: np.random.Generator, split: str) -> RoadConfig:
     grades = rng.uniform(*r.grade)
     wl = rng.uniform(*r.wavelength_m)
     first = rng.uniform(*FIRST_PIECE_M)
-    pieces = (Piece(first), Piece(CURVE_PIECE_M, float(curv)), Piece(LAST_PIECE_M))
+    curve_len = CURVE_PIECE_M if curv == 0 else min(CURVE_PIECE_M, r.max_turn_rad / abs(curv))
+    pieces = (Piece(first), Piece(float(curve_len), float(curv)), Piece(LAST_PIECE_M))
     feats = ()
     if rng.random() < r.p_feature:
         feats = (Feature(float(rng.uniform(*FEATURE_START_M)), float(rng.uniform(*FEATURE_LENGTH_M)),

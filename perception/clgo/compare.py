@@ -1,7 +1,8 @@
-"""Weights side by side on the trainer's fixed validation set (balanced test frames, seed 0): the
-numbers that decide whether new weights replace the shipped ones.
+"""Weights side by side on the trainer's fixed validation set (test frames of the balanced, curves,
+hills and rare splits, seed 0: ``train.VALIDATION_SHARES``): the numbers that decide whether new
+weights replace the shipped ones.
 
-    python -m perception.clgo.compare perception/clgo/weights/clgo.pt runs/new.pt [--frames 48] [--json out.json]
+    python -m perception.clgo.compare perception/clgo/weights/clgo.pt runs/new.pt [--frames 96] [--json out.json]
 
 Columns (lower is better unless marked): stage 1's height and pitch error, stage 1's auxiliary
 lanes and stage 2's lanes (mean |dX| + |dZ| [m] of matched lanes) with the true pose and with the
@@ -9,7 +10,8 @@ predicted pose, stage 2's query-level precision and recall at probability 0.5 (h
 the error of stage 2's far lane ends with the true pose [m], stage 2's |dX| + |dZ| at Y <= 20 m
 with the true pose [m] (what the agent steers by), and the benchmark's own figures on the
 same frames (``perception.benchmark``, the standard 3D-lane metric): F-score and precision [%] at
-the best threshold with the true and the predicted pose (higher is better). The query-level
+the best threshold with the true and the predicted pose (higher is better), over all the frames and
+the F with the predicted pose per split. The query-level
 precision counts a query right when it is matched to a lane at all; the metric's also needs 75 % of
 the lane's length within 1.5 m, so an overlong lane fails it.
 Accepts exported weights and training checkpoints alike.
@@ -25,7 +27,7 @@ import torch
 from clgo_env.atomic import atomic_write_text
 from .checkpoint import load_model
 from .losses import SetCriterion
-from .train import VAL_KEYS, validate, validation_set
+from .train import VAL_KEYS, VALIDATION_SHARES, validate, validation_frames, validation_set
 
 COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [deg]", 1.0),
            "val_s1_pts": ("s1 lanes [m]", 1.0), "val_s2_pts": ("s2 lanes gt [m]", 1.0),
@@ -34,17 +36,20 @@ COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [de
            "val_s2_near": ("s2 near gt [m]", 1.0),
            "metric_f_gt": ("F gt [%]", 1.0), "metric_precision_gt": ("P gt [%]", 1.0),
            "metric_f_pred": ("F pred [%]", 1.0), "metric_precision_pred": ("P pred [%]", 1.0)}
-KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metric_precision_pred")
+COLUMNS.update({f"metric_f_pred_{split}": (f"F pred {split}", 1.0) for split, _ in VALIDATION_SHARES})
+KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metric_precision_pred",
+        *(f"metric_f_pred_{split}" for split, _ in VALIDATION_SHARES))
 
 
-def compare(paths: list[str], frames: int = 48) -> dict[str, dict[str, float]]:
+def compare(paths: list[str], frames: int = 96) -> dict[str, dict[str, float]]:
     """Validation figures of every weights file in ``paths`` (:data:`KEYS`)."""
-    from perception.benchmark import detect, load_frames
+    from perception.benchmark import detect
     from perception.detector import create
     from perception.metrics import evaluate_records
 
-    rendered = list(load_frames("balanced", frames, 0))  # the validation frames, rendered once for both
+    rendered = validation_frames(frames)  # rendered once for every weights file
     val = validation_set(frames, rendered)
+    split_of = [f.raw_file.split("/")[1].rsplit("_", 1)[0] for f in rendered]
     out = {}
     for path in paths:
         model = load_model(path)
@@ -54,6 +59,11 @@ def compare(paths: list[str], frames: int = 48) -> dict[str, dict[str, float]]:
             lanes = evaluate_records(gt_records, preds[src], f"{src} predictions")["laneLines"]
             out[path][f"metric_f_{tag}"] = lanes["f_score"] * 100
             out[path][f"metric_precision_{tag}"] = lanes["precision"] * 100
+        for split, _ in VALIDATION_SHARES:
+            idx = [i for i, s in enumerate(split_of) if s == split]
+            lanes = evaluate_records([gt_records[i] for i in idx], [preds["predicted"][i] for i in idx],
+                                     f"{split} predictions")["laneLines"]
+            out[path][f"metric_f_pred_{split}"] = lanes["f_score"] * 100
     return out
 
 
@@ -61,7 +71,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.clgo.compare", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("weights", nargs="+")
-    p.add_argument("--frames", type=int, default=48, help="validation frames (the trainer logs 48)")
+    p.add_argument("--frames", type=int, default=96, help="validation frames (the trainer logs 96)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None, help="also write the figures here")
     a = p.parse_args(argv)

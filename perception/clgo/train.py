@@ -130,7 +130,7 @@ class Args:
     ckpt_every: int = 0
     """also checkpoint every this many steps (0 = by time only)"""
     val_every: int = 500
-    val_frames: int = 48
+    val_frames: int = 96
     apollo_dir: str = ""
     """train on an Apollo-format directory (data_splits/<split>/train.json) instead of rendering"""
     apollo_split: str = "standard"
@@ -205,13 +205,25 @@ def parse_args(argv=None) -> Args:
     return args
 
 
-def validation_set(n: int, frames: list | None = None) -> list[dict]:
-    """The fixed validation set: balanced test frames 0..n-1, seed 0 (``frames``: those frames,
-    already rendered)."""
-    from clgo_env.dataset import render_sample
+#: the fixed validation set's composition: test frames 0..n-1 of each split (seed 0), n a share of
+#: ``--val-frames``: the common roads, and the tight curves, hills and rare scenes CLGo must also keep
+VALIDATION_SHARES = (("balanced", 0.5), ("curves", 1 / 6), ("hills", 1 / 6), ("rare", 1 / 6))
 
-    frames = frames if frames is not None else [render_sample("balanced", "test", 0, i) for i in range(n)]
-    return [frame_to_sample(f) for f in frames]
+
+def validation_frames(n: int) -> list:
+    """The fixed validation set's rendered frames (``n`` in all, split by :data:`VALIDATION_SHARES`),
+    each with its ``raw_file`` naming its split."""
+    from perception.benchmark import load_frames
+
+    counts = [max(1, round(n * share)) for _, share in VALIDATION_SHARES]
+    counts[0] = max(1, n - sum(counts[1:]))
+    return [f for (split, _), k in zip(VALIDATION_SHARES, counts) for f in load_frames(split, k, 0)]
+
+
+def validation_set(n: int, frames: list | None = None) -> list[dict]:
+    """The fixed validation set as training samples (``frames``: those of :func:`validation_frames`,
+    already rendered)."""
+    return [frame_to_sample(f) for f in (frames if frames is not None else validation_frames(n))]
 
 
 @torch.no_grad()
