@@ -101,6 +101,8 @@ def parse_args(argv=None) -> Args:
 def main(argv=None) -> int:
     a = parse_args(argv)
     try:
+        if a.out.exists() and not a.out.is_dir():
+            raise ValueError(f"--out {a.out} is a file; give a directory (it is created if missing)")
         jobs = build_jobs(a)
         check_setup(a, jobs)
     except (ValueError, KeyError, RuntimeError, TypeError, OSError) as e:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from perception.plugins import parse_kwargs
 
-from .episode import cache_detector
+from .detectors import make_detector
 from .jobs import Job
 
 
@@ -11,7 +11,7 @@ def check_setup(a, jobs: list[Job]) -> None:
     """Fail before any episode runs: unknown names, bad arguments, unreadable weights, scenario
     errors, and pose sources the detector cannot serve."""
     import agents
-    from perception.detector import create
+    from perception.detector import check_pose_source
     from scenarios import load
 
     if getattr(a, "backend", "local") == "ray":
@@ -26,13 +26,9 @@ def check_setup(a, jobs: list[Job]) -> None:
 
     for sc in {j.scenario for j in jobs}:
         load(sc)
-    det = create(a.detector, **parse_kwargs(a.detector_arg, "--detector-arg"))
-    cache_detector(a.detector, jobs[0].detector_args if jobs else (), det)
-    needs = sorted({j.pose for j in jobs} & {"predicted", "tracked"})
-    if needs and not getattr(det, "estimates_pose", False):
-        raise ValueError(f"detector {a.detector!r} does not estimate the camera pose (estimates_pose = False), "
-                         f"so --pose {' '.join(needs)} cannot run; use --pose gt fixed, or give it a pose "
-                         f"estimator (ipm-classic: --detector-arg pose_estimator=clgo)")
+    det = make_detector(a.detector, tuple(sorted(parse_kwargs(a.detector_arg, "--detector-arg").items())))
+    for pose in sorted({j.pose for j in jobs}):
+        check_pose_source(det, pose, a.detector)
     first = load(jobs[0].scenario) if jobs else None
     agents.create(a.agent, scenario=first, dt=1.0 / first.policy_hz if first else 0.05,
                   **parse_kwargs(a.agent_arg, "--agent-arg"))

@@ -12,34 +12,19 @@ from clgo_env.atomic import atomic_path
 from clgo_env.draw import DETECTED_COLOUR, draw_lanes
 from clgo_env.env import LaneKeepingEnv
 from clgo_env.scoring import score_episode
-from perception.detector import create
 from perception.metrics import Accumulator
 from perception.pipeline import PerceptionPipeline
 from scenarios import load
 from scenarios.sweeps import apply_sweep
 
+from .detectors import make_detector
 from .jobs import Job, job_config
-
-_DETECTORS: dict = {}  # one detector per (name, args) and process
-
-
-def make_detector(name: str, args: tuple):
-    key = (name, args)
-    if key not in _DETECTORS:
-        _DETECTORS[key] = create(name, **dict(args))
-    return _DETECTORS[key]
-
 
 def load_scenario(job: Job):
     sc = load(job.scenario)
     if job.sweep:
         sc = apply_sweep(sc, *job.sweep)
     return sc
-
-
-def cache_detector(name: str, args: tuple, det) -> None:
-    """Keep a detector made elsewhere (run_eval's up-front check) for the episodes of this process."""
-    _DETECTORS[(name, args)] = det
 
 
 def lagged(x: np.ndarray, first: float) -> np.ndarray:

@@ -41,8 +41,14 @@ class Job:
         return f"{name}{sw}__{self.detector.replace(':', '.')}__{self.pose}__{self.agent}__ep{self.episode}{fp}"
 
 
-@functools.lru_cache(maxsize=64)
 def file_sha256(path: str) -> str:
+    """The SHA-256 of a file's contents (cached while its size and modification time hold)."""
+    st = os.stat(path)
+    return _sha256(str(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _sha256(path: str, mtime_ns: int, size: int) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -52,23 +58,53 @@ def file_sha256(path: str) -> str:
 
 def job_config(job: Job) -> dict:
     """Everything that can change an episode's result, with the contents of the files it reads."""
-    from perception.detector import resolve
+    from perception.detector import distribution_version
     from scenarios import resolve_path
 
     files = [str(v) for _, v in job.detector_args if isinstance(v, str) and os.path.isfile(v)]
-    extra = getattr(resolve(job.detector), "fingerprint_files", None)
-    if extra is not None:
-        files += [str(f) for f in extra(dict(job.detector_args))]
+    files += detector_files(job.detector, job.detector_args)
     return {"scenario": job.scenario, "scenario_sha256": file_sha256(str(resolve_path(job.scenario))),
             "sweep": list(job.sweep) or None, "detector": job.detector,
             "detector_args": {k: v for k, v in job.detector_args},
             "detector_files_sha256": {f: file_sha256(f) if os.path.isfile(f) else "missing" for f in sorted(set(files))},
+            "detector_version": distribution_version(job.detector),
             "agent": job.agent, "agent_args": {k: v for k, v in job.agent_args}, "pose": job.pose,
             "episode": job.episode, "seed": job.seed, "max_steps": job.max_steps}
 
 
+def detector_files(name: str, args: tuple) -> list[str]:
+    """The files whose contents change the results of detector ``name`` made with ``args``: its
+    ``files()`` (weights, its own source, those of the detectors it wraps), and the source of the
+    factory it was made by. Paths relative to the working directory where they lie below it."""
+    from perception.detector import resolve, traits
+
+    from .detectors import make_detector
+
+    out = []
+    for f in traits(make_detector(name, args), resolve(name)).files:
+        path = Path(f).resolve()
+        try:
+            path = path.relative_to(Path.cwd())
+        except ValueError:
+            pass
+        out.append(str(path))
+    return out
+
+
 def fingerprint(config: dict) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def check_sweep_changes(scenario: str, family: str, values) -> None:
+    """A sweep whose severities all give the same scenario (bump-height on a road without bumps)
+    would score one episode five times as a flat curve: refuse it, naming the scenario."""
+    from scenarios import load
+    from scenarios.sweeps import apply_sweep
+
+    sc = load(scenario)
+    if len({apply_sweep(sc, family, v) for v in values}) == 1:
+        raise ValueError(f"--sweep {family} changes nothing in scenario {scenario!r} (every severity gives the "
+                         f"same scenario); run it on its base scenario or on one that has what it varies")
 
 
 def build_jobs(a) -> list[Job]:
@@ -84,7 +120,9 @@ def build_jobs(a) -> list[Job]:
         if a.sweep not in SWEEPS:
             raise ValueError(f"--sweep must be one of {', '.join(SWEEPS)}, got {a.sweep!r}")
         base, values = SWEEPS[a.sweep]
-        specs = [(a.scenarios[0] if a.scenarios else base, (a.sweep, v)) for v in values]
+        scenario = a.scenarios[0] if a.scenarios else base
+        check_sweep_changes(scenario, a.sweep, values)
+        specs = [(scenario, (a.sweep, v)) for v in values]
     else:
         specs = [(n, ()) for n in names]
     for sc, sw in specs:

@@ -23,10 +23,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .detector import FrameInput, GroundTruth, Pose, create, run_detector
+from .detector import FrameInput, GroundTruth, Pose, check_pose_source, create, run_detector, traits
 from .io import atomic_write_text
 from .metrics import evaluate_records, fmt, read_records_any
-from .pipeline import reads_truth
 from .plugins import parse_kwargs
 
 FIXED_POSE = Pose(1.6, math.radians(5.0))
@@ -132,7 +131,7 @@ def detect(det, frames, sources, total: int | None = None, split: str = "") -> t
         truth = GroundTruth.from_frame(f)
         for s in sources:
             pose = {"gt": truth.pose, "fixed": FIXED_POSE, "predicted": None}[s]
-            d = run_detector(det, FrameInput(f.image, truth if reads_truth(det) else None), pose)
+            d = run_detector(det, FrameInput(f.image, truth if traits(det).reads_truth else None), pose)
             errors[s] += d.error is not None
             preds[s].append(prediction_record(f.raw_file, d))
     return gt_records, preds, errors
@@ -179,9 +178,8 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
 
         check_split(split)
     det = None if predictions else create(detector, **(detector_args or {}))
-    if det is not None and "predicted" in sources and not getattr(det, "estimates_pose", False):
-        raise ValueError(f"detector {detector!r} does not estimate the camera pose (estimates_pose = False); "
-                         f"drop 'predicted' from --pose")
+    if det is not None and "predicted" in sources:
+        check_pose_source(det, "predicted", detector)
     n = frame_count(split, frames, data)
     if backend == "ray" and det is not None:
         gt_records, preds, errors = _detect_on_ray(detector, detector_args or {}, split, n, seed, data, sources)

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import importlib
 import math
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from .plugins import entry_point_names, resolve_plugin
-from .types import Detection, Detector, FrameInput, GroundTruth, Lane3D, Pose  # noqa: F401  (re-exported)
+from .plugins import entry_point, entry_point_names, resolve_plugin
+from .types import (Detection, Detector, DetectorBase, FrameInput, GroundTruth, Lane3D, Pose,  # noqa: F401
+                    source_files)  # (re-exported)
 
 ENTRY_POINT_GROUP = "clgo_env.detectors"
 
@@ -24,9 +26,13 @@ ENTRY_POINT_GROUP = "clgo_env.detectors"
 BUILTIN = {
     "oracle": "perception.oracle:OracleDetector",
     "ipm-classic": "perception.ipm_classic:IPMClassicDetector",
-    "clgo": "perception.clgo.detector:clgo",
-    "clgo-stage1": "perception.clgo.detector:clgo_stage1",
+    "clgo": "perception.clgo.detector:CLGoDetector",
+    "clgo-stage1": "perception.clgo.detector:CLGoStage1Detector",
+    "oracle-2d": "perception.oracle:Oracle2DDetector",
 }
+
+#: the pose sources that need the detector's own estimate
+ESTIMATED_SOURCES = ("predicted", "tracked")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -81,15 +87,54 @@ def create(name: str, **kwargs) -> Detector:
     return det
 
 
+# ---------------------------------------------------------------------------------------------
+# The contract, read the same way for subclasses of DetectorBase and protocol-only plug-ins
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Traits:
+    """What the runner reads of a detector (:class:`perception.types.DetectorBase`'s fields)."""
+
+    name: str
+    estimates_pose: bool
+    reads_truth: bool
+    files: tuple[str, ...]
+
+
+def traits(det, factory=None) -> Traits:
+    """``det``'s contract, with :class:`DetectorBase`'s defaults for what it does not declare. A
+    detector without ``files()`` is fingerprinted by the source files of its class and of the
+    ``factory`` that made it."""
+    files = det.files() if callable(getattr(det, "files", None)) else source_files(type(det))
+    if factory is not None:
+        files = [*files, *source_files(factory)]
+    return Traits(str(getattr(det, "name", type(det).__name__)), bool(getattr(det, "estimates_pose", False)),
+                  bool(getattr(det, "reads_truth", False)), tuple(dict.fromkeys(str(f) for f in files)))
+
+
+def check_pose_source(det, source: str, label: str | None = None) -> None:
+    """A clear error when ``source`` needs a pose estimate that ``det`` cannot give."""
+    if source in ESTIMATED_SOURCES and not traits(det).estimates_pose:
+        raise ValueError(f"detector {label or traits(det).name!r} does not estimate the camera pose "
+                         f"(estimates_pose = False), so pose source {source!r} cannot run; use gt or fixed, "
+                         f"or give it a pose estimator (ipm-classic: --detector-arg pose_estimator=clgo)")
+
+
+def distribution_version(name: str) -> str | None:
+    """``dist==version`` of the installed package whose entry point registers detector ``name``."""
+    ep = entry_point(ENTRY_POINT_GROUP, name) if name not in BUILTIN else None
+    dist = getattr(ep, "dist", None)
+    return f"{dist.name}=={dist.version}" if dist is not None else None
+
+
 def run_detector(det: Detector, frame: FrameInput, pose: Pose | None) -> Detection:
     """Run one frame through ``det`` with the given pose (``None``: the detector's own estimate).
 
     Exceptions, NaN poses and NaN lanes are caught and reported in ``Detection.error``."""
     estimated = None
     try:
-        if pose is None or getattr(det, "always_estimate", False):
-            if not getattr(det, "estimates_pose", False):
-                raise ValueError(f"detector {det.name!r} does not estimate the camera pose; give it one")
+        if pose is None:
+            if not traits(det).estimates_pose:
+                raise ValueError(f"detector {traits(det).name!r} does not estimate the camera pose; give it one")
             estimated = det.estimate_pose(frame)
             if not isinstance(estimated, Pose) or not estimated.is_finite():
                 raise ValueError(f"estimate_pose returned a non-finite pose {estimated!r}")

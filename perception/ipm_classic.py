@@ -20,12 +20,12 @@ import numpy as np
 
 from clgo_env import geometry
 
-from .types import FrameInput, Lane3D, Pose
+from .types import DetectorBase, FrameInput, Lane3D, Pose
 
 TOP = geometry.TopView(x_range=(-12.0, 12.0), y_range=(3.0, 83.0), height=320, width=480)  # 5 cm x 25 cm
 
 
-class IPMClassicDetector:
+class IPMClassicDetector(DetectorBase):
     name = "ipm-classic"
     estimates_pose = False
 
@@ -44,6 +44,12 @@ class IPMClassicDetector:
     def reset(self) -> None:
         if self.pose_estimator is not None:
             self.pose_estimator.reset()
+
+    def files(self) -> list[str]:
+        """Its source and, with a pose estimator, that detector's files (CLGo's weights)."""
+        from .detector import traits
+
+        return [*super().files(), *(traits(self.pose_estimator).files if self.pose_estimator is not None else ())]
 
     def estimate_pose(self, frame: FrameInput) -> Pose:
         if self.pose_estimator is None:

@@ -3,6 +3,11 @@
 With ``flat_ground=True`` it behaves like an ideal pose-dependent detector: it sees the true lanes
 in the image (true pose) and lifts them back to 3D with the pose it is *given*, assuming a flat
 road, so pose errors and hills distort its lanes as they would a real IPM detector's.
+
+``oracle-2d`` (:class:`Oracle2DDetector`) is the reference of the benchmark: the true lanes in the
+image, lifted with the pose it is given onto the true road surface (each lane's own height
+profile), so that with the true pose it returns the truth exactly, hills included, and every
+difference under another pose is what that pose error alone does.
 """
 from __future__ import annotations
 
@@ -13,10 +18,10 @@ import numpy as np
 
 from clgo_env import geometry
 
-from .types import FrameInput, Lane3D, Pose
+from .types import DetectorBase, FrameInput, Lane3D, Pose
 
 
-class OracleDetector:
+class OracleDetector(DetectorBase):
     name = "oracle"
     estimates_pose = True
     reads_truth = True  # an oracle: handed frame.truth
@@ -70,4 +75,39 @@ class OracleDetector:
                 if len(p) < 2:
                     continue
             out.append(Lane3D(p, 1.0))
+        return out
+
+
+class Oracle2DDetector(DetectorBase):
+    """``oracle-2d``: a perfect image-space detector that needs a pose. Its lanes are the true
+    lanes projected with the true pose and lifted with the given pose onto the true surface
+    (:func:`clgo_env.geometry.lift_to_profile`); its pose estimate is the truth, so ``predicted``
+    and ``tracked`` serve as checks (they equal ``gt``, but for the tracker's smoothing)."""
+
+    name = "oracle-2d"
+    estimates_pose = True
+    reads_truth = True
+
+    def estimate_pose(self, frame: FrameInput) -> Pose:
+        if frame.truth is None:
+            raise ValueError("oracle-2d needs the frame's ground truth")
+        return frame.truth.pose
+
+    def detect(self, frame: FrameInput, pose: Pose) -> list[Lane3D]:
+        t = frame.truth
+        if t is None:
+            raise ValueError("oracle-2d needs the frame's ground truth")
+        K = geometry.Intrinsics.apollo(*frame.image.shape[:2])
+        out = []
+        for pts, vis in zip(t.lanes, t.visibility):
+            pts = np.asarray(pts, float)
+            seen = pts[np.asarray(vis) > 0]
+            if len(seen) < 2:
+                continue
+            uv, _ = geometry.project(seen, t.pose.height_m, t.pose.pitch_rad, K)
+            order = np.argsort(pts[:, 1])
+            p = geometry.lift_to_profile(uv, pose.height_m, pose.pitch_rad, K, pts[order, 1], pts[order, 2])
+            p = p[np.all(np.isfinite(p), axis=1)]
+            if len(p) >= 2:
+                out.append(Lane3D(p, 1.0))
         return out

@@ -13,15 +13,10 @@ from __future__ import annotations
 
 
 
-from .detector import run_detector
+from .detector import check_pose_source, run_detector, traits
 from .types import Detection, Detector, FrameInput, GroundTruth, Pose
 
 POSE_SOURCES = ("gt", "fixed", "predicted", "tracked")
-
-
-def reads_truth(detector) -> bool:
-    """Whether ``detector`` declared (``reads_truth = True``) that it reads ``frame.truth``."""
-    return bool(getattr(detector, "reads_truth", False))
 
 
 def truth_from_info(info: dict) -> GroundTruth:
@@ -35,9 +30,8 @@ class PerceptionPipeline:
         if pose_source not in POSE_SOURCES:
             raise ValueError(f"pose source must be one of {', '.join(POSE_SOURCES)}, got {pose_source!r}")
         self.detector, self.pose_source, self.mount = detector, pose_source, mount
-        if pose_source in ("predicted", "tracked") and not getattr(detector, "estimates_pose", False):
-            raise ValueError(f"pose source {pose_source!r} needs a detector that estimates the camera pose; "
-                             f"{getattr(detector, 'name', detector)!r} does not (estimates_pose = False)")
+        check_pose_source(detector, pose_source)
+        self.reads_truth = traits(detector).reads_truth
         if pose_source == "tracked" and tracker is None:
             from .tracker import PoseTracker  # filterpy is a dependency: a missing one is an error
 
@@ -56,7 +50,7 @@ class PerceptionPipeline:
             self.tracker.set_mount(info["mount_height"], info["mount_pitch"])
         truth = truth_from_info(info)
         # only a detector that declares it (reads_truth = True, the oracles) is handed the truth
-        frame = FrameInput(obs["image"], truth if reads_truth(self.detector) else None, self.frame_index)
+        frame = FrameInput(obs["image"], truth if self.reads_truth else None, self.frame_index)
         self.frame_index += 1
         src = self.pose_source
         if src == "gt":

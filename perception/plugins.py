@@ -3,11 +3,18 @@ from __future__ import annotations
 
 import importlib
 import json
+import types
+import typing
 from importlib import metadata
 
 
 def entry_point_names(group: str) -> set[str]:
     return {ep.name for ep in metadata.entry_points(group=group)}
+
+
+def entry_point(group: str, name: str):
+    """The entry point ``name`` of ``group``, or None."""
+    return next((ep for ep in metadata.entry_points(group=group) if ep.name == name), None)
 
 
 def resolve_plugin(kind: str, group: str, name: str, builtins: dict):
@@ -32,20 +39,63 @@ def resolve_plugin(kind: str, group: str, name: str, builtins: dict):
 
 def check_kwargs(kind: str, name: str, factory, kwargs: dict) -> None:
     """A clear error naming the arguments that ``factory``'s signature does not take (factories
-    with ``**kwargs`` are checked when called)."""
+    with ``**kwargs`` are checked when called), or whose value does not fit the parameter's
+    annotation (``threads=abc`` for ``threads: int | None``), before anything runs."""
     import inspect
 
     try:
         params = inspect.signature(factory).parameters
     except (TypeError, ValueError):
         return
-    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
-        return
     unknown = [k for k in kwargs if k not in params]
-    if unknown:
+    if unknown and not any(p.kind is p.VAR_KEYWORD for p in params.values()):
         takes = [p for p in params if p not in ("self", "scenario", "dt")]
         raise ValueError(f"{kind} {name!r} takes no argument {', '.join(map(repr, unknown))}; "
                          f"it takes: {', '.join(takes) or 'none'}")
+    hints = _type_hints(factory)
+    for k, v in kwargs.items():
+        if k in hints and not _conforms(v, hints[k]):
+            raise ValueError(f"{kind} {name!r} argument {k}={v!r}: expected {_type_name(hints[k])}, "
+                             f"got {type(v).__name__}")
+
+
+_SIMPLE = {int: "int", float: "float", bool: "bool", str: "str", type(None): "None"}
+
+
+def _type_hints(factory) -> dict:
+    """The factory's (or class's ``__init__``'s) parameter annotations that name simple types
+    (int, float, bool, str, None and unions of them); others are not checked."""
+    target = factory.__init__ if isinstance(factory, type) else factory
+    try:
+        hints = typing.get_type_hints(target)
+    except Exception:  # unresolvable annotations: leave the checking to the factory
+        return {}
+    out = {}
+    for k, t in hints.items():
+        members = typing.get_args(t) if typing.get_origin(t) in (typing.Union, types.UnionType) else (t,)
+        if k != "return" and members and all(m in _SIMPLE for m in members):
+            out[k] = members
+    return out
+
+
+def _conforms(value, members: tuple) -> bool:
+    """JSON-parsed ``value`` fits one of ``members`` (an int is a float; a bool is no number)."""
+    for m in members:
+        if m is type(None) and value is None:
+            return True
+        if m is bool and isinstance(value, bool):
+            return True
+        if m is int and isinstance(value, int) and not isinstance(value, bool):
+            return True
+        if m is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+            return True
+        if m is str and isinstance(value, str):
+            return True
+    return False
+
+
+def _type_name(members: tuple) -> str:
+    return " or ".join(_SIMPLE[m] for m in members)
 
 
 def call_factory(kind: str, name: str, factory, **kwargs):

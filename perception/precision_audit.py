@@ -85,7 +85,7 @@ def audit_records(gt_records: list[dict], pred_records: list[dict]) -> dict:
 
 def main(argv=None) -> int:
     from .benchmark import detect, frame_count, load_frames
-    from .detector import create
+    from .detector import check_pose_source, create
     from .plugins import parse_kwargs
 
     p = argparse.ArgumentParser(prog="python -m perception.precision_audit", description=__doc__,
@@ -99,8 +99,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         det = create(a.detector, **parse_kwargs(a.detector_arg))
-        if a.pose == "predicted" and not getattr(det, "estimates_pose", False):
-            raise ValueError(f"detector {a.detector!r} does not estimate the camera pose")
+        check_pose_source(det, a.pose, a.detector)
         n = frame_count(a.split, a.frames)
         gt_records, preds, _ = detect(det, load_frames(a.split, n, a.seed), (a.pose,), n, a.split)
         res = audit_records(gt_records, preds[a.pose])

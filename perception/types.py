@@ -1,13 +1,18 @@
-"""The data types of perception: poses, lanes, frames, detections and the Detector protocol.
+"""The data types of perception: poses, lanes, frames, detections and the detector contract.
 
 A detector turns a camera frame into 3D lanes in the ego ground frame (X right, Y forward, Z up,
 metres; see ``clgo_env/geometry.py``). A *pose-estimating* detector also estimates the camera pose
 (height [m], pitch [rad, positive = down]) from the frame; a *pose-dependent* one needs a pose
 given. Every detector implements ``detect(frame, pose)``; pose estimators also ``estimate_pose``;
 an oracle declares ``reads_truth = True`` to be handed the frame's ground truth.
+
+:class:`DetectorBase` declares everything the runner reads, each with its default; a plug-in
+that only satisfies the :class:`Detector` protocol is read through the same defaults
+(:func:`perception.detector.traits`).
 """
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -81,3 +86,47 @@ class Detector(Protocol):
     def estimate_pose(self, frame: FrameInput) -> Pose: ...
 
     def detect(self, frame: FrameInput, pose: Pose) -> list[Lane3D]: ...
+
+
+class DetectorBase:
+    """The detector contract: what the runner reads of a detector, each with its default.
+
+    * ``name``: shown in tables and results;
+    * ``estimates_pose``: it implements :meth:`estimate_pose`, so it can serve the ``predicted``
+      and ``tracked`` pose sources;
+    * ``reads_truth``: it is handed ``frame.truth`` (the oracles; every other detector gets None);
+    * :meth:`files`: the files whose contents change its results (weights, its own source, the
+      files of any detector it wraps); run_eval fingerprints their contents, so that an edited
+      plug-in or new weights never reuse old episodes.
+    """
+
+    name: str = "detector"
+    estimates_pose: bool = False
+    reads_truth: bool = False
+
+    def reset(self) -> None:
+        """A new episode (or a new, unrelated frame sequence) begins."""
+
+    def estimate_pose(self, frame: FrameInput) -> Pose:
+        raise NotImplementedError(f"detector {self.name!r} does not estimate the camera pose")
+
+    def detect(self, frame: FrameInput, pose: Pose) -> list[Lane3D]:
+        raise NotImplementedError
+
+    def files(self) -> list[str]:
+        """The source file of the detector's class; override to add weights or wrapped detectors'
+        files (and call ``super().files()``)."""
+        return source_files(type(self))
+
+
+def source_files(*objects) -> list[str]:
+    """The source files that define ``objects`` (classes or functions), where Python knows them."""
+    out = []
+    for obj in objects:
+        try:
+            path = inspect.getsourcefile(obj)
+        except TypeError:  # built-in or C-defined
+            path = None
+        if path and path not in out:
+            out.append(path)
+    return out

@@ -219,7 +219,10 @@ RUN_EVAL_CASES = {
     "pose-dependent detector, predicted pose": (["--detector", "ipm-classic", "--pose", "gt", "predicted"],
                                                 "does not estimate the camera pose"),
     "pose-dependent detector, tracked pose": (["--detector", "ipm-classic", "--pose", "tracked"],
-                                              "--pose tracked cannot run"),
+                                              "pose source 'tracked' cannot run"),
+    "detector arg of the wrong type": (["--detector-arg", "threads=abc"], "argument threads='abc': expected int or None"),
+    "sweep that changes nothing": (["--detector", "oracle", "--sweep", "bump-height"],
+                                   "--sweep bump-height changes nothing in scenario 'flat_straight'"),
     "unknown sweep": (["--detector", "oracle", "--sweep", "gravity"], "--sweep must be one of"),
     "plug-in that does not import": (["--detector", "no_such_module_xyz:Det"], "could not be imported"),
     "plug-in attribute missing": (["--detector", "math:NoSuchDetector"], "could not be imported"),
@@ -227,6 +230,14 @@ RUN_EVAL_CASES = {
     "unreachable Ray cluster": (["--detector", "oracle", "--backend", "ray", "--ray-address", "127.0.0.1:1"],
                                 "cannot reach the Ray cluster"),
 }
+
+
+def test_out_naming_a_file_is_refused_in_one_line(tmp_path, capsys):
+    out = tmp_path / "results.json"
+    out.write_text("{}")
+    line = run_cli(run_eval.main, ["--scenarios", "flat_straight", "--detector", "oracle", "--out", str(out)], capsys)
+    assert "is a file; give a directory" in line and str(out) in line
+    assert out.read_text() == "{}"
 
 
 @pytest.mark.parametrize("case", sorted(RUN_EVAL_CASES))

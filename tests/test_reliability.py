@@ -58,7 +58,6 @@ def test_fingerprint_follows_the_weights_file_contents(tmp_path):
     a = run_eval.fingerprint(run_eval.job_config(job))
     with open(w, "ab") as fh:
         fh.write(b"\0")
-    run_eval.file_sha256.cache_clear()
     assert run_eval.fingerprint(run_eval.job_config(job)) != a
 
 

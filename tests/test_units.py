@@ -76,7 +76,7 @@ def test_tracked_means_the_estimate_filtered_over_time():
 
 def test_pose_dependent_detector_is_refused_for_estimated_pose_sources():
     for src in ("predicted", "tracked"):
-        with pytest.raises(ValueError, match="estimates the camera pose"):
+        with pytest.raises(ValueError, match="does not estimate the camera pose"):
             PerceptionPipeline(create("ipm-classic"), src)
 
 

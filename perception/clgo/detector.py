@@ -7,11 +7,12 @@ import contextlib
 import numpy as np
 import torch
 
-from ..types import FrameInput, Lane3D, Pose
+from ..types import DetectorBase, FrameInput, Lane3D, Pose
 from .checkpoint import DEFAULT_WEIGHTS, load_model
 from .model import lanes_from_output
 
-class CLGoDetector:
+
+class CLGoDetector(DetectorBase):
     """Stage 1 estimates (h, phi) and runs once per frame (cached); stage 2 detects lanes on the
     IPM of whichever pose it is given. Frames must be uint8 HxWx3 at the model's input size."""
 
@@ -25,6 +26,7 @@ class CLGoDetector:
         # default folds the batch norms and runs channels-last (x1.6 the fp32 rate, same lanes to
         # float rounding)
         self.threads = threads
+        self.weights = str(weights or DEFAULT_WEIGHTS)
         self.model = load_model(weights).for_inference(layout)
         self.min_prob = min_prob
         self.stage1_lanes = stage1_lanes
@@ -33,6 +35,9 @@ class CLGoDetector:
 
     def reset(self) -> None:
         self._cache = None
+
+    def files(self) -> list[str]:
+        return [*super().files(), self.weights]
 
     def _tensor(self, images: list[np.ndarray]) -> torch.Tensor:
         for img in images:
@@ -94,19 +99,16 @@ class CLGoDetector:
         return [lanes_from_output(lanes_out, b, self.min_prob) for b in range(len(images))], est
 
 
-def _weights_files(kwargs: dict) -> list[str]:
-    """The weights file a detector made with ``kwargs`` reads (run_eval fingerprints its contents)."""
-    return [str(kwargs.get("weights") or DEFAULT_WEIGHTS)]
+class CLGoStage1Detector(CLGoDetector):
+    """``clgo-stage1``: stage 1's auxiliary lanes, pose-free end to end (no IPM)."""
+
+    name = "clgo-stage1"
+
+    def __init__(self, weights: str | None = None, threads: int | None = None, min_prob: float = 0.0,
+                 layout: str = "fused-cl"):
+        super().__init__(weights, threads, min_prob, stage1_lanes=True, layout=layout)
 
 
 def clgo(**kwargs) -> CLGoDetector:
+    """The ``clgo`` factory (kept for code that imports it; the registry names the class)."""
     return CLGoDetector(**kwargs)
-
-
-def clgo_stage1(**kwargs) -> CLGoDetector:
-    det = CLGoDetector(stage1_lanes=True, **kwargs)
-    det.name = "clgo-stage1"
-    return det
-
-
-clgo.fingerprint_files = clgo_stage1.fingerprint_files = _weights_files
