@@ -1,10 +1,12 @@
 """Closed-loop evaluation: scenarios x detectors x pose sources, lane keeping scored on ground truth.
 
-    python run_eval.py [--scenarios NAME|PATH ...] [--detector NAME] [--pose gt fixed predicted tracked]
-                       [--agent pure-pursuit] [--episodes N] [--seed S] [--out DIR] [--workers N]
-                       [--video] [--sweep bump-height|roughness|brake-decel]
+    python run_eval.py [--suite default|hard] [--scenarios NAME|PATH ...] [--detector NAME]
+                       [--pose gt fixed predicted tracked] [--agent NAME] [--seeds N] [--seed S]
+                       [--out DIR] [--workers N] [--video] [--sweep FAMILY]
 
-Prints one row per scenario x pipeline, writes ``results.json`` and ``results.csv`` (atomically),
+Prints the scorecard (mean score with a 95 % interval over seeds, departures, resilience against
+the true pose, paired by seed) and writes it as ``scorecard.json``; writes ``results.json`` and
+``results.csv`` (atomically),
 one PNG per scenario (lateral offset and camera pitch over time, per pipeline) under ``plots/``,
 and each episode under ``episodes/`` as soon as it ends: running the same command again with the
 same ``--out`` resumes, skipping the episodes already there. An episode's file name carries a
@@ -28,6 +30,7 @@ from evaluation.check import check_setup
 from evaluation.episode import run_episode  # noqa: F401  (the API tests and notebooks use)
 from evaluation.jobs import POSES, Job, build_jobs, file_sha256, fingerprint, job_config  # noqa: F401
 from evaluation.report import table, write_outputs
+from evaluation.scorecard import table as scorecard_table
 from evaluation.runner import run_jobs, run_jobs_ray
 
 DEFAULT_DETECTOR = "clgo"
@@ -37,13 +40,15 @@ DEFAULT_DETECTOR = "clgo"
 class Args:
     """The command line (field order is the order ``results.json`` records it in)."""
 
+    suite: str = "default"
     scenarios: list[str] | None = None
     detector: str = DEFAULT_DETECTOR
     detector_arg: list[str] | None = None
     pose: list[str] = field(default_factory=lambda: list(POSES))
-    agent: str = "pure-pursuit"
+    agent: str | None = None
     agent_arg: list[str] | None = None
-    episodes: int = 1
+    seeds: int = 0
+    episodes: int = 0
     seed: int = 0
     out: Path = Path("results/eval")
     workers: int = 1
@@ -57,11 +62,17 @@ class Args:
 
 
 HELP = {
-    "scenarios": "names or TOML paths (default: every built-in)",
+    "suite": "default (7 scenarios, pure pursuit, 1 seed) | hard (scenarios/hard, curve-speed, 3 seeds)",
+    "scenarios": "names or TOML paths (default: the suite's)",
+    "agent": "the agent (default: the suite's)",
+    "seeds": "drives per scenario, each with another start offset, roughness, textures and traffic (default: the suite's)",
+    "episodes": "the same as --seeds (its older name)",
+    "seed": "the first seed",
     "detector_arg": "key=value passed to the detector",
     "agent_arg": "key=value passed to the agent",
     "video": "write an MP4 per episode with detected and true lanes",
-    "sweep": "bump-height | roughness | brake-decel",
+    "sweep": "bump-height | roughness | brake-decel | calibration-pitch | calibration-height | load | "
+             "mount-shift | drift | pose-latency",
     "max_steps": "cap steps per episode (smoke tests)",
     "debug": "show tracebacks instead of one-line errors",
     "workers": "local backend: episodes in this many processes",
@@ -81,6 +92,10 @@ def parse_args(argv=None) -> Args:
             p.add_argument(flag, nargs="*", **kw)
         elif f.name == "pose":
             p.add_argument(flag, nargs="+", default=default, choices=POSES)
+        elif f.name == "suite":
+            from scenarios import SUITES
+
+            p.add_argument(flag, default=default, choices=sorted(SUITES), help=HELP[f.name])
         elif f.name == "backend":
             p.add_argument(flag, default=default, choices=("local", "ray"), help=HELP[f.name])
         elif f.name in ("detector_arg", "agent_arg"):
@@ -91,10 +106,16 @@ def parse_args(argv=None) -> Args:
             p.add_argument(flag, type=Path if f.name == "out" else type(default) if default is not None else str,
                            default=default, **kw)
     a = Args(**vars(p.parse_args(argv)))
-    for name, v, lo in (("--episodes", a.episodes, 1), ("--workers", a.workers, 1), ("--max-steps", a.max_steps, 0),
+    for name, v, lo in (("--seeds", a.seeds, 0), ("--episodes", a.episodes, 0), ("--workers", a.workers, 1),
+                        ("--max-steps", a.max_steps, 0),
                         ("--ray-cpus-per-task", a.ray_cpus_per_task, 1)):
         if v < lo:
             p.error(f"{name} must be >= {lo}, got {v}")
+    from scenarios import SUITES
+
+    suite = SUITES[a.suite]
+    a.agent = a.agent or suite.agent
+    a.seeds = a.seeds or a.episodes or suite.seeds
     return a
 
 
@@ -126,13 +147,16 @@ def main(argv=None) -> int:
         print(f"\ninterrupted: {done} of {len(jobs)} episodes are saved under {a.out / 'episodes'}; "
               f"run the same command again to resume", file=sys.stderr)
         return 130
-    rows = write_outputs(a.out, results, a)
+    rows, card = write_outputs(a.out, results, a)
     print(table(rows))
+    print()
+    print(scorecard_table(card))
     failed = [r for r in results if r.get("failed")]
     if failed:
         print(f"{len(failed)} of {len(results)} episodes failed (after a retry); see 'failed' in results.json, "
               f"e.g. {failed[0]['key']}: {failed[0]['error']}", file=sys.stderr)
-    print(f"results: {a.out / 'results.json'}  {a.out / 'results.csv'}  plots: {a.out / 'plots'}")
+    print(f"results: {a.out / 'results.json'}  {a.out / 'results.csv'}  {a.out / 'scorecard.json'}  "
+          f"plots: {a.out / 'plots'}")
     return 0
 
 

@@ -45,6 +45,10 @@ class LaneAgent:
     def target_speed(self) -> float:
         return self.scenario.target_speed(self.t + self.dt) if self.scenario is not None else 15.0
 
+    def speed_command(self, target: float, speed: float) -> float:
+        """Longitudinal acceleration [m/s^2] towards ``target`` [m/s]."""
+        return self.speed_gain * (target - speed)
+
     def steering(self, c: Centreline, speed: float) -> float:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -75,6 +79,6 @@ class LaneAgent:
         target = self.target_speed()
         if self.blind_s > self.slow_after_s:
             target *= self.slow_factor
-        accel = self.speed_gain * (target - speed)
+        accel = self.speed_command(target, speed)
         self.t += self.dt
         return self.vehicle.action(self.steer, accel)

@@ -36,16 +36,18 @@ def _sample(points: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return out
 
 
-def ego_centreline(lanes: list[np.ndarray], default_width: float = 3.5, max_width: float = 5.0) -> Centreline | None:
-    """Centreline between the nearest detected lines left and right of the ego; with only one
-    side seen, offset by half of ``default_width``. ``None`` when nothing usable is there."""
+def ego_centreline(lanes: list[np.ndarray], default_width: float = 3.5, max_width: float = 5.0,
+                   grid: np.ndarray = Y_GRID) -> Centreline | None:
+    """Centreline between the nearest detected lines left and right of the ego, on ``grid`` [m];
+    with only one side seen, offset by half of ``default_width``. ``None`` when nothing usable is
+    there."""
     left = right = None
     for pts in lanes:
         pts = np.asarray(pts, float)
         if pts.ndim != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
             continue
-        xs = _sample(pts, Y_GRID)
-        xr = np.interp(Y_REF, Y_GRID, xs)
+        xs = _sample(pts, grid)
+        xr = np.interp(Y_REF, grid, xs)
         if not np.isfinite(xr):
             valid = np.flatnonzero(np.isfinite(xs))
             if valid.size == 0:
@@ -69,4 +71,4 @@ def ego_centreline(lanes: list[np.ndarray], default_width: float = 3.5, max_widt
     ok = np.isfinite(x)
     if ok.sum() < 2:
         return None
-    return Centreline(Y_GRID[ok], x[ok], width)
+    return Centreline(grid[ok], x[ok], width)

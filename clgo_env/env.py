@@ -70,7 +70,8 @@ class LaneKeepingEnv(gym.Env):
     ``centre_lines``/``centre_visibility`` (ego ground frame, Apollo style), ``ego_centre``
     (the ego lane's centre line in the ego frame, ``[130, 3]``; ``ego_centre_points`` rows are
     the line, the rest repeat its last point),
-    ``target_speed``, ``lane_width``, ``mount_height``, ``mount_pitch``, ``termination``.
+    ``target_speed``, ``lane_width``, ``mount_height``, ``mount_pitch`` (the true mount at rest),
+    ``calibration_height``, ``calibration_pitch`` (what the car believes: the ``fixed`` pose), ``termination``.
     The sign convention: ``lateral_offset`` and every X are positive to the right.
 
     *Ragged keys*: ``lane_lines``, ``lane_visibility``, ``centre_lines`` and
@@ -106,7 +107,8 @@ class LaneKeepingEnv(gym.Env):
         self.road = Road(sc.road)
         self.renderer = Renderer(self.road, sc.appearance, RenderConfig(*image_size), seed=sc.seed)
         self.K = self.renderer.K
-        self.vehicle = Vehicle(self.road, self.params)
+        self.vehicle = Vehicle(self.road, self.params, sc.faults.boot_kg, sc.faults.roof_kg)
+        self.calibration = sc.faults.calibration(self.params.mount_height_m, self.params.mount_pitch_rad)
         self.dt = 1.0 / sc.policy_hz
         self.n_sub = max(1, int(round(SIM_HZ / sc.policy_hz)))
         self.metadata = dict(self.metadata, render_fps=int(sc.policy_hz))
@@ -127,6 +129,7 @@ class LaneKeepingEnv(gym.Env):
         sc = self.scenario
         self.t = 0.0
         d0 = float(self.road.lane_offsets()[sc.ego_lane] + sc.start_offset_m + self.np_random.uniform(-0.1, 0.1))
+        self.vehicle.mount_offset = sc.faults.mount_offset(0.0)
         self._state = self.vehicle.reset(sc.start_s_m, d0, sc.target_speed(0.0))
         self._prev_yaw_rate = 0.0
         self._steer = 0.0
@@ -146,9 +149,10 @@ class LaneKeepingEnv(gym.Env):
         h = self.dt / self.n_sub
         for _ in range(self.n_sub):
             self.vehicle.advance(h, steer, accel)
+        self.t += self.dt
+        self.vehicle.mount_offset = self.scenario.faults.mount_offset(self.t)
         self._state = self.vehicle.state()
         self._steer = steer
-        self.t += self.dt
         st = self._state
         half = self.road.half_width
         reason = ""
@@ -218,6 +222,7 @@ class LaneKeepingEnv(gym.Env):
             "ego_centre_points": min(EGO_CENTRE_POINTS, len(gt.centre_lines[ego_lane])), "ego_lane": ego_lane,
             "target_speed": self.scenario.target_speed(self.t), "lane_width": self.road.lane_width,
             "mount_height": self.params.mount_height_m, "mount_pitch": self.params.mount_pitch_rad,
+            "calibration_height": self.calibration[0], "calibration_pitch": self.calibration[1],
             "steering": self._steer, "termination": "",
         }
         return {"image": out.image, "speed": np.array([min(st.speed, 50.0)], np.float32)}

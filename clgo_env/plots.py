@@ -55,29 +55,34 @@ def plot_scenarios(out: Path, results: list[dict]) -> None:
         plt.close(fig)
 
 
-def plot_sweeps(out: Path, rows: list[dict], units: dict[str, str] | None = None) -> None:
-    """Lane-keeping score and pose error against the disturbance, one line per pose source."""
+def plot_sweeps(out: Path, sweeps: list[dict], units: dict[str, str] | None = None) -> None:
+    """Per sweep family (the scorecard's ``sweeps``): the lane-keeping score with its 95 % interval
+    over seeds, and the lane F-score, against the severity, one line per pose source."""
     units = units or {}
-
-    rows = [r for r in rows if r.get("sweep")]
-    if not rows:
+    if not sweeps:
         return
     plt = _plt()
-    fam = {}
-    for r in rows:
-        name, _, val = r["sweep"].partition("=")
-        fam.setdefault(name, []).append((float(val), r))
-    for name, items in fam.items():
+    fam: dict = {}
+    for s in sweeps:
+        fam.setdefault((s["sweep"], s["detector"], s["agent"]), []).append(s)
+    for (name, det, agent), items in fam.items():
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-        for pose in sorted({r["pose"] for _, r in items}):
-            pts = sorted((v, r) for v, r in items if r["pose"] == pose)
-            xs = [v for v, _ in pts]
-            a1.plot(xs, [r["composite"] for _, r in pts], "o-", label=pose)
-            a2.plot(xs, [r["pitch_rms_error_deg"] for _, r in pts], "o-", label=pose)
-        a1.set_xlabel(units.get(name, name))
-        a2.set_xlabel(units.get(name, name))
-        a1.set_ylabel("lane-keeping score")
-        a2.set_ylabel("RMS pitch error of the pose used [deg]")
+        for s in items:
+            xs = np.asarray(s["severities"], float)
+            line, = a1.plot(xs, s["mean_scores"], "o-", label=s["pose"])
+            ci = [c for c in s["ci95"]]
+            if all(c is not None for c in ci):
+                a1.fill_between(xs, [c[0] for c in ci], [c[1] for c in ci], color=line.get_color(), alpha=0.15)
+            a2.plot(xs, s["lane_f_scores"], "o-", color=line.get_color(), label=s["pose"])
+            if s["breakpoint"] is not None:
+                a1.axvline(s["breakpoint"], color=line.get_color(), ls=":", lw=1)
+        for ax in (a1, a2):
+            ax.set_xlabel(units.get(name, name))
+        a1.set_ylabel("lane-keeping score (95 % interval)")
+        a2.set_ylabel("lane F-score [%]")
+        a1.set_ylim(0, 100)
+        a2.set_ylim(0, 100)
+        a1.set_title(f"{name}: {det}, {agent} (dotted: breakpoint)", fontsize=9)
         a1.legend()
         fig.tight_layout()
         _save(fig, out / f"sweep_{name}.png")

@@ -22,9 +22,15 @@ else:  # pragma: no cover
 
 from .appearance import Appearance
 from .elevation import Bump, ElevationConfig, Feature, Hill
+from .faults import PoseFaults
 from .road import Marking, Piece, RoadConfig
 from .spec import bounded, spec
 from .geometry import MOUNT_HEIGHT_M, MOUNT_PITCH_RAD
+
+#: the safe driver that route completion is measured against: a comfortable lateral acceleration
+#: in curves (below ISO 11270's 3 m/s^2 limit) and comfortable braking before them
+SAFE_LAT_ACCEL_MPS2 = 2.5
+SAFE_DECEL_MPS2 = 2.5
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,8 @@ class Scenario:
     appearance: Appearance = Appearance()
     mount_height_m: float = bounded(MOUNT_HEIGHT_M, 1.0, 2.2)
     mount_pitch_rad: float = bounded(MOUNT_PITCH_RAD, -5.0, 12.0, unit="deg")  # file: mount_pitch_deg
+    #: the calibration the car believes and the faults of its true mount (clgo_env.faults)
+    faults: PoseFaults = PoseFaults()
     source: str = ""  # the file it came from
 
     def target_speed(self, t: float) -> float:
@@ -60,10 +68,65 @@ class Scenario:
 
     @property
     def route_length_m(self) -> float:
-        """Distance the ego is expected to cover: the integral of the speed profile."""
+        """Distance the speed profile covers in ``duration_s``: its integral."""
         t = np.linspace(0.0, self.duration_s, 400)
         v = np.array([self.target_speed(x) for x in t])
         return float(np.trapezoid(v, t))
+
+    def safe_speed_cap(self, s: np.ndarray, lat_accel: float = SAFE_LAT_ACCEL_MPS2,
+                       decel: float = SAFE_DECEL_MPS2) -> np.ndarray:
+        """The highest speed [m/s] at road positions ``s`` (increasing, evenly spaced) from which a
+        driver can take every curve ahead at ``lat_accel``, braking at ``decel`` before it."""
+        s = np.asarray(s, float)
+        ends = np.cumsum([p.length_m for p in self.road.pieces])
+        curv = np.array([p.curvature for p in self.road.pieces] + [0.0])[np.searchsorted(ends, s, side="right")]
+        with np.errstate(divide="ignore"):
+            cap = np.sqrt(lat_accel / np.abs(curv))
+        ds = np.diff(s)
+        for i in range(len(s) - 2, -1, -1):  # backward: brake in time for what comes
+            cap[i] = min(cap[i], math.sqrt(cap[i + 1] ** 2 + 2 * decel * ds[i]))
+        return cap
+
+    @property
+    def safe_route_length_m(self) -> float:
+        """Distance a safe driver covers in ``duration_s``: the speed profile, capped where a curve
+        ahead demands it (:meth:`safe_speed_cap`: 2.5 m/s^2 lateral, braking at 2.5 m/s^2). Equal to :attr:`route_length_m` on roads where the cap never binds."""
+        t = np.linspace(0.0, self.duration_s, 400)
+        v = np.array([self.target_speed(x) for x in t])
+        grid = np.arange(self.start_s_m, self.start_s_m + self.route_length_m + 200.0, 1.0)
+        cap = self.safe_speed_cap(grid)
+        if np.all(cap >= v.max()):
+            return float(np.trapezoid(v, t))
+        s = self.start_s_m
+        for i in range(len(t)):
+            v[i] = min(v[i], float(np.interp(s, grid, cap)))
+            if i + 1 < len(t):
+                s += v[i] * (t[i + 1] - t[i])
+        return float(np.trapezoid(v, t))
+
+
+#: how one drive of a scenario differs from another (:func:`realise`)
+START_OFFSET_JITTER_M = 0.3
+TRAFFIC_S_JITTER_M = 10.0
+TRAFFIC_SPEED_JITTER_MPS = 1.5
+
+
+def realise(sc: Scenario, seed: int) -> Scenario:
+    """Drive ``seed`` of scenario ``sc``: what really varies between drives of the same road, drawn
+    from ``(sc.seed, seed)``: the lateral start offset (+-0.3 m), the realisation of the road's
+    roughness, the renderer's textures and noise, and where and how fast the traffic goes
+    (+-10 m, +-1.5 m/s). Road, speed profile, lighting and faults stay as written."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng([sc.seed, int(seed)])
+    offset = float(np.clip(sc.start_offset_m + rng.uniform(-START_OFFSET_JITTER_M, START_OFFSET_JITTER_M), -1.5, 1.5))
+    elevation = replace(sc.road.elevation, seed=int(rng.integers(2**31)))
+    traffic = tuple(replace(v, s_m=max(0.0, v.s_m + float(rng.uniform(-TRAFFIC_S_JITTER_M, TRAFFIC_S_JITTER_M))),
+                            speed_mps=float(np.clip(v.speed_mps + rng.uniform(-TRAFFIC_SPEED_JITTER_MPS,
+                                                                              TRAFFIC_SPEED_JITTER_MPS), 0.0, 40.0)))
+                    for v in sc.traffic)
+    return replace(sc, start_offset_m=offset, road=replace(sc.road, elevation=elevation), traffic=traffic,
+                   seed=int(rng.integers(2**31)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -161,7 +224,7 @@ class _Parser:
 
     def scenario(self, d) -> Scenario:
         self.keys(d, "", {"name", "seed", "duration_s", "policy_hz", "road", "elevation", "ego", "appearance",
-                          "traffic", "camera"}, {"name", "road", "ego"})
+                          "traffic", "camera", "load", "faults"}, {"name", "road", "ego"})
         if not isinstance(d["name"], str) or not d["name"]:
             self.fail("name", "a non-empty string", d["name"])
         road = self.road(d["road"], d.get("elevation", {}), self.field(d, "seed", "scenario", Scenario))
@@ -195,7 +258,8 @@ class _Parser:
                                           self.field(t, "s_m", w, TrafficVehicle),
                                           self.field(t, "speed_mps", w, TrafficVehicle)))
         cam = d.get("camera", {})
-        self.keys(cam, "camera", {"mount_height_m", "mount_pitch_deg"})
+        self.keys(cam, "camera", {"mount_height_m", "mount_pitch_deg", "calibration_height_m", "calibration_pitch_deg"})
+        faults = self.faults(cam, d.get("load", {}), d.get("faults", {}))
         duration = self.field(d, "duration_s", "scenario", Scenario)
         start_s = self.field(ego, "start_s_m", "ego", Scenario)
         sc = Scenario(name=d["name"], road=road, duration_s=duration, seed=road.seed,
@@ -204,13 +268,29 @@ class _Parser:
                       speed_profile=tuple(pts), traffic=tuple(traffic), appearance=appearance,
                       mount_height_m=self.field(cam, "mount_height_m", "camera", Scenario),
                       mount_pitch_rad=self.field(cam, "mount_pitch_deg", "camera", Scenario, "mount_pitch_rad"),
-                      source=str(self.path))
+                      faults=faults, source=str(self.path))
         need = start_s + sc.route_length_m + 150.0
         length = sum(p.length_m for p in road.pieces)
         if length < need:
             self.fail("road.pieces", f"a road at least {need:.0f} m long for this duration and speed profile",
                       f"{length:.0f} m")
         return sc
+
+    def faults(self, cam, load, f) -> PoseFaults:
+        self.keys(load, "load", {"boot_kg", "roof_kg"})
+        self.keys(f, "faults", {"mount_shift_t_s", "mount_shift_pitch_deg", "mount_shift_height_m",
+                                "drift_pitch_deg_per_min", "drift_height_m_per_min", "pose_latency_frames"})
+        P = PoseFaults
+        return PoseFaults(
+            calibration_height_m=self.field(cam, "calibration_height_m", "camera", P),
+            calibration_pitch_rad=self.field(cam, "calibration_pitch_deg", "camera", P, "calibration_pitch_rad"),
+            boot_kg=self.field(load, "boot_kg", "load", P), roof_kg=self.field(load, "roof_kg", "load", P),
+            shift_t_s=self.field(f, "mount_shift_t_s", "faults", P, "shift_t_s"),
+            shift_pitch_rad=self.field(f, "mount_shift_pitch_deg", "faults", P, "shift_pitch_rad"),
+            shift_height_m=self.field(f, "mount_shift_height_m", "faults", P, "shift_height_m"),
+            drift_pitch_rad_per_min=self.field(f, "drift_pitch_deg_per_min", "faults", P, "drift_pitch_rad_per_min"),
+            drift_height_m_per_min=self.field(f, "drift_height_m_per_min", "faults", P),
+            latency_frames=self.field(f, "pose_latency_frames", "faults", P, "latency_frames"))
 
     def road(self, r, e, seed) -> RoadConfig:
         self.keys(r, "road", {"n_lanes", "lane_width_m", "shoulder_m", "wear", "pieces", "markings"}, {"pieces"})

@@ -10,6 +10,11 @@ Composite score (documented so that numbers mean the same everywhere)::
 A collision with traffic ends the episode and scores 0 (``collided``); leaving the road or the
 camera model's pose range ends it early, which the route completion then counts.
 
+Route completion is the distance driven over the distance a *safe* driver covers
+(``Scenario.safe_route_length_m``): the speed profile, capped where a curve ahead demands it
+(2.5 m/s^2 lateral, braking at 2.5 m/s^2 before the curve). Slowing down where the road demands it is
+not punished; slowing down more than that is.
+
 ISO 11270 (LKA systems) limits lateral acceleration to 3 m/s^2 and lateral jerk to 5 m/s^3.
 A lane departure is a wheel crossing a lane line: |offset| > (lane width - vehicle width) / 2.
 """

@@ -7,7 +7,7 @@ follows the road height under that wheel. Longitudinal acceleration ``a`` enters
 force ``-m a`` at the centre of gravity reacted at the tyre contacts, i.e. the pitch moment
 ``m a h_cg`` on the chassis, so braking dips the nose and acceleration lifts it.
 
-Camera pose (DESIGN.md): relative to the plane through the two wheel contacts. ``pitch`` =
+Camera pose (the camera model of ``geometry.py``): relative to the plane through the two wheel contacts. ``pitch`` =
 mount pitch minus the chassis pitch relative to that plane (positive = looking down); ``height``
 is such that the camera centre is at ``(0, h sin(phi), h cos(phi))`` in the ego ground frame, i.e.
 ``h = perpendicular distance / cos(phi)``.
@@ -22,6 +22,7 @@ import pymunk
 from highway_env.vehicle.dynamics import BicycleVehicle
 
 from . import geometry
+from .faults import BOOT_POSITION_M, ROOF_POSITION_M
 from .road import EgoFrame, Road
 
 G = 9.81
@@ -89,15 +90,26 @@ class PitchModel:
 
     SUBSTEP_S = 0.0025
 
-    def __init__(self, p: VehicleParams):
+    def __init__(self, p: VehicleParams, boot_kg: float = 0.0, roof_kg: float = 0.0):
         self.p = p
         self.space = pymunk.Space()
         self.space.gravity = (0.0, -G)
         ms = p.mass_kg * p.sprung_fraction
         mw = 0.5 * p.mass_kg * (1 - p.sprung_fraction)  # per axle
         L = p.wheelbase_m
-        self.chassis = pymunk.Body(ms, p.inertia_pitch_kgm2)
+        # load: point masses on the chassis; the springs keep the unloaded car's rest lengths, so
+        # the loaded car settles lower and (with a boot load) nose up, as a real one does
+        loads = [(m, x, z) for m, (x, z) in ((boot_kg, BOOT_POSITION_M), (roof_kg, ROOF_POSITION_M)) if m > 0]
+        total = ms + sum(m for m, _, _ in loads)
+        cx = sum(m * x for m, x, _ in loads) / total
+        cz = sum(m * z for m, _, z in loads) / total
+        inertia = p.inertia_pitch_kgm2 + ms * (cx ** 2 + cz ** 2) + sum(m * ((x - cx) ** 2 + (z - cz) ** 2)
+                                                                       for m, x, z in loads)
+        self.chassis = pymunk.Body(total, inertia)
         self.chassis.position = (0.0, p.cg_height_m)
+        if loads:
+            self.chassis.center_of_gravity = (cx, cz)
+        self.cg_height_m = p.cg_height_m + cz
         self.space.add(self.chassis)
         self.wheels, self.contacts = [], []
         for x, load in ((p.l_front_m, ms * G * p.l_rear_m / L), (-p.l_rear_m, ms * G * p.l_front_m / L)):
@@ -116,7 +128,7 @@ class PitchModel:
                 self.space.add(pymunk.GrooveJoint(contact, wheel, (0, -2.0), (0, 2.0), (0, 0)))
             self.wheels.append(wheel)
             self.contacts.append(contact)
-        self.ms = ms
+        self.ms = total
 
     def step(self, dt: float, accel: float, z_front: float, z_rear: float, vz_front: float, vz_rear: float) -> None:
         """Advance ``dt`` [s] with longitudinal acceleration ``accel`` [m/s^2] and road heights/rates
@@ -128,7 +140,7 @@ class PitchModel:
                 target = z - vz * (dt - (i + 1) * h)
                 c.velocity = (0.0, (target - c.position.y) / h)
             # the inertial force -m a at the CG height, reacted at the tyre contacts: a pitch moment
-            self.chassis.torque = self.ms * accel * self.p.cg_height_m
+            self.chassis.torque = self.ms * accel * self.cg_height_m
             self.space.step(h)
 
     def place_road(self, z_front: float, z_rear: float) -> None:
@@ -142,10 +154,11 @@ class PitchModel:
             c.position = (c.position.x, z)
             c.velocity = (0.0, 0.0)
 
-    def camera(self) -> tuple[float, float, float, float, float]:
-        """(camera x, camera y) in the side frame, chassis angle, road-plane angle, contact-line height at x=0."""
+    def camera(self, height_offset_m: float = 0.0) -> tuple[float, float, float, float, float]:
+        """(camera x, camera y) in the side frame, chassis angle, road-plane angle, contact-line height
+        at x=0; ``height_offset_m`` moves the camera up its mount."""
         p = self.p
-        cam = self.chassis.local_to_world((p.camera_x_m, p.mount_height_m - p.cg_height_m))
+        cam = self.chassis.local_to_world((p.camera_x_m, p.mount_height_m + height_offset_m - p.cg_height_m))
         (xf, zf), (xr, zr) = self.contacts[0].position, self.contacts[1].position
         plane = math.atan2(zf - zr, xf - xr)
         return cam.x, cam.y, self.chassis.angle, plane, zr + (zf - zr) * (cam.x - xr) / (xf - xr)
@@ -167,15 +180,24 @@ class VehicleState:
 class Vehicle:
     """Planar bicycle (highway-env) + pitch model (pymunk) on a :class:`Road`."""
 
-    def __init__(self, road: Road, params: VehicleParams = VehicleParams()):
+    #: a loaded car starts from further off its static equilibrium: it settles longer at reset
+    LOADED_SETTLE_S = 4.0
+
+    def __init__(self, road: Road, params: VehicleParams = VehicleParams(), boot_kg: float = 0.0,
+                 roof_kg: float = 0.0):
         self.road, self.p = road, params
+        self.boot_kg, self.roof_kg = boot_kg, roof_kg
         self._cls = _bicycle_class(params)
+        #: (height [m], pitch [rad]) added to the camera mount now (a shifted or drifting mount)
+        self.mount_offset = (0.0, 0.0)
 
     def reset(self, s: float, d: float, speed: float, heading_error: float = 0.0, settle_s: float = 1.0) -> VehicleState:
         xy = self.road.position(s, d)
         self.bike = self._cls(self.road.highway_road, xy, float(self.road.yaw(s) + heading_error), speed)
         self.bike.act({"steering": 0.0, "acceleration": 0.0})
-        self.pitch = PitchModel(self.p)
+        self.pitch = PitchModel(self.p, self.boot_kg, self.roof_kg)
+        if self.boot_kg or self.roof_kg:
+            settle_s = max(settle_s, self.LOADED_SETTLE_S)
         self.s, self.accel = s, 0.0
         zf, zr = self._wheel_heights(s)
         self.pitch.place_road(zf, zr)
@@ -218,13 +240,14 @@ class Vehicle:
         s, d = self.road.frenet(self.bike.position, hint_s=self.s)
         road_yaw = float(self.road.yaw(s))
         he = (self.bike.heading - road_yaw + math.pi) % (2 * math.pi) - math.pi
-        cx, cy, chassis, plane, _ = self.pitch.camera()
+        dh, dphi = self.mount_offset
+        cx, cy, chassis, plane, _ = self.pitch.camera(dh)
         (xf, zf), (xr, zr) = self.pitch.contacts[0].position, self.pitch.contacts[1].position
         # perpendicular distance of the camera from the contact line
         nx, nz = -(zf - zr), (xf - xr)
         norm = math.hypot(nx, nz)
         perp = ((cx - xr) * nx + (cy - zr) * nz) / norm
-        phi = self.p.mount_pitch_rad - (chassis - plane)
+        phi = self.p.mount_pitch_rad + dphi - (chassis - plane)
         h = perp / math.cos(phi)
         # ego origin: camera centre minus (0, h sin phi, h cos phi) in the plane's axes
         fwd = -h * math.sin(phi) * math.cos(plane) + h * math.cos(phi) * math.sin(plane)

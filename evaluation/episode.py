@@ -11,6 +11,7 @@ import agents
 from clgo_env.atomic import atomic_path
 from clgo_env.draw import DETECTED_COLOUR, draw_lanes
 from clgo_env.env import LaneKeepingEnv
+from clgo_env.scenario import realise
 from clgo_env.scoring import score_episode
 from perception.metrics import Accumulator
 from perception.pipeline import PerceptionPipeline
@@ -19,12 +20,15 @@ from scenarios.sweeps import apply_sweep
 
 from .detectors import make_detector
 from .jobs import Job, job_config
+from .scorecard import lat_accel_exceed_s
 
 def load_scenario(job: Job):
+    """The job's scenario file, at its sweep point, realised for the job's seed (another start
+    offset, roughness, textures and traffic for every seed: :func:`clgo_env.scenario.realise`)."""
     sc = load(job.scenario)
     if job.sweep:
         sc = apply_sweep(sc, *job.sweep)
-    return sc
+    return realise(sc, job.seed)
 
 
 def lagged(x: np.ndarray, first: float) -> np.ndarray:
@@ -42,7 +46,7 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
     base = LaneKeepingEnv(sc, image_size=image_size) if image_size else LaneKeepingEnv(sc)
     env = TimeLimit(base, job.max_steps) if job.max_steps else base
     det = make_detector(job.detector, job.detector_args)
-    pipe = PerceptionPipeline(det, job.pose)
+    pipe = PerceptionPipeline(det, job.pose, latency_frames=sc.faults.latency_frames)
     agent = agents.create(job.agent, scenario=sc, dt=1.0 / sc.policy_hz, **dict(job.agent_args))
     obs, info = env.reset(seed=job.seed)
     pipe.reset()
@@ -72,7 +76,8 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
                      ("height_true", info["cam_height"]), ("lat_accel", info["lat_accel"]), ("speed", info["speed"])):
             tr[k].append(float(v))
         steps += 1
-    expected = sc.route_length_m if not job.max_steps else sc.route_length_m * min(1.0, steps / (sc.duration_s * sc.policy_hz))
+    route = sc.safe_route_length_m
+    expected = route if not job.max_steps else route * min(1.0, steps / (sc.duration_s * sc.policy_hz))
     score = score_episode(tr["t"], tr["offset"], base.road.lane_width, tr["lat_accel"], info["s"] - s0, expected,
                           terminated, base.dt, info.get("termination", ""))
     pu, pt = np.array(tr["pitch_used"]), np.array(tr["pitch_true"])
@@ -88,6 +93,7 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
         "lane_f_score": lane_metric["f_score"] * 100, "lane_x_error_near": lane_metric["x_error_near"],
         "lane_x_error_far": lane_metric["x_error_far"], "lane_z_error_near": lane_metric["z_error_near"],
         "lane_z_error_far": lane_metric["z_error_far"],
+        "lat_accel_exceed_s": lat_accel_exceed_s(tr, base.dt), "faults": sc.faults.describe(),
         "detector_errors": len(errors), "detector_error_examples": errors[:5], "trace": tr,
     }
     if job.video and out_dir is not None and frames:

@@ -108,11 +108,15 @@ def check_sweep_changes(scenario: str, family: str, values) -> None:
 
 
 def build_jobs(a) -> list[Job]:
-    from scenarios import list_scenarios
+    """The jobs of a run: scenarios (or a sweep) x pose sources x seeds, each fingerprinted."""
+    from scenarios import SUITES, suite_scenarios
 
+    suite = SUITES[getattr(a, "suite", "default")]
+    names = a.scenarios or suite_scenarios(getattr(a, "suite", "default"))
+    agent = a.agent or suite.agent
+    seeds = getattr(a, "seeds", 0) or getattr(a, "episodes", 0) or suite.seeds
     det_args = tuple(sorted(parse_kwargs(a.detector_arg, "--detector-arg").items()))
     agent_args = tuple(sorted(parse_kwargs(a.agent_arg, "--agent-arg").items()))
-    names = a.scenarios or list_scenarios()
     jobs = []
     if a.sweep:
         from scenarios.sweeps import SWEEPS
@@ -127,8 +131,8 @@ def build_jobs(a) -> list[Job]:
         specs = [(n, ()) for n in names]
     for sc, sw in specs:
         for pose in a.pose:
-            for ep in range(a.episodes):
-                job = Job(sc, a.detector, pose, ep, a.seed + ep, a.agent, det_args, a.max_steps, a.video, sw,
+            for ep in range(seeds):
+                job = Job(sc, a.detector, pose, ep, a.seed + ep, agent, det_args, a.max_steps, a.video, sw,
                           agent_args)
                 jobs.append(dataclasses.replace(job, fingerprint=fingerprint(job_config(job))))
     return jobs

@@ -52,7 +52,10 @@ def table(rows: list[dict]) -> str:
 def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
     from perception.io import atomic_write_text
 
+    from .scorecard import scorecard
+
     rows = aggregate(results)
+    card = scorecard(results)
     slim = [{k: v for k, v in r.items() if k != "trace"} for r in results if not r.get("failed")]
     doc = {"summary": rows, "episodes": slim}
     failed = [r for r in results if r.get("failed")]
@@ -62,6 +65,7 @@ def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
         doc = {"command": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
                            if k not in RUN_ONLY_ARGS}, **doc}
     atomic_write_text(out / "results.json", json.dumps(doc, indent=2))
+    atomic_write_text(out / "scorecard.json", json.dumps(card, indent=1))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(SUMMARY_FIELDS))
     w.writeheader()
@@ -72,5 +76,5 @@ def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
     plot_scenarios(out / "plots", [r for r in results if not r.get("failed")])
     from scenarios.sweeps import UNITS
 
-    plot_sweeps(out / "plots", rows, UNITS)
-    return rows
+    plot_sweeps(out / "plots", card["sweeps"], UNITS)
+    return rows, card

@@ -1,23 +1,61 @@
-"""Scenario families for robustness sweeps: from no disturbance to strong."""
+"""Scenario families for robustness sweeps: from no disturbance to strong.
+
+The disturbance families vary the world (bumps, roughness, braking); the pose-fault families
+(``calibration-pitch``, ``calibration-height``, ``load``, ``mount-shift``, ``drift``,
+``pose-latency``) replace the scenario's pose faults by the one swept, each in its harmful
+direction: a calibration that believes the camera looks less far down (or sits higher) than it
+does, a boot load, a mount that tilts up during the drive, a drift upwards, a late pose. Their
+base is a hard-suite scenario that reads the far field (braking into a 150 m bend).
+"""
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 from clgo_env.elevation import Bump
+from clgo_env.faults import PoseFaults
 from clgo_env.scenario import Scenario
+
+FAULT_BASE = "hard/brake_into_curve"
+SHIFT_T_S = 6.0  # when the mount shifts in the mount-shift family: on the straight before the bend
 
 #: family -> (base scenario, disturbance values)
 SWEEPS = {
     "bump-height": ("speed_bumps", (0.0, 0.03, 0.06, 0.09, 0.12)),  # [m]
     "roughness": ("rough_road", (0.0, 16e-6, 64e-6, 256e-6, 1024e-6)),  # ISO 8608 Gd(n0) [m^3]
     "brake-decel": ("hard_accel_brake", (0.0, 2.0, 4.0, 6.0, 8.0)),  # [m/s^2]
+    "calibration-pitch": (FAULT_BASE, (0.0, 0.5, 1.0, 1.5, 2.0)),  # believed pitch below the mount's [deg]
+    "calibration-height": (FAULT_BASE, (0.0, 0.1, 0.2, 0.3, 0.4)),  # believed height above the mount's [m]
+    "load": (FAULT_BASE, (0.0, 100.0, 200.0, 300.0, 400.0)),  # in the boot [kg]
+    "mount-shift": (FAULT_BASE, (0.0, 0.5, 1.0, 1.5, 2.0)),  # upwards at 6 s [deg]
+    "drift": (FAULT_BASE, (0.0, 1.0, 2.0, 3.0, 4.0)),  # upwards [deg/min]
+    "pose-latency": (FAULT_BASE, (0.0, 2.0, 4.0, 8.0, 16.0)),  # [frames]
 }
-UNITS = {"bump-height": "bump height [m]", "roughness": "roughness Gd(n0) [m^3]", "brake-decel": "braking [m/s^2]"}
+UNITS = {"bump-height": "bump height [m]", "roughness": "roughness Gd(n0) [m^3]", "brake-decel": "braking [m/s^2]",
+         "calibration-pitch": "calibration pitch error [deg]", "calibration-height": "calibration height error [m]",
+         "load": "boot load [kg]", "mount-shift": "mount shift at 6 s [deg]", "drift": "mount drift [deg/min]",
+         "pose-latency": "pose latency [frames]"}
+
+
+def _fault(sc: Scenario, family: str, v: float) -> PoseFaults:
+    if family == "calibration-pitch":
+        return PoseFaults(calibration_pitch_rad=sc.mount_pitch_rad - math.radians(v)) if v else PoseFaults()
+    if family == "calibration-height":
+        return PoseFaults(calibration_height_m=sc.mount_height_m + v) if v else PoseFaults()
+    if family == "load":
+        return PoseFaults(boot_kg=v)
+    if family == "mount-shift":
+        return PoseFaults(shift_t_s=SHIFT_T_S, shift_pitch_rad=-math.radians(v)) if v else PoseFaults()
+    if family == "drift":
+        return PoseFaults(drift_pitch_rad_per_min=-math.radians(v))
+    return PoseFaults(latency_frames=int(round(v)))  # pose-latency
 
 
 def apply_sweep(sc: Scenario, family: str, value: float) -> Scenario:
     if family not in SWEEPS:
         raise ValueError(f"unknown sweep {family!r}; choose from {', '.join(SWEEPS)}")
+    if family not in ("bump-height", "roughness", "brake-decel"):
+        return replace(sc, faults=_fault(sc, family, float(value)))
     road = sc.road
     if family == "bump-height":
         bumps = tuple(Bump(b.s_m, value, b.length_m) for b in road.elevation.bumps) if value > 0 else ()
