@@ -50,7 +50,7 @@ class PoseFaults:
         """(height [m], pitch [rad]) added to the true mount at time ``t`` [s] by shift and drift."""
         dh = self.drift_height_m_per_min * t / 60.0
         dphi = self.drift_pitch_rad_per_min * t / 60.0
-        if self.shift_t_s is not None and t >= self.shift_t_s:
+        if self.shift_t_s is not None and t >= self.shift_t_s - 1e-9:  # t accumulates steps of dt
             dh += self.shift_height_m
             dphi += self.shift_pitch_rad
         return dh, dphi

@@ -188,45 +188,28 @@ def ground_to_image_via_flat(points: Array, h: Array, phi: Array, K: Intrinsics)
     return apply_homography(homography_ground_to_image(h, phi, K), flat_ground(points, hb, pb))
 
 
-def lift_to_profile(uv: np.ndarray, h: float, phi: float, K: Intrinsics, profile_y: np.ndarray,
-                    profile_z: np.ndarray, max_depth_m: float = 250.0, iterations: int = 48) -> np.ndarray:
+def lift_to_slopes(uv: np.ndarray, h: float, phi: float, K: Intrinsics, anchors: np.ndarray,
+                   slopes: np.ndarray) -> np.ndarray:
     """Pixels ``[N, 2]`` -> 3D points ``[N, 3]``: where each pixel's ray, for a camera at pose
-    ``(h, phi)``, first meets the surface ``Z = z(Y)`` given by samples ``profile_y`` (increasing)
-    and ``profile_z`` (linear in between and, along the end segments, beyond). NaN where the ray meets it nowhere
-    within ``max_depth_m``. The inverse of :func:`project` for points on the surface: a point
-    projected with the true pose and lifted with it onto its own profile comes back (to ~1e-9 m).
+    ``(h, phi)``, meets the surface through its anchor point (``anchors [N, 3]``) with the
+    longitudinal slope ``dZ/dY`` there (``slopes [N]``): the road's own height and grade at the
+    point, so that a point projected with the true pose and lifted with it comes back exactly,
+    hills included. NaN where the ray runs parallel to or away from that surface (beyond its
+    horizon).
 
-    The ray is ``C + depth * D`` with ``D = R^T K^-1 (u, v, 1)``; its first crossing from above
-    the surface to below is bracketed on a grid of depths and refined by bisection."""
+    The ray is ``C + depth * D`` with ``D = R^T K^-1 (u, v, 1)``; on the surface
+    ``Z = Z_a + m (Y - Y_a)``, so ``depth = (Z_a + m (C_y - Y_a) - C_z) / (D_z - m D_y)``."""
     uv = np.asarray(uv, float).reshape(-1, 2)
+    a, m = np.asarray(anchors, float).reshape(-1, 3), np.asarray(slopes, float).reshape(-1)
     s, c = math.sin(phi), math.cos(phi)
     xn, yn = (uv[:, 0] - K.cx) / K.fx, (uv[:, 1] - K.cy) / K.fy
     dx, dy, dz = xn, c - s * yn, -c * yn - s  # R^T (xn, yn, 1), per unit camera depth
     cy, cz = h * s, h * c
-    py, pz = np.asarray(profile_y, float), np.asarray(profile_z, float)
-    if len(py) >= 2:  # the end segments extended, so that a ray through an end sample crosses
-        far = 1e3
-        slope = (pz[[1, -1]] - pz[[0, -2]]) / np.maximum(py[[1, -1]] - py[[0, -2]], 1e-9)
-        py = np.concatenate([[py[0] - far], py, [py[-1] + far]])
-        pz = np.concatenate([[pz[0] - slope[0] * far], pz, [pz[-1] + slope[1] * far]])
-
-    def gap(depth):  # ray height above the surface
-        return cz + depth * dz - np.interp(cy + depth * dy, py, pz)
-
-    grid = np.geomspace(MIN_DEPTH_M, max_depth_m, 256)
-    g = cz + grid[None, :] * dz[:, None] - np.interp(cy + grid[None, :] * dy[:, None], py, pz)
-    below = g <= 0
-    first = np.argmax(below, axis=1)
-    hit = below.any(axis=1) & (first > 0)
-    lo = grid[np.maximum(first - 1, 0)]
-    hi = grid[first]
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        above = gap(mid) > 0
-        lo, hi = np.where(above, mid, lo), np.where(above, hi, mid)
-    depth = np.where(hit, 0.5 * (lo + hi), np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = (a[:, 2] + m * (cy - a[:, 1]) - cz) / (dz - m * dy)
+    depth = np.where(depth > MIN_DEPTH_M, depth, np.nan)
     y = cy + depth * dy
-    return np.column_stack([depth * dx, y, np.interp(y, py, pz)])
+    return np.column_stack([depth * dx, y, a[:, 2] + m * (y - a[:, 1])])
 
 
 def horizon_row(phi: float, K: Intrinsics) -> float:

@@ -5,9 +5,9 @@ in the image (true pose) and lifts them back to 3D with the pose it is *given*, 
 road, so pose errors and hills distort its lanes as they would a real IPM detector's.
 
 ``oracle-2d`` (:class:`Oracle2DDetector`) is the reference of the benchmark: the true lanes in the
-image, lifted with the pose it is given onto the true road surface (each lane's own height
-profile), so that with the true pose it returns the truth exactly, hills included, and every
-difference under another pose is what that pose error alone does.
+image, lifted with the pose it is given onto the true road surface (at each point, the road's own
+height and grade there), so that with the true pose it returns the truth exactly, hills included,
+and every difference under another pose is what that pose error alone does.
 """
 from __future__ import annotations
 
@@ -81,7 +81,7 @@ class OracleDetector(DetectorBase):
 class Oracle2DDetector(DetectorBase):
     """``oracle-2d``: a perfect image-space detector that needs a pose. Its lanes are the true
     lanes projected with the true pose and lifted with the given pose onto the true surface
-    (:func:`clgo_env.geometry.lift_to_profile`); its pose estimate is the truth, so ``predicted``
+    (:func:`clgo_env.geometry.lift_to_slopes`); its pose estimate is the truth, so ``predicted``
     and ``tracked`` serve as checks (they equal ``gt``, but for the tracker's smoothing)."""
 
     name = "oracle-2d"
@@ -105,9 +105,12 @@ class Oracle2DDetector(DetectorBase):
             if len(seen) < 2:
                 continue
             uv, _ = geometry.project(seen, t.pose.height_m, t.pose.pitch_rad, K)
-            order = np.argsort(pts[:, 1])
-            p = geometry.lift_to_profile(uv, pose.height_m, pose.pitch_rad, K, pts[order, 1], pts[order, 2])
-            p = p[np.all(np.isfinite(p), axis=1)]
+            # the road's grade along the lane at each point (the lane is sampled every metre)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                slope = np.gradient(pts[:, 2]) / np.gradient(pts[:, 1])
+            slope = np.nan_to_num(slope, nan=0.0, posinf=0.0, neginf=0.0)[np.asarray(vis) > 0]
+            p = geometry.lift_to_slopes(uv, pose.height_m, pose.pitch_rad, K, seen, slope)
+            p = p[np.all(np.isfinite(p), axis=1)]  # beyond the horizon of the pose given
             if len(p) >= 2:
                 out.append(Lane3D(p, 1.0))
         return out

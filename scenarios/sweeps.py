@@ -2,10 +2,12 @@
 
 The disturbance families vary the world (bumps, roughness, braking); the pose-fault families
 (``calibration-pitch``, ``calibration-height``, ``load``, ``mount-shift``, ``drift``,
-``pose-latency``) replace the scenario's pose faults by the one swept, each in its harmful
-direction: a calibration that believes the camera looks less far down (or sits higher) than it
-does, a boot load, a mount that tilts up during the drive, a drift upwards, a late pose. Their
-base is a hard-suite scenario that reads the far field (braking into a 150 m bend).
+``pose-latency``) replace the scenario's pose faults by the one swept, all in one direction: the
+car believes its camera looks further down (or sits lower) than it does, as after a boot load, a
+mount that tilts up during the drive or a drift upwards; so the bend ahead looks tighter and
+nearer, and the curve-speed agent slows down more than it needs to (the other direction makes it
+run bends too fast, which costs less score: see docs/benchmark.md). And a late pose. Their base is
+a hard-suite scenario that reads the far field (braking into a 150 m bend).
 """
 from __future__ import annotations
 
@@ -24,8 +26,8 @@ SWEEPS = {
     "bump-height": ("speed_bumps", (0.0, 0.03, 0.06, 0.09, 0.12)),  # [m]
     "roughness": ("rough_road", (0.0, 16e-6, 64e-6, 256e-6, 1024e-6)),  # ISO 8608 Gd(n0) [m^3]
     "brake-decel": ("hard_accel_brake", (0.0, 2.0, 4.0, 6.0, 8.0)),  # [m/s^2]
-    "calibration-pitch": (FAULT_BASE, (0.0, 0.5, 1.0, 1.5, 2.0)),  # believed pitch below the mount's [deg]
-    "calibration-height": (FAULT_BASE, (0.0, 0.1, 0.2, 0.3, 0.4)),  # believed height above the mount's [m]
+    "calibration-pitch": (FAULT_BASE, (0.0, 0.5, 1.0, 1.5, 2.0)),  # believed pitch above the mount's [deg]
+    "calibration-height": (FAULT_BASE, (0.0, 0.1, 0.2, 0.3, 0.4)),  # believed height below the mount's [m]
     "load": (FAULT_BASE, (0.0, 100.0, 200.0, 300.0, 400.0)),  # in the boot [kg]
     "mount-shift": (FAULT_BASE, (0.0, 0.5, 1.0, 1.5, 2.0)),  # upwards at 6 s [deg]
     "drift": (FAULT_BASE, (0.0, 1.0, 2.0, 3.0, 4.0)),  # upwards [deg/min]
@@ -39,9 +41,9 @@ UNITS = {"bump-height": "bump height [m]", "roughness": "roughness Gd(n0) [m^3]"
 
 def _fault(sc: Scenario, family: str, v: float) -> PoseFaults:
     if family == "calibration-pitch":
-        return PoseFaults(calibration_pitch_rad=sc.mount_pitch_rad - math.radians(v)) if v else PoseFaults()
+        return PoseFaults(calibration_pitch_rad=sc.mount_pitch_rad + math.radians(v)) if v else PoseFaults()
     if family == "calibration-height":
-        return PoseFaults(calibration_height_m=sc.mount_height_m + v) if v else PoseFaults()
+        return PoseFaults(calibration_height_m=sc.mount_height_m - v) if v else PoseFaults()
     if family == "load":
         return PoseFaults(boot_kg=v)
     if family == "mount-shift":

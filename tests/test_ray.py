@@ -37,15 +37,15 @@ def local_ray():
 def test_ray_backend_writes_what_a_serial_run_writes(local_ray, tmp_path):
     out = tmp_path / "out"
     argv = ["--scenarios", "flat_straight", "speed_bumps", "--detector", "oracle", "--pose", "gt", "predicted",
-            "--detector-arg", "pose_noise_pitch_deg=0.3", "--max-steps", "25", "--out", str(out)]
+            "--detector-arg", "pose_noise_pitch_deg=0.3", "--max-steps", "25", "--seeds", "2", "--out", str(out)]
     assert run_eval.main(argv + ["--workers", "1"]) == 0
     serial = tmp_path / "serial"
     shutil.move(out, serial)
     assert run_eval.main(argv + ["--backend", "ray"]) == 0
-    for name in ("results.json", "results.csv"):
+    for name in ("results.json", "results.csv", "scorecard.json"):
         assert (out / name).read_bytes() == (serial / name).read_bytes(), name
     eps = sorted(p.name for p in (out / "episodes").glob("*.json"))
-    assert len(eps) == 4 and eps == sorted(p.name for p in (serial / "episodes").glob("*.json"))
+    assert len(eps) == 8 and eps == sorted(p.name for p in (serial / "episodes").glob("*.json"))
     for e in eps:
         assert (out / "episodes" / e).read_bytes() == (serial / "episodes" / e).read_bytes()
     # resume across backends: everything is on disk, nothing runs again

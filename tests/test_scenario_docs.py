@@ -90,7 +90,7 @@ def test_the_table_is_there():
     assert len(ROWS) >= 40 and len(NUMERIC) >= 25
 
 
-@pytest.mark.parametrize("row", [r for r in ROWS if r["default"] not in ("required", "preset", "standard", "")],
+@pytest.mark.parametrize("row", [r for r in ROWS if r["default"] not in ("required", "preset", "standard", "mount", "none", "")],
                          ids=lambda r: r["key"])
 def test_documented_default_loads(row, tmp_path):
     v = row["default"]

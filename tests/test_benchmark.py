@@ -1,0 +1,148 @@
+"""The benchmark of round 3: pose faults, the 2D oracle, the curve-speed agent, the safe route,
+seeds that vary the drive, and the scorecard's statistics."""
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+import run_eval
+import scenarios
+from clgo_env import dataset
+from clgo_env.env import LaneKeepingEnv
+from clgo_env.faults import PoseFaults
+from clgo_env.scenario import realise
+from evaluation import scorecard as S
+from perception.detector import FrameInput, GroundTruth, Pose, create
+from perception.pipeline import PerceptionPipeline
+
+SMALL = (48, 64)
+
+
+def _drive(sc, steps=30):
+    env = LaneKeepingEnv(sc, image_size=SMALL)
+    obs, info = env.reset(seed=0)
+    infos = [info]
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(np.array([0.0, 0.0], np.float32))
+        infos.append(info)
+    return infos
+
+
+def test_a_boot_load_pitches_the_body_nose_up_and_a_roof_load_lowers_it():
+    sc = scenarios.load("flat_straight")
+    empty = _drive(sc)[-1]
+    boot = _drive(dataclasses.replace(sc, faults=PoseFaults(boot_kg=200.0)))[-1]
+    roof = _drive(dataclasses.replace(sc, faults=PoseFaults(roof_kg=100.0)))[-1]
+    assert math.degrees(empty["cam_pitch"]) == pytest.approx(2.0, abs=0.01)
+    assert 1.0 < math.degrees(empty["cam_pitch"] - boot["cam_pitch"]) < 2.5  # nose up: looks less far down
+    assert 0.005 < empty["cam_height"] - roof["cam_height"] < 0.03 and abs(roof["cam_pitch"] - empty["cam_pitch"]) < 1e-3
+    # what the car believes stays the empty car's calibration
+    assert boot["calibration_pitch"] == empty["calibration_pitch"] == empty["mount_pitch"]
+
+
+def test_a_mount_shift_steps_at_its_time_and_a_drift_grows_linearly():
+    sc = dataclasses.replace(scenarios.load("flat_straight"), faults=PoseFaults(
+        shift_t_s=0.5, shift_pitch_rad=math.radians(-1.0), drift_pitch_rad_per_min=math.radians(6.0)))
+    infos = _drive(sc, 20)
+    pitch = {round(i["t"], 2): math.degrees(i["cam_pitch"]) for i in infos}
+    assert pitch[0.45] == pytest.approx(2.0 + 0.045, abs=0.005)  # the drift: 0.1 deg/s
+    assert pitch[0.5] == pytest.approx(2.0 - 1.0 + 0.05, abs=0.005)  # the step
+    assert pitch[1.0] == pytest.approx(2.0 - 1.0 + 0.1, abs=0.005)
+
+
+def test_fixed_reads_the_calibration_and_latency_delays_every_source():
+    sc = dataclasses.replace(scenarios.load("hard_accel_brake"), faults=PoseFaults(calibration_pitch_rad=math.radians(3.0)))
+    infos = _drive(sc, 12)
+    det = create("oracle")
+    fixed = PerceptionPipeline(det, "fixed")
+    late = PerceptionPipeline(det, "gt", latency_frames=3)
+    for k, info in enumerate(infos):
+        obs = {"image": np.zeros((*SMALL, 3), np.uint8)}
+        assert fixed(obs, info).pose.pitch_rad == pytest.approx(math.radians(3.0))
+        used = late(obs, info).pose
+        assert used == Pose(infos[max(0, k - 3)]["cam_height"], infos[max(0, k - 3)]["cam_pitch"])
+
+
+@pytest.mark.parametrize("split", ["hills", "curves", "rare"])
+def test_oracle_2d_returns_the_truth_with_the_true_pose_and_moves_the_far_field_with_a_wrong_one(split):
+    f = dataset.render_sample(split, "test", 0, 1)
+    truth = GroundTruth.from_frame(f)
+    det = create("oracle-2d")
+    lanes = det.detect(FrameInput(f.image, truth), truth.pose)
+    seen = [np.asarray(p)[np.asarray(v) > 0] for p, v in zip(truth.lanes, truth.visibility)]
+    seen = [p for p in seen if len(p) >= 2]
+    assert len(lanes) == len(seen)
+    for lane, p in zip(lanes, seen):
+        np.testing.assert_allclose(lane.points, p, atol=1e-6)
+    wrong = det.detect(FrameInput(f.image, truth), Pose(truth.pose.height_m, truth.pose.pitch_rad + math.radians(0.7)))
+    far = [abs(w.points[-1, 1] - p[-1, 1]) for w, p in zip(wrong, seen) if p[-1, 1] > 30]
+    assert far and min(far) > 3.0  # 0.7 deg moves a lane's far end by metres to tens of metres
+
+
+def test_the_safe_route_slows_for_tight_bends_only():
+    for name in scenarios.list_scenarios():  # no built-in bend is tight for its speed
+        sc = scenarios.load(name)
+        assert sc.safe_route_length_m == sc.route_length_m
+    sc = scenarios.load("hard/brake_into_curve")
+    assert sc.safe_route_length_m < sc.route_length_m - 30
+    cap = sc.safe_speed_cap(np.arange(0.0, 600.0, 1.0))
+    assert cap[300] == pytest.approx(math.sqrt(2.5 * 150.0), rel=1e-6)  # in the 150 m bend
+    assert cap[200] == pytest.approx(math.sqrt(2.5 * 150.0 + 2 * 2.5 * 60.0), rel=1e-6)  # braking 60 m before
+
+
+def test_the_curve_speed_agent_slows_for_a_bend_that_pure_pursuit_takes_flat_out():
+    job = run_eval.Job("hard/brake_into_curve", "oracle", "gt", 0, 0, "curve-speed", max_steps=260)
+    r = run_eval.run_episode(job, image_size=SMALL)
+    v = np.array(r["trace"]["speed"])
+    assert v[:40].min() > 27.5  # the straight at the set speed
+    assert v.min() == pytest.approx(math.sqrt(2.5 * 150), abs=1.0)  # the bend at 2.5 m/s^2
+    assert r["departures"] == 0 and r["max_lat_accel_mps2"] < 4.5
+    pp = run_eval.run_episode(dataclasses.replace(job, agent="pure-pursuit"), image_size=SMALL)
+    assert min(pp["trace"]["speed"]) > 27.0 and pp["max_lat_accel_mps2"] > 4.5
+
+
+def test_seeds_vary_the_drive_and_the_same_seed_repeats_it():
+    sc = scenarios.load("highway_curves")
+    a, b, a2 = realise(sc, 0), realise(sc, 1), realise(sc, 0)
+    assert a == a2 and a != b
+    assert a.start_offset_m != b.start_offset_m and a.road.elevation.seed != b.road.elevation.seed
+    assert a.traffic[0].s_m != b.traffic[0].s_m and a.road.pieces == b.road.pieces
+
+
+def test_t_interval_and_paired_significance():
+    lo, hi = S.t_interval([1.0, 2.0, 3.0])
+    assert (lo + hi) / 2 == pytest.approx(2.0) and hi - lo == pytest.approx(2 * 4.302653 / math.sqrt(3), rel=1e-5)
+    assert S.t_interval([5.0]) is None
+
+    def ep(pose, seed, score, dep=0, sweep=None):
+        return {"detector": "d", "agent": "a", "scenario": "s", "pose": pose, "seed": seed, "composite": score,
+                "departures": dep, "lane_f_score": 90.0, "pitch_rms_error_deg": 0.1, "lat_accel_exceed_s": 0.0,
+                "sweep": sweep}
+
+    # the fixed scores vary a lot between seeds, but always sit 10 below gt on the same seed
+    res = [ep("gt", s, v) for s, v in enumerate((90.0, 70.0, 80.0))] + [ep("fixed", s, v) for s, v in enumerate((80.0, 60.0, 70.1))]
+    res += [ep("predicted", s, v) for s, v in enumerate((91.0, 69.0, 80.0))]
+    rows = {r["pose"]: r for r in S.rows(res)}
+    assert rows["fixed"]["significant"] and rows["fixed"]["diff_vs_gt"] == pytest.approx(-9.967, abs=1e-3)
+    assert rows["fixed"]["ci95"][0] < rows["gt"]["ci95"][1]  # unpaired intervals overlap ...
+    assert rows["fixed"]["diff_ci95"][1] < 0  # ... the paired one excludes 0
+    assert not rows["predicted"]["significant"]
+    # sweeps: AUC against gt and the first severity that breaks
+    sw = [ep(p, 0, sc, dep, ["x", v]) for p, vals in (("gt", (90, 90, 90)), ("fixed", (90, 60, 40)))
+          for v, sc, dep in zip((0.0, 1.0, 2.0), vals, (0, 0, 0))]
+    sweeps = {s["pose"]: s for s in S.sweeps(S.rows(sw))}
+    assert sweeps["gt"]["breakpoint"] is None and sweeps["fixed"]["breakpoint"] == 2.0
+    assert sweeps["fixed"]["auc_norm"] == pytest.approx((75 + 50) / 180)
+
+
+def test_the_scorecard_is_written_with_its_rows(tmp_path):
+    out = tmp_path / "out"
+    assert run_eval.main(["--scenarios", "flat_straight", "--detector", "oracle", "--pose", "gt", "fixed",
+                          "--seeds", "2", "--max-steps", "10", "--out", str(out)]) == 0
+    card = json.loads((out / "scorecard.json").read_text())
+    assert {(r["pose"], r["n"]) for r in card["rows"]} == {("gt", 2), ("fixed", 2)}
+    for r in card["rows"]:
+        assert {"detector", "pose", "scenario", "n", "mean_score", "ci95", "departures", "resilience"} <= set(r)
+        assert len(r["ci95"]) == 2 and r["ci95"][0] <= r["mean_score"] <= r["ci95"][1]
