@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -12,13 +13,14 @@ from clgo_env.atomic import atomic_path
 from clgo_env.draw import DETECTED_COLOUR, draw_lanes
 from clgo_env.env import LaneKeepingEnv
 from clgo_env.scenario import realise
-from clgo_env.scoring import score_episode
-from perception.metrics import Accumulator
+from clgo_env.scoring import VEHICLE_WIDTH_M, score_episode
+from perception.metrics import Accumulator, frame_f
 from perception.pipeline import PerceptionPipeline
 from scenarios import load
 from scenarios.sweeps import apply_sweep
 
 from .detectors import make_detector
+from .gallery import Gallery
 from .jobs import Job, job_config
 from .scorecard import lat_accel_exceed_s
 
@@ -38,22 +40,36 @@ def lagged(x: np.ndarray, first: float) -> np.ndarray:
     return np.concatenate([[first], x[:-1]]) if len(x) else x
 
 
-def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size=None) -> dict:
-    """One episode; returns its summary and per-step traces (JSON-ready). ``scenario`` replaces
-    the job's scenario file (tests build scenarios in code); ``image_size`` (H, W) the camera's
-    (a detector that never looks at the frame, like the oracle, runs as well on 48 x 64)."""
-    sc = scenario or load_scenario(job)
-    base = LaneKeepingEnv(sc, image_size=image_size) if image_size else LaneKeepingEnv(sc)
-    env = TimeLimit(base, job.max_steps) if job.max_steps else base
-    det = make_detector(job.detector, job.detector_args)
-    pipe = PerceptionPipeline(det, job.pose, latency_frames=sc.faults.latency_frames)
-    agent = agents.create(job.agent, scenario=sc, dt=1.0 / sc.policy_hz, **dict(job.agent_args))
+@dataclass
+class Recording:
+    """What one drive recorded, step by step (:func:`record`); :func:`summarise` scores it."""
+
+    trace: dict
+    errors: list
+    lanes: Accumulator
+    steps: int
+    distance_m: float
+    terminated: bool
+    termination: str
+    pitch0: float  # the true pose of the frame at reset
+    height0: float
+    frames: list  # video frames, when asked for
+    gallery: list  # the worst moments (evaluation.gallery), JSON-ready
+
+
+TRACE_KEYS = ("t", "offset", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used", "lat_accel",
+              "speed", "frame_f")
+
+
+def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, agent) -> Recording:
+    """Drive one episode: perception, agent and env, step by step, recording the traces, the
+    detector's errors, the lane metric, the video frames and the gallery's worst moments."""
     obs, info = env.reset(seed=job.seed)
     pipe.reset()
     agent.reset()
     acc = Accumulator()
-    tr = {k: [] for k in ("t", "offset", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used",
-                          "lat_accel", "speed")}
+    gallery = Gallery((base.road.lane_width - VEHICLE_WIDTH_M) / 2)
+    tr = {k: [] for k in TRACE_KEYS}
     errors, frames = [], []
     terminated = truncated = False
     s0, steps = info["s"], 0
@@ -63,8 +79,10 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
         if d.error:
             errors.append({"t": info["t"], "error": d.error})
         lanes = [l.points for l in d.lanes]
-        acc.add(lanes, [l.prob for l in d.lanes], info["lane_lines"], info["lane_visibility"])
+        f = frame_f(acc.add(lanes, [l.prob for l in d.lanes], info["lane_lines"], info["lane_visibility"]))
+        gallery.offer(obs["image"], info, lanes, d.pose, f)
         pose = d.pose
+        tr["frame_f"].append(f)
         tr["pitch_used"].append(pose.pitch_rad if pose else math.nan)
         tr["height_used"].append(pose.height_m if pose else math.nan)
         tr["pitch_est"].append(d.estimated_pose.pitch_rad if d.estimated_pose else math.nan)
@@ -76,15 +94,22 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
                      ("height_true", info["cam_height"]), ("lat_accel", info["lat_accel"]), ("speed", info["speed"])):
             tr[k].append(float(v))
         steps += 1
+    return Recording(tr, errors, acc, steps, info["s"] - s0, bool(terminated), info.get("termination", ""),
+                     pitch0, height0, frames, gallery.records(base.K))
+
+
+def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
+    """The episode's result: the lane-keeping score, pose and lane errors, and the traces."""
+    tr = rec.trace
     route = sc.safe_route_length_m
-    expected = route if not job.max_steps else route * min(1.0, steps / (sc.duration_s * sc.policy_hz))
-    score = score_episode(tr["t"], tr["offset"], base.road.lane_width, tr["lat_accel"], info["s"] - s0, expected,
-                          terminated, base.dt, info.get("termination", ""))
+    expected = route if not job.max_steps else route * min(1.0, rec.steps / (sc.duration_s * sc.policy_hz))
+    score = score_episode(tr["t"], tr["offset"], base.road.lane_width, tr["lat_accel"], rec.distance_m, expected,
+                          rec.terminated, base.dt, rec.termination)
     pu, pt = np.array(tr["pitch_used"]), np.array(tr["pitch_true"])
     hu, ht = np.array(tr["height_used"]), np.array(tr["height_true"])
-    pt_prev, ht_prev = lagged(pt, pitch0), lagged(ht, height0)
-    lane_metric = acc.summary()
-    result = {
+    pt_prev, ht_prev = lagged(pt, rec.pitch0), lagged(ht, rec.height0)
+    lane_metric = rec.lanes.summary()
+    return {
         "key": job.key, "scenario": sc.name, "detector": job.detector, "pose": job.pose, "agent": job.agent,
         "episode": job.episode, "seed": job.seed, "sweep": list(job.sweep) or None,
         "config": job_config(job), **score.to_dict(),
@@ -94,10 +119,26 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
         "lane_x_error_far": lane_metric["x_error_far"], "lane_z_error_near": lane_metric["z_error_near"],
         "lane_z_error_far": lane_metric["z_error_far"],
         "lat_accel_exceed_s": lat_accel_exceed_s(tr, base.dt), "faults": sc.faults.describe(),
-        "detector_errors": len(errors), "detector_error_examples": errors[:5], "trace": tr,
+        "detector_errors": len(rec.errors), "detector_error_examples": rec.errors[:5], "gallery": rec.gallery,
+        "trace": {k: [None if isinstance(v, float) and math.isnan(v) else v for v in vals] if k == "frame_f" else vals
+                  for k, vals in tr.items()},
     }
-    if job.video and out_dir is not None and frames:
-        _write_video(out_dir / "videos" / f"{job.key}.mp4", frames, int(sc.policy_hz))
+
+
+def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size=None) -> dict:
+    """One episode; returns its summary and per-step traces (JSON-ready). ``scenario`` replaces
+    the job's scenario file (tests build scenarios in code); ``image_size`` (H, W) the camera's
+    (a detector that never looks at the frame, like the oracle, runs as well on 48 x 64)."""
+    sc = scenario or load_scenario(job)
+    base = LaneKeepingEnv(sc, image_size=image_size) if image_size else LaneKeepingEnv(sc)
+    env = TimeLimit(base, job.max_steps) if job.max_steps else base
+    pipe = PerceptionPipeline(make_detector(job.detector, job.detector_args), job.pose,
+                              latency_frames=sc.faults.latency_frames)
+    agent = agents.create(job.agent, scenario=sc, dt=1.0 / sc.policy_hz, **dict(job.agent_args))
+    rec = record(job, sc, base, env, pipe, agent)
+    result = summarise(job, sc, base, rec)
+    if job.video and out_dir is not None and rec.frames:
+        _write_video(out_dir / "videos" / f"{job.key}.mp4", rec.frames, int(sc.policy_hz))
     return result
 
 

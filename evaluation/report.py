@@ -1,4 +1,8 @@
-"""The report of a run: per scenario x pipeline rows, the table, results.json / results.csv, plots."""
+"""The report of a run: per scenario x pipeline rows, the table, results.json / results.csv,
+scorecard.json, plots and the results page (index.html).
+
+    python -m evaluation.report OUT     # rebuild them all from OUT/episodes, without rerunning
+"""
 from __future__ import annotations
 
 import csv
@@ -56,14 +60,17 @@ def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
 
     rows = aggregate(results)
     card = scorecard(results)
-    slim = [{k: v for k, v in r.items() if k != "trace"} for r in results if not r.get("failed")]
+    slim = [{k: (v if k != "gallery" else [{gk: gv for gk, gv in g.items() if gk != "jpeg_base64"} for g in v])
+             for k, v in r.items() if k != "trace"} for r in results if not r.get("failed")]
     doc = {"summary": rows, "episodes": slim}
+    command = None
     failed = [r for r in results if r.get("failed")]
     if failed:
         doc["failed"] = failed
     if args is not None:  # what can change a result; not how it was run (workers, backend)
-        doc = {"command": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
-                           if k not in RUN_ONLY_ARGS}, **doc}
+        command = args if isinstance(args, dict) else {k: (str(v) if isinstance(v, Path) else v)
+                                                       for k, v in vars(args).items() if k not in RUN_ONLY_ARGS}
+        doc = {"command": command, **doc}
     atomic_write_text(out / "results.json", json.dumps(doc, indent=2))
     atomic_write_text(out / "scorecard.json", json.dumps(card, indent=1))
     buf = io.StringIO()
@@ -77,4 +84,48 @@ def write_outputs(out: Path, results: list[dict], args=None) -> list[dict]:
     from scenarios.sweeps import UNITS
 
     plot_sweeps(out / "plots", card["sweeps"], UNITS)
+    from .page import write_page
+
+    write_page(out, results, card, command)
     return rows, card
+
+
+def rebuild(out: Path) -> tuple[list[dict], dict]:
+    """Every output of a run, again, from its ``results.json`` and the episode files it lists."""
+    out = Path(out)
+    path = out / "results.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file; give the --out of a finished run_eval.py run")
+    try:
+        doc = json.loads(path.read_text())
+        keys = [e["key"] for e in doc["episodes"]]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a results.json of run_eval.py ({e})") from None
+    results = []
+    for k in keys:
+        ep = out / "episodes" / f"{k}.json"
+        if not ep.is_file():
+            raise FileNotFoundError(f"{ep}: listed in {path} but missing")
+        results.append(json.loads(ep.read_text()))
+    return write_outputs(out, results + doc.get("failed", []), doc.get("command"))
+
+
+def main(argv=None) -> int:
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m evaluation.report", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out", type=Path, help="the --out of a run_eval.py run")
+    a = p.parse_args(argv)
+    try:
+        _, card = rebuild(a.out)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{a.out / 'index.html'}: {len(card['rows'])} scorecard rows")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -4,7 +4,8 @@ the lane F-score, and the resilience of each pose source against the true pose, 
 per sweep family, the area under the score-vs-severity curve (normalised to ``gt``) and the
 breakpoint severity. Explained in ``docs/benchmark.md``.
 
-Intervals are Student-t intervals of the mean over the seeds (``scipy.stats.t``), for the paired
+Intervals are Student-t intervals of the mean over the seeds (``scipy.stats.t``; a score's clipped
+to the score's range, 0-100), for the paired
 statistics over the per-seed differences or ratios against ``gt`` on the same seed, so that what
 the seeds share (road, faults) cancels; with one seed there is no interval (``null``). A
 difference against ``gt`` whose interval holds 0 is marked not significant.
@@ -61,8 +62,10 @@ def rows(results: list[dict]) -> list[dict]:
             eps = by_pose[pose]
             seeds = sorted(eps)
             scores = [eps[s]["composite"] for s in seeds]
+            ci = t_interval(scores)
             row = {"detector": det, "agent": agent, "scenario": sc, "sweep": sweep, "severity": value, "pose": pose,
-                   "n": len(seeds), "seeds": seeds, "mean_score": float(np.mean(scores)), "ci95": t_interval(scores),
+                   "n": len(seeds), "seeds": seeds, "mean_score": float(np.mean(scores)),
+                   "ci95": [max(0.0, ci[0]), min(100.0, ci[1])] if ci else None,  # within the score's range
                    "departures": int(sum(eps[s]["departures"] for s in seeds)),
                    "episodes_with_departure": int(sum(eps[s]["departures"] > 0 for s in seeds)),
                    "lat_accel_exceed_s": float(np.mean([eps[s].get("lat_accel_exceed_s", math.nan) for s in seeds])),
@@ -123,17 +126,19 @@ def _ci(ci) -> str:
 
 def table(card: dict) -> str:
     """The scorecard as a text table (rows, then sweep summaries)."""
-    head = (f"{'detector':<10} {'agent':<12} {'scenario':<24} {'pose':<9} {'n':>2} {'score':>6} {'95% CI':>13} "
+    sweep = any(r["sweep"] for r in card["rows"])
+    head = (f"{'detector':<10} {'agent':<12} {'scenario':<20} " + (f"{'sweep':<24} " if sweep else "")
+            + f"{'pose':<9} {'n':>2} {'score':>6} {'95% CI':>13} "
             f"{'dep':>4} {'lat>3':>6} {'F':>6} {'resil':>6} {'diff vs gt [95% CI]':>22}")
     lines = [head]
     for r in card["rows"]:
-        sc = r["scenario"] + (f" {r['sweep']}={r['severity']:g}" if r["sweep"] else "")
+        sc = f"{r['scenario'][:20]:<20} " + (f"{(r['sweep'] or '') + ('=' + format(r['severity'], 'g') if r['sweep'] else ''):<24}" if sweep else "")
         diff = ""
         if r["pose"] != REFERENCE and r["diff_vs_gt"] is not None:
             mark = "" if r["significant"] else " n.s."
             diff = f"{r['diff_vs_gt']:+6.1f} {_ci(r['diff_ci95'])}{mark}"
         res = f"{r['resilience']:6.2f}" if r["resilience"] is not None else "     -"
-        lines.append(f"{r['detector'][:10]:<10} {r['agent'][:12]:<12} {sc[:24]:<24} {r['pose']:<9} {r['n']:>2} "
+        lines.append(f"{r['detector'][:10]:<10} {r['agent'][:12]:<12} {sc}{r['pose']:<9} {r['n']:>2} "
                      f"{r['mean_score']:6.1f} {_ci(r['ci95'])} {r['departures']:>4} {r['lat_accel_exceed_s']:6.2f} "
                      f"{r['lane_f_score']:6.1f} {res} {diff:>22}")
     if card["sweeps"]:

@@ -160,18 +160,33 @@ class Accumulator:
     counts: np.ndarray = field(default_factory=lambda: np.zeros((len(THRESHOLDS), 4)))
     errors: list = field(default_factory=lambda: [[] for _ in THRESHOLDS])
 
-    def add(self, pred_lanes, pred_prob, gt_lanes, gt_visibility=None) -> None:
+    def add(self, pred_lanes, pred_prob, gt_lanes, gt_visibility=None) -> np.ndarray:
+        """Pools one frame; returns its own counts ``[len(THRESHOLDS), 4]`` (matched true lanes,
+        matched predictions, true lanes, predictions) per threshold."""
         pred_prob = np.asarray(pred_prob, float)
         if len(pred_prob) != len(pred_lanes):
             raise ValueError(f"{len(pred_lanes)} predicted lanes but {len(pred_prob)} probabilities")
         stats = frame_pair_stats(pred_lanes, gt_lanes, gt_visibility)
+        frame = np.zeros((len(THRESHOLDS), 4))
         for t, th in enumerate(THRESHOLDS):
             r, p, ng, npred, errs = frame_result(stats, pred_prob > th)
-            self.counts[t] += (r, p, ng, npred)
+            frame[t] = (r, p, ng, npred)
             self.errors[t].extend(errs)
+        self.counts += frame
+        return frame
 
     def summary(self) -> dict:
         return summarise(self.counts, self.errors)
+
+
+def frame_f(counts: np.ndarray, threshold: float = 0.5) -> float:
+    """One frame's F-score at the probability ``threshold`` (from :meth:`Accumulator.add`'s counts;
+    NaN for a frame without true lanes or predictions)."""
+    r, p, ng, npred = counts[int(np.argmin(np.abs(THRESHOLDS - threshold)))]
+    if ng == 0 and npred == 0:
+        return float("nan")
+    R, P = r / max(ng, 1), p / max(npred, 1)
+    return float(2 * R * P / (R + P)) if R + P > 0 else 0.0
 
 
 def summarise(counts: np.ndarray, errors: list, best: int | None = None) -> dict:
