@@ -31,6 +31,7 @@ from evaluation.episode import run_episode  # noqa: F401  (the API tests and not
 from evaluation.jobs import POSES, Job, build_jobs, file_sha256, fingerprint, job_config  # noqa: F401
 from evaluation.report import table, write_outputs
 from evaluation.scorecard import table as scorecard_table
+from perception.cli import InputError, input_errors
 from evaluation.runner import run_jobs, run_jobs_ray
 
 DEFAULT_DETECTOR = "clgo"
@@ -58,6 +59,7 @@ class Args:
     video: bool = False
     sweep: str | None = None
     max_steps: int = 0
+    check_headroom: bool = False
     debug: bool = False
 
 
@@ -75,6 +77,8 @@ HELP = {
              "mount-shift | drift | pose-latency",
     "max_steps": "cap steps per episode (smoke tests)",
     "debug": "show tracebacks instead of one-line errors",
+    "check_headroom": "after the run: does each scenario separate gt from fixed (evaluation.headroom)? "
+                      "Writes headroom.json; exit status 1 if not",
     "workers": "local backend: episodes in this many processes",
     "backend": "local (this machine, --workers processes) | ray (one Ray task per episode)",
     "ray_address": "the Ray cluster to join (default: start a local one)",
@@ -122,15 +126,15 @@ def parse_args(argv=None) -> Args:
 def main(argv=None) -> int:
     a = parse_args(argv)
     try:
-        if a.out.exists() and not a.out.is_dir():
-            raise ValueError(f"--out {a.out} is a file; give a directory (it is created if missing)")
-        jobs = build_jobs(a)
-        check_setup(a, jobs)
-    except (ValueError, KeyError, RuntimeError, TypeError, OSError) as e:
-        if a.debug:
-            raise
-        print(f"error: {e.args[0] if isinstance(e, KeyError) and e.args else e}", file=sys.stderr)
-        return 2
+        with input_errors(a.debug):
+            if a.out.exists() and not a.out.is_dir():
+                raise ValueError(f"--out {a.out} is a file; give a directory (it is created if missing)")
+            if a.check_headroom and not {"gt", "fixed"} <= set(a.pose):
+                raise ValueError("--check-headroom compares --pose gt and fixed; give both")
+            jobs = build_jobs(a)
+            check_setup(a, jobs)
+    except InputError as e:
+        return e.status
     a.out.mkdir(parents=True, exist_ok=True)
     try:
         if a.backend == "ray":
@@ -156,7 +160,14 @@ def main(argv=None) -> int:
         print(f"{len(failed)} of {len(results)} episodes failed (after a retry); see 'failed' in results.json, "
               f"e.g. {failed[0]['key']}: {failed[0]['error']}", file=sys.stderr)
     print(f"results: {a.out / 'results.json'}  {a.out / 'results.csv'}  {a.out / 'scorecard.json'}  "
-          f"plots: {a.out / 'plots'}")
+          f"plots: {a.out / 'plots'}  page: {a.out / 'index.html'}")
+    if a.check_headroom:
+        from evaluation import headroom
+
+        res = headroom.write(a.out, card)
+        print()
+        print(headroom.table(res))
+        return 0 if res and all(r["headroom"] for r in res) else 1
     return 0
 
 

@@ -15,10 +15,9 @@ def check_setup(a, jobs: list[Job]) -> None:
     from scenarios import load
 
     if getattr(a, "backend", "local") == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise RuntimeError("--backend ray needs Ray: pip install -e '.[ray]' (or pip install 'ray>=2.9')") from None
+        from perception.parallel import import_ray
+
+        import_ray()
         if a.ray_address:
             from .runner import check_reachable
 

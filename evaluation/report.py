@@ -19,7 +19,7 @@ METRIC_FIELDS = ("composite", "rms_offset_m", "max_abs_offset_m", "departures", 
                  "lane_x_error_far", "lane_z_error_near", "lane_z_error_far", "detector_errors")
 COUNT_FIELDS = ("departures", "detector_errors")
 SUMMARY_FIELDS = GROUP_FIELDS + METRIC_FIELDS
-RUN_ONLY_ARGS = ("workers", "debug", "backend", "ray_address", "ray_cpus_per_task")
+RUN_ONLY_ARGS = ("workers", "debug", "backend", "ray_address", "ray_cpus_per_task", "check_headroom")
 
 
 def aggregate(results: list[dict]) -> list[dict]:

@@ -81,16 +81,14 @@ def run_jobs_ray(jobs: list, out: Path, address: str | None = None, cpus_per_tas
     """Every job as one Ray task declaring ``cpus_per_task`` CPUs (and that many torch threads);
     a worker process keeps its detector between tasks. The driver stores each result as it comes
     in. A task that raises, or whose worker dies, is retried once, then recorded as failed."""
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError("--backend ray needs Ray: pip install -e '.[ray]' (or pip install 'ray[default]>=2.9')") from None
     from tqdm import tqdm
 
-    if not ray.is_initialized():
-        if address:
-            check_reachable(address)
-        ray.init(address=address or None, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    from perception.parallel import import_ray, start_ray
+
+    ray = import_ray()
+    if not ray.is_initialized() and address:
+        check_reachable(address)
+    start_ray(address)
     task = ray.remote(num_cpus=cpus_per_task, max_retries=RETRIES, retry_exceptions=True)(_ray_episode)
     results, pending = {}, {}
     for i, job in enumerate(jobs):

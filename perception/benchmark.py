@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .cli import InputError, input_errors
 from .detector import FrameInput, GroundTruth, Pose, check_pose_source, create, run_detector, traits
 from .io import atomic_write_text
 from .metrics import evaluate_records, fmt, read_records_any
@@ -148,12 +149,9 @@ def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk
     """:func:`detect` over chunks of frames, one Ray task each, concatenated in frame order. The
     metrics equal a serial run's for any detector whose output depends only on the frame (CLGo,
     ipm-classic, the noise-free oracle); a detector with its own random state draws per chunk."""
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError("--backend ray needs Ray: pip install -e '.[ray]'") from None
-    if not ray.is_initialized():
-        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    from .parallel import start_ray
+
+    ray = start_ray()
     size = chunk or max(1, -(-n // max(1, 2 * int(ray.available_resources().get("CPU", 1)))))
     task = ray.remote(num_cpus=cpus_per_task, max_retries=1, retry_exceptions=True)(_chunk)
     refs = [task.remote(detector, detector_args, split, seed, data, sources, a, min(n, a + size), cpus_per_task)
@@ -233,13 +231,11 @@ def main(argv=None) -> int:
     if a.frames < 0:
         p.error(f"--frames must be >= 0, got {a.frames}")
     try:
-        summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
-                      a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions, a.backend)
-    except (ValueError, KeyError, RuntimeError, OSError, TypeError) as e:
-        if a.debug:
-            raise
-        print(f"error: {e.args[0] if isinstance(e, KeyError) and e.args else e}", file=sys.stderr)
-        return 2
+        with input_errors(a.debug):
+            summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
+                          a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions, a.backend)
+    except InputError as e:
+        return e.status
     print(table(summary))
     if a.json:
         atomic_write_text(a.json, json.dumps(summary, indent=2))

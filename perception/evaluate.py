@@ -9,6 +9,7 @@ import json
 import sys
 from pathlib import Path
 
+from .cli import InputError, input_errors
 from .io import atomic_write_text
 from .metrics import evaluate_files, fmt
 
@@ -38,12 +39,10 @@ def main(argv=None) -> int:
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     args = p.parse_args(argv)
     try:
-        result = evaluate_files(args.gt, args.pred)
-    except (ValueError, OSError) as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        with input_errors(args.debug, (ValueError, OSError)):
+            result = evaluate_files(args.gt, args.pred)
+    except InputError as e:
+        return e.status
     print(table(result))
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=2))

@@ -85,6 +85,7 @@ def audit_records(gt_records: list[dict], pred_records: list[dict]) -> dict:
 
 def main(argv=None) -> int:
     from .benchmark import detect, frame_count, load_frames
+    from .cli import InputError, input_errors
     from .detector import check_pose_source, create
     from .plugins import parse_kwargs
 
@@ -98,14 +99,14 @@ def main(argv=None) -> int:
     p.add_argument("--pose", default="gt", choices=("gt", "predicted"))
     a = p.parse_args(argv)
     try:
-        det = create(a.detector, **parse_kwargs(a.detector_arg))
-        check_pose_source(det, a.pose, a.detector)
-        n = frame_count(a.split, a.frames)
-        gt_records, preds, _ = detect(det, load_frames(a.split, n, a.seed), (a.pose,), n, a.split)
-        res = audit_records(gt_records, preds[a.pose])
-    except (ValueError, KeyError, TypeError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        with input_errors(errors=(ValueError, KeyError, TypeError)):
+            det = create(a.detector, **parse_kwargs(a.detector_arg))
+            check_pose_source(det, a.pose, a.detector)
+            n = frame_count(a.split, a.frames)
+            gt_records, preds, _ = detect(det, load_frames(a.split, n, a.seed), (a.pose,), n, a.split)
+            res = audit_records(gt_records, preds[a.pose])
+    except InputError as e:
+        return e.status
     s, c, o = res["as_is"], res["causes"], res["far_ends_cut"]
     wrong = sum(v for k, v in c.items() if k != "right")
     print(f"detector {a.detector}, split {a.split}, {n} frames, seed {a.seed}, {a.pose} pose; "
