@@ -26,13 +26,20 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from evaluation.check import check_setup
-from evaluation.episode import run_episode  # noqa: F401  (the API tests and notebooks use)
 from evaluation.jobs import POSES, Job, build_jobs, file_sha256, fingerprint, job_config  # noqa: F401
-from evaluation.report import table, write_outputs
-from evaluation.scorecard import table as scorecard_table
 from perception.cli import InputError, input_errors
-from evaluation.runner import run_jobs, run_jobs_ray
+
+# highway-env, torch and matplotlib load only once a run starts, so that --help and argument errors
+# answer at once; the episode API stays importable from here (run_eval.run_episode)
+_LAZY = {"run_episode": "evaluation.episode"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'run_eval' has no attribute {name!r}")
 
 DEFAULT_DETECTOR = "clgo"
 
@@ -125,6 +132,11 @@ def parse_args(argv=None) -> Args:
 
 def main(argv=None) -> int:
     a = parse_args(argv)
+    from evaluation.check import check_setup
+    from evaluation.report import table, write_outputs
+    from evaluation.runner import run_jobs, run_jobs_ray
+    from evaluation.scorecard import table as scorecard_table
+
     try:
         with input_errors(a.debug):
             if a.out.exists() and not a.out.is_dir():

@@ -11,16 +11,20 @@ driven by pure pursuit, one seed each; ``hard``, ``scenarios/hard/*.toml``, driv
 curve-speed agent, three seeds each (``docs/benchmark.md``).
 """
 from dataclasses import dataclass
-from clgo_env.scenario import (  # noqa: F401  (re-exported)
-    DIR,
-    MAX_FEATURE_CURVATURE,
-    MAX_FEATURE_GRADE,
-    Scenario,
-    ScenarioError,
-    list_scenarios,
-    load,
-    resolve_path,
-)
+from pathlib import Path
+#: re-exported from clgo_env.scenario on first use (it imports highway-env and torch; the suite
+#: names below do not need them)
+_REEXPORTED = ("MAX_FEATURE_CURVATURE", "MAX_FEATURE_GRADE", "Scenario", "ScenarioError", "list_scenarios", "load",
+               "resolve_path")
+DIR = Path(__file__).resolve().parent
+
+
+def __getattr__(name):
+    if name in _REEXPORTED:
+        from clgo_env import scenario
+
+        return getattr(scenario, name)
+    raise AttributeError(f"module 'scenarios' has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -40,4 +44,4 @@ def suite_scenarios(name: str) -> list[str]:
     if name not in SUITES:
         raise ValueError(f"--suite must be one of {', '.join(SUITES)}, got {name!r}")
     d = SUITES[name].directory
-    return list_scenarios() if not d else sorted(f"{d}/{p.stem}" for p in (DIR / d).glob("*.toml"))
+    return sorted(p.stem if not d else f"{d}/{p.stem}" for p in (DIR / d).glob("*.toml"))
