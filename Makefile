@@ -37,7 +37,7 @@ report: $(STAMP)
 	$(PY) -m perception.benchmark --detector ipm-classic --detector-arg pose_estimator=clgo --split balanced \
 	  --frames 200 --pose gt,fixed,predicted --json results/bench_ipm_classic_balanced.json
 	$(PY) run_eval.py --out results/default --workers 2
-	$(PY) -m perception.centre_error --json results/centre_error.json
+	$(PY) -m evaluation.centre_error --json results/centre_error.json
 	$(PY) run_eval.py --detector ipm-classic --detector-arg pose_estimator=clgo --pose gt fixed tracked \
 	  --out results/ipm_classic --workers 2
 	$(PY) run_eval.py --sweep bump-height --pose gt predicted tracked --out results/sweep_bump --workers 2

@@ -22,6 +22,7 @@ from scenarios.sweeps import apply_sweep
 from .detectors import make_detector
 from .gallery import Gallery
 from .jobs import Job, job_config
+from .loop import drive
 from .scorecard import lat_accel_exceed_s
 
 def load_scenario(job: Job):
@@ -64,17 +65,14 @@ TRACE_KEYS = ("t", "offset", "pitch_true", "pitch_used", "pitch_est", "height_tr
 def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, agent) -> Recording:
     """Drive one episode: perception, agent and env, step by step, recording the traces, the
     detector's errors, the lane metric, the video frames and the gallery's worst moments."""
-    obs, info = env.reset(seed=job.seed)
     pipe.reset()
     agent.reset()
     acc = Accumulator()
     gallery = Gallery((base.road.lane_width - VEHICLE_WIDTH_M) / 2)
     tr = {k: [] for k in TRACE_KEYS}
     errors, frames = [], []
-    terminated = truncated = False
-    s0, steps = info["s"], 0
-    pitch0, height0 = info["cam_pitch"], info["cam_height"]
-    while not (terminated or truncated):
+
+    def act(obs, info):
         d = pipe(obs, info)
         if d.error:
             errors.append({"t": info["t"], "error": d.error})
@@ -88,14 +86,17 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
         tr["pitch_est"].append(d.estimated_pose.pitch_rad if d.estimated_pose else math.nan)
         if job.video:
             frames.append(_overlay(obs["image"], info, lanes, base.K))
-        action = agent.act(d, obs, info)
-        obs, _, terminated, truncated, info = env.step(action)
+        return agent.act(d, obs, info)
+
+    def after_step(info):
         for k, v in (("t", info["t"]), ("offset", info["lateral_offset"]), ("pitch_true", info["cam_pitch"]),
                      ("height_true", info["cam_height"]), ("lat_accel", info["lat_accel"]), ("speed", info["speed"])):
             tr[k].append(float(v))
-        steps += 1
-    return Recording(tr, errors, acc, steps, info["s"] - s0, bool(terminated), info.get("termination", ""),
-                     pitch0, height0, frames, gallery.records(base.K))
+
+    run = drive(env, job.seed, act, after_step)
+    first, last = run.first_info, run.last_info
+    return Recording(tr, errors, acc, run.steps, last["s"] - first["s"], run.terminated, last.get("termination", ""),
+                     first["cam_pitch"], first["cam_height"], frames, gallery.records(base.K))
 
 
 def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:

@@ -6,7 +6,7 @@ as ``dev' = a dev + b u`` with ``u`` the longitudinal acceleration the agent com
 (braking pitches the nose down): ``x = [level_h, dev_h, level_phi, dev_phi]``; the detector
 measures ``z = [h - h0, phi - phi0] = [level_h + dev_h, level_phi + dev_phi]``. ``a``, ``b``, the
 deviation's process noise and the measurement noise ``R`` are fitted from simulated runs by
-:mod:`perception.tracker_fit` and stored in ``tracker_params.json`` beside this file.
+:mod:`evaluation.tracker_fit` and stored in ``tracker_params.json`` beside this file.
 
 Outliers are gated by the Mahalanobis distance of the innovation (chi-square, 2 dof); after
 ``max_rejects`` consecutive rejections the filter re-initialises on the measurement. A missing

@@ -3,8 +3,8 @@
 * ``clgo_env`` imports nothing from ``perception``, ``agents``, ``scenarios`` or ``run_eval``;
 * the detectors, the CLGo model and its losses import only ``clgo_env.geometry`` (the camera
   model) and ``clgo_env.atomic`` (atomic file writes) from the env;
-  the training and evaluation CLIs (``benchmark``, ``centre_error``, ``tracker_fit``, CLGo's
-  ``train`` and its ``data`` stream) may also use ``clgo_env.dataset`` / ``clgo_env.env``;
+  perception's offline CLIs (``benchmark``, CLGo's ``train`` and its ``data`` stream) may also
+  use ``clgo_env.dataset`` / ``clgo_env.env``;
 * ``agents`` use ``perception``'s types only; nothing below ``evaluation`` imports it, and no
   package imports ``run_eval``;
 * and there is no import cycle between modules.
@@ -80,6 +80,14 @@ def test_nobody_imports_run_eval_and_only_run_eval_imports_evaluation():
     assert not [m for m, imps in GRAPH.items() if "run_eval" in imps]
     users = {m for m, imps in GRAPH.items() if any(i.startswith("evaluation") for i in imps)}
     assert {m for m in users if not m.startswith("evaluation")} <= {"run_eval"}
+
+
+@pytest.mark.parametrize("module", sorted(m for m in GRAPH if m.startswith(("perception", "scenarios"))))
+def test_perception_and_scenarios_import_nothing_above_them(module):
+    """The middle layer: perception and the scenario files import neither agents nor evaluation
+    (the tools that drive the env with an agent live in evaluation/)."""
+    bad = {i for i in GRAPH[module] if i.split(".")[0] in ("agents", "evaluation", "run_eval")}
+    assert not bad, f"{module} imports {sorted(bad)}"
 
 
 def test_agents_use_only_perception_types():

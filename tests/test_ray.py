@@ -1,4 +1,5 @@
-"""run_eval.py --backend ray on a local Ray (2 CPUs): the same results as a serial run, byte for byte;
+"""run_eval.py --backend ray on a local, token-authenticated Ray (2 CPUs, ``RAY_AUTH_MODE=token``
+where the installed Ray knows it: 2.52 and later): the same results as a serial run, byte for byte;
 a failing episode is recorded and the run goes on; the offline benchmark splits frames across
 tasks with the same metrics. Skipped where Ray is not installed (the ``ray`` extra; ``make test``
 installs it)."""
@@ -26,12 +27,24 @@ class Exploding(PurePursuitAgent):
         return super().act(detection, obs, info)
 
 
+def _token_auth_known() -> bool:
+    major, minor = (int(x) for x in ray.__version__.split(".")[:2])
+    return (major, minor) >= (2, 52)
+
+
 @pytest.fixture(scope="module")
 def local_ray():
+    old = os.environ.get("RAY_AUTH_MODE")
+    if _token_auth_known():
+        os.environ["RAY_AUTH_MODE"] = "token"  # ray.init generates the token of a local cluster itself
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
              runtime_env={"env_vars": {"PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}})
     yield
     ray.shutdown()
+    if old is None:
+        os.environ.pop("RAY_AUTH_MODE", None)
+    else:
+        os.environ["RAY_AUTH_MODE"] = old
 
 
 def test_ray_backend_writes_what_a_serial_run_writes(local_ray, tmp_path):

@@ -81,7 +81,7 @@ def test_pose_dependent_detector_is_refused_for_estimated_pose_sources():
 
 
 def test_tracker_fit_recovers_a_known_suspension_model():
-    from perception.tracker_fit import fit
+    from evaluation.tracker_fit import fit
 
     rng = np.random.default_rng(0)
     a_true, b_true = 0.9, 0.002

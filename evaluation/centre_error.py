@@ -1,6 +1,6 @@
 """Ego-lane centre error at 8 m along the built-in scenarios, with the true pose.
 
-    python -m perception.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8]
+    python -m evaluation.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8]
 
 The car is driven by the oracle agent (steering on ground truth), so that every detector sees the
 same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
@@ -37,16 +37,18 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
     from perception.pipeline import PerceptionPipeline
     from scenarios import load
 
+    from .loop import drive
+
     sc = load(name)
     env = LaneKeepingEnv(sc)
     pipe = PerceptionPipeline(detector, "gt")
     agent = agents.create("oracle", scenario=sc, dt=1.0 / sc.policy_hz)
-    obs, info = env.reset(seed=seed)
     pipe.reset()
     agent.reset()
     errors, missing, k = [], 0, 0
-    done = False
-    while not done:
+
+    def act(obs, info):
+        nonlocal missing, k
         if k % every == 0:
             truth = true_centre_x(info, y_eval)
             if np.isfinite(truth):
@@ -57,9 +59,10 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
                     missing += 1
                 else:
                     errors.append(c.x_at(y_eval) - truth)
-        obs, _, terminated, truncated, info = env.step(agent.act(None, obs, info))
-        done = terminated or truncated
         k += 1
+        return agent.act(None, obs, info)
+
+    drive(env, seed, act)
     e = np.abs(np.array(errors))
     return {"scenario": sc.name, "frames": len(errors) + missing, "missing": missing,
             "mean_abs_m": float(e.mean()) if e.size else float("nan"),
@@ -72,7 +75,7 @@ def main(argv=None) -> int:
     from perception.plugins import parse_kwargs
     from scenarios import list_scenarios
 
-    p = argparse.ArgumentParser(prog="python -m perception.centre_error", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m evaluation.centre_error", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--detector", default="clgo")
     p.add_argument("--detector-arg", action="append", default=[], metavar="KEY=VALUE")

@@ -1,6 +1,6 @@
 """Fit the pose tracker's model and noise from simulated runs; writes ``tracker_params.json``.
 
-    python -m perception.tracker_fit [--detector clgo] [--scenarios ...] [--every 2] [--out PATH]
+    python -m evaluation.tracker_fit [--detector clgo] [--scenarios ...] [--every 2] [--out PATH]
 
 1. Drives every given scenario (a ground-truth lateral controller and the scenario's speed
    profile, so the car pitches as it would under any agent) and records the true camera height
@@ -20,30 +20,32 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .tracker import PARAMS_FILE
+from perception.tracker import PARAMS_FILE
+
+from .loop import drive
 
 
 def simulate(names, detector, every: int):
     from clgo_env.env import LaneKeepingEnv, speed_control
-
-    from .detector import FrameInput
+    from perception.detector import FrameInput
 
     traces, errors = [], []
     for name in tqdm(names, desc="simulate"):
         env = LaneKeepingEnv(name)
-        obs, info = env.reset(seed=0)
-        rows, k, done = [], 0, False
-        while not done:
+        rows, k = [], 0
+
+        def act(obs, info):
+            nonlocal k
             if detector is not None and k % every == 0:
                 est = detector.estimate_pose(FrameInput(obs["image"]))
                 errors.append((est.height_m - info["cam_height"], est.pitch_rad - info["cam_pitch"]))
             accel = speed_control(info["speed"], env.scenario.target_speed(info["t"] + env.dt), env.params)
             steer = 0.05 * info["lateral_offset"] - 0.5 * info["heading_error"]
-            a = env.params.action(steer, accel)
             rows.append((info["cam_height"] - info["mount_height"], info["cam_pitch"] - info["mount_pitch"], accel))
-            obs, _, term, trunc, info = env.step(a)
-            done = term or trunc
             k += 1
+            return env.params.action(steer, accel)
+
+        drive(env, 0, act)
         traces.append((np.array(rows), env.dt))
     return traces, np.array(errors)
 
@@ -79,7 +81,7 @@ def main(argv=None) -> int:
     p.add_argument("--every", type=int, default=2)
     p.add_argument("--out", type=Path, default=PARAMS_FILE)
     a = p.parse_args(argv)
-    from .detector import create
+    from perception.detector import create
 
     det = create(a.detector) if a.detector else None
     traces, errors = simulate(a.scenarios or scenarios.list_scenarios(), det, a.every)
@@ -89,7 +91,7 @@ def main(argv=None) -> int:
         bias = errors.mean(0)
     else:
         R, bias = np.diag([0.03 ** 2, math.radians(0.5) ** 2]), np.zeros(2)
-    from .io import atomic_write_text
+    from perception.io import atomic_write_text
 
     out = {"dt": dt, "F": F.tolist(), "B": B.tolist(), "Q": Q.tolist(), "R": R.tolist(),
            "source": f"perception.tracker_fit: {len(traces)} episodes, {sum(len(t[0]) for t in traces)} steps, "
