@@ -32,12 +32,7 @@ def atomic_path(path):
 
 def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically (flushed to disk before the rename)."""
-    with atomic_path(path) as tmp:
-        with open(tmp, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-    return Path(path)
+    return atomic_write_bytes(path, text.encode())
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:
