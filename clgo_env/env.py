@@ -13,12 +13,13 @@ from gymnasium import spaces
 
 from . import geometry
 from .render import Obstacle, RenderConfig, Renderer
-from .road import Road
+from .road import ROAD_END_MARGIN_M, Road
 from .scenario import Scenario
 from .truth import annotate
 from .vehicle import Vehicle, VehicleParams
 
 SIM_HZ = 100.0
+OFF_ROAD_MARGIN_M = 0.5  # the centre of gravity this far beyond the road's outer line ends the episode
 EGO_CENTRE_POINTS = 130  # rows of info["ego_centre"] (padded), so that vector envs can stack it
 EGO_LENGTH_M, EGO_WIDTH_M = 4.6, 1.8  # the ego's footprint for collisions
 
@@ -156,7 +157,7 @@ class LaneKeepingEnv(gym.Env):
         st = self._state
         half = self.road.half_width
         reason = ""
-        if abs(st.d) > half + 0.5:
+        if abs(st.d) > half + OFF_ROAD_MARGIN_M:
             reason = "off_road"
         elif self._collides(st):
             reason = "collision"
@@ -164,7 +165,7 @@ class LaneKeepingEnv(gym.Env):
             reason = "camera_pose_out_of_range"
         terminated = bool(reason)
         truncated = bool(not terminated and (self.t >= self.scenario.duration_s - 1e-9
-                                             or st.s > self.road.length - 150.0))
+                                             or st.s > self.road.length - ROAD_END_MARGIN_M))
         obs = self._observe()
         self._info["termination"] = reason
         e = self._info["lateral_offset"]

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import geometry
 from .appearance import Appearance
-from .road import EgoFrame, Road, terrain_visible
+from .road import ROAD_END_MARGIN_M, EgoFrame, Road, terrain_visible
 
 SHIFT = 4  # sub-pixel bits for OpenCV polygon vertices
 SCALE = 1 << SHIFT
@@ -24,6 +24,30 @@ _OUTLINE = np.linspace(0, 2 * np.pi, 9)[:-1]  # the 8 outline angles of a shadow
 _BOX_S = np.array([-1.0, -1, 1, 1, -1, -1, 1, 1])  # a vehicle's 8 corners: half-lengths along s,
 _BOX_D = np.array([-1.0, 1, -1, 1, -1, 1, -1, 1])  # half-widths across, and on the road or on top
 _BOX_UP = np.array([0.0, 0, 0, 0, 1, 1, 1, 1])
+#: the background image is this many frame heights tall: sky above and terrain below a horizon that
+#: moves with the pitch (the frame is a window into it)
+BACKGROUND_HEIGHTS = 1.5
+
+
+@dataclass
+class StripLayout:
+    """Which rows of the projected edge grid bound each strip, fixed per road: the terrain,
+    shoulder and asphalt strips, then per lane line its paint stripes and its footprint."""
+
+    surface: list[tuple[int, int]]
+    markings: list[tuple[list[tuple[int, int]], tuple[int, int]]]
+
+
+@dataclass
+class ProjectedScene:
+    """One frame's road and objects in the image (:meth:`Renderer._project_scene`)."""
+
+    surface: list  # the terrain, shoulder and asphalt strips (_Strip)
+    markings: list  # per lane line (marking, its stripes' strips, its footprint's strip)
+    stretches: list  # runs (a, b) of segments a..b-1 the camera sees, far first (crests hide the rest)
+    patches: "_Casters"
+    shadows: "_Casters"
+    cars: list  # per obstacle its 8 box corners (fixed-point [8, 2]), or None where one is behind the camera
 
 
 @dataclass(frozen=True)
@@ -42,7 +66,7 @@ class Obstacle:
 class RenderConfig:
     height: int = geometry.DEFAULT_SIZE[0]
     width: int = geometry.DEFAULT_SIZE[1]
-    far_m: float = 150.0  # how far ahead the road is drawn [m]
+    far_m: float = ROAD_END_MARGIN_M  # how far ahead the road is drawn [m]
     terrain_m: float = 40.0  # terrain drawn this far beside the road [m]
 
     def __post_init__(self):
@@ -83,14 +107,15 @@ class Renderer:
         self._outlines = [(c[:, 0:1] + c[:, 2:3] * np.cos(_OUTLINE), c[:, 1:2] + c[:, 3:4] * np.sin(_OUTLINE))
                           for c in (self._patches, self._shadows)]
         self._paint_edges = self._marking_edges()
-        self._edges = self._edge_offsets()
+        self._edge_d, self._layout = self._edge_offsets()
 
     # ------------------------------------------------------------------ setup
     def _make_background(self, top, horizon, terrain) -> np.ndarray:
         H, W = self.config.height, self.config.width
-        t = np.linspace(0.0, 1.0, int(1.5 * H))[:, None] ** 0.6
+        n = int(BACKGROUND_HEIGHTS * H)
+        t = np.linspace(0.0, 1.0, n)[:, None] ** 0.6
         sky = (1 - t) * np.array(top) + t * np.array(horizon)
-        t2 = np.linspace(0.0, 1.0, int(1.5 * H))[:, None] ** 0.3
+        t2 = np.linspace(0.0, 1.0, n)[:, None] ** 0.3
         ground = (1 - t2) * (0.6 * np.array(horizon) + 0.4 * np.array(terrain)) + t2 * np.array(terrain)
         column = np.concatenate([sky, ground]).astype(np.uint8)
         return np.ascontiguousarray(np.repeat(column[:, None, :], W, axis=1))
@@ -144,20 +169,20 @@ class Renderer:
         vehicle_mask = np.zeros((H, W), np.uint8) if masks else None
         s = self.sample_s(s_ref)
         obstacles = sorted(obstacles, key=lambda o: -(o.s_m - s_ref))  # far first
-        surface, markings, stretches, patches, shadows, cars = self._project_scene(frame, s, h, phi, obstacles)
-        for k, (a, b) in enumerate(stretches):
+        scene = self._project_scene(frame, s, h, phi, obstacles)
+        for k, (a, b) in enumerate(scene.stretches):
             seg = np.zeros(len(s) - 1, bool)
             seg[a:b] = True
-            for strip, color in zip(surface, (self.c_terrain, self.c_shoulder, self.c_asphalt)):
+            for strip, color in zip(scene.surface, (self.c_terrain, self.c_shoulder, self.c_asphalt)):
                 strip.fill(img, seg, color)
-            self._draw_casters(img, patches, s[a], s[b], shade=None)
-            self._draw_markings(img, paint_mask, markings, seg, 0.5 * (s[:-1] + s[1:]))
+            self._draw_casters(img, scene.patches, s[a], s[b], shade=None)
+            self._draw_markings(img, paint_mask, scene.markings, seg, 0.5 * (s[:-1] + s[1:]))
             if self.shadow_keep < 1.0:
-                self._draw_casters(img, shadows, s[a], s[b], shade=self.shadow_keep)
+                self._draw_casters(img, scene.shadows, s[a], s[b], shade=self.shadow_keep)
             # vehicles whose rear stands on this stretch (the farthest stretch also takes those beyond)
-            s_near = s[a] if k < len(stretches) - 1 else -np.inf
+            s_near = s[a] if k < len(scene.stretches) - 1 else -np.inf
             s_far = s[b] if k > 0 else np.inf
-            for o, corners in zip(obstacles, cars):
+            for o, corners in zip(obstacles, scene.cars):
                 rear = o.s_m - o.length_m / 2
                 if corners is not None and (s_near <= rear < s_far or (k == 0 and rear >= s_far)):
                     self._draw_vehicle(img, vehicle_mask, corners, o.color)
@@ -168,33 +193,32 @@ class Renderer:
         """The background (sky gradient over terrain) with its horizon where the camera sees it."""
         H = self.config.height
         v_h = geometry.horizon_row(phi - frame.slope, self.K)
-        off = int(np.clip(round(1.5 * H - v_h), 0, self._background.shape[0] - H))
+        off = int(np.clip(round(BACKGROUND_HEIGHTS * H - v_h), 0, self._background.shape[0] - H))
         return self._background[off:off + H].copy()
 
-    def _edge_offsets(self) -> tuple[np.ndarray, int]:
-        """Lateral offsets [m] of every edge of the road's strips (lines of constant offset), in
-        pairs: the terrain, shoulder and asphalt strips, then per lane line its paint stripes and
-        its footprint (what the paint mask records); and how many of them are surface edges."""
+    def _edge_offsets(self) -> tuple[np.ndarray, StripLayout]:
+        """Lateral offsets [m] of every edge of the road's strips (lines of constant offset): the
+        terrain, shoulder and asphalt strips, then per lane line its paint stripes and its
+        footprint (what the paint mask records); and which rows bound which strip."""
         road = self.road
         half = road.half_width
         sh = half + road.config.shoulder_m
-        surface = [(-sh - self.config.terrain_m, sh + self.config.terrain_m), (-sh, sh), (-half - 0.3, half + 0.3)]
-        offsets = [d for pair in surface for d in pair]
-        for stripes, foot in self._paint_edges:
-            offsets += [d for pair in stripes + [foot] for d in pair]
-        return np.array(offsets), 2 * len(surface)
+        offsets: list[float] = []
 
-    def _project_scene(self, frame: EgoFrame, s: np.ndarray, h: float, phi: float, obstacles):
+        def edge_pair(pair) -> tuple[int, int]:
+            offsets.extend(pair)
+            return len(offsets) - 2, len(offsets) - 1
+
+        surface = [edge_pair(p) for p in
+                   ((-sh - self.config.terrain_m, sh + self.config.terrain_m), (-sh, sh), (-half - 0.3, half + 0.3))]
+        markings = [([edge_pair(p) for p in stripes], edge_pair(foot)) for stripes, foot in self._paint_edges]
+        return np.array(offsets), StripLayout(surface, markings)
+
+    def _project_scene(self, frame: EgoFrame, s: np.ndarray, h: float, phi: float, obstacles) -> ProjectedScene:
         """Everything of the frame projected in one go: the strips' edges and the centreline
-        sampled at ``s``, and the objects near ``[s[0], s[-1]]`` (:meth:`_object_points`).
-
-        Returns the surface strips, per lane line ``(marking, stripes, footprint)``, the visible
-        stretches (runs ``(a, b)`` of segments ``a..b-1`` the camera sees, far first; crests hide
-        what lies behind them), the patches and shadows (:class:`_Casters`) and per obstacle its
-        8 box corners (fixed-point ``[8, 2]``; ``None`` where one lies behind the camera)."""
+        sampled at ``s``, and the objects near ``[s[0], s[-1]]`` (:meth:`_object_points`)."""
         road = self.road
-        edge_d, n_surface = self._edges
-        rows = np.append(edge_d, 0.0)  # the edges, then the centreline (for the crest test)
+        rows = np.append(self._edge_d, 0.0)  # the edges, then the centreline (for the crest test)
         (S_obj, D_obj, up_obj), casters = self._object_points(s[0], s[-1], obstacles)
         n_s, n_grid = len(s), len(rows) * len(s)
         grid = road.position(s[None, :], rows[:, None]).reshape(-1, 2)  # the road is sampled once per s
@@ -215,16 +239,14 @@ class Renderer:
         e_pix, e_depth = pix[:n_grid].reshape(len(rows), n_s, 2), depth[:n_grid].reshape(len(rows), n_s)
         e_front = front[:n_grid].reshape(len(rows), n_s)
         front_seg = e_front[:, :-1] & e_front[:, 1:]  # both ends of a segment in front of the camera
-        edges = iter(range(len(edge_d)))
 
-        def strip() -> _Strip:
-            i, j = next(edges), next(edges)
+        def strip(pair: tuple[int, int]) -> _Strip:
+            i, j = pair
             return _Strip(e_pix[i], e_pix[j], front_seg[i] & front_seg[j], e_depth[i])
 
-        surface_strips = [strip() for _ in range(n_surface // 2)]
-        markings = []
-        for line, (stripes, _) in enumerate(self._paint_edges):
-            markings.append((road.markings[line], [strip() for _ in stripes], strip()))
+        surface_strips = [strip(p) for p in self._layout.surface]
+        markings = [(road.markings[line], [strip(p) for p in stripes], strip(foot))
+                    for line, (stripes, foot) in enumerate(self._layout.markings)]
         vis = terrain_visible(ego[n_grid - n_s:n_grid], geometry.camera_centre(h, phi))
         stretches = _runs(vis[:-1] & vis[1:])[::-1]
 
@@ -240,7 +262,7 @@ class Renderer:
         for _ in obstacles:
             cars.append(pix[i:i + 8] if front[i:i + 8].all() else None)
             i += 8
-        return surface_strips, markings, stretches, groups[0], groups[1], cars
+        return ProjectedScene(surface_strips, markings, stretches, groups[0], groups[1], cars)
 
     def _object_points(self, s0: float, s1: float, obstacles):
         """Road points ``(S, D, height above the road)`` of what stands on the road: the outline
@@ -390,7 +412,7 @@ def _casters(rng, road: Road, per_100m: int, across: bool) -> np.ndarray:
     n = int(per_100m * road.length / 100.0)
     if n == 0:
         return np.zeros((0, 5))
-    s = rng.uniform(0, road.length + 150.0, n)
+    s = rng.uniform(0, road.length + ROAD_END_MARGIN_M, n)
     half = road.half_width + road.config.shoulder_m
     if across:  # tree and pole shadows reaching across the road from one side
         d = rng.uniform(-half - 2, half + 2, n)

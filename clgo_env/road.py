@@ -23,6 +23,11 @@ TABLE_STEP_M = 0.1
 WEAR_CHUNK_M = 2.0  # worn paint comes and goes in chunks of this length, aligned to multiples of it
 
 
+#: the road goes on at least this far beyond the ego: what the camera draws ahead (the renderer's
+#: ``far_m``); the env truncates an episode this far before the road ends, and the scenario loader
+#: asks for a road this much longer than the drive
+ROAD_END_MARGIN_M = 150.0
+
 @dataclass(frozen=True)
 class Piece:
     """One piece of the plan-view centreline: ``length_m`` [m] at constant ``curvature`` [1/m]

@@ -23,7 +23,7 @@ else:  # pragma: no cover
 from .appearance import Appearance
 from .elevation import Bump, ElevationConfig, Feature, Hill
 from .faults import PoseFaults
-from .road import Marking, Piece, RoadConfig
+from .road import ROAD_END_MARGIN_M, Marking, Piece, RoadConfig
 from .spec import bounded, spec
 from .geometry import MOUNT_HEIGHT_M, MOUNT_PITCH_RAD
 
@@ -269,7 +269,7 @@ class _Parser:
                       mount_height_m=self.field(cam, "mount_height_m", "camera", Scenario),
                       mount_pitch_rad=self.field(cam, "mount_pitch_deg", "camera", Scenario, "mount_pitch_rad"),
                       faults=faults, source=str(self.path))
-        need = start_s + sc.route_length_m + 150.0
+        need = start_s + sc.route_length_m + ROAD_END_MARGIN_M
         length = sum(p.length_m for p in road.pieces)
         if length < need:
             self.fail("road.pieces", f"a road at least {need:.0f} m long for this duration and speed profile",
