@@ -27,16 +27,20 @@ test: $(STAMP)
 clean:
 	rm -rf $(VENV) results
 
-# Every figure quoted in the README, regenerated (about 25 minutes on 2 cores).
+# Every figure quoted in the README, regenerated (about 60 minutes on 2 cores).
 report: $(STAMP)
 	$(PY) -m perception.clgo.plot_log --chain runs/s1/log.csv runs/s1_h100/log.csv runs/s1_c3/log.csv runs/s2/log.csv runs/s2_c3/log.csv runs/s2_endD/log.csv --out docs/clgo_learning_curve.png || true
 	$(PY) -m perception.precision_audit
-	for s in balanced rare visual hills; do \
+	for s in balanced rare visual hills curves; do \
 	  $(PY) -m perception.benchmark --detector clgo --split $$s --frames 200 --pose gt,fixed,predicted \
 	    --json results/bench_clgo_$$s.json || exit 1; done
 	$(PY) -m perception.benchmark --detector ipm-classic --detector-arg pose_estimator=clgo --split balanced \
 	  --frames 200 --pose gt,fixed,predicted --json results/bench_ipm_classic_balanced.json
 	$(PY) run_eval.py --out results/default --workers 2
+	$(PY) run_eval.py --suite hard --workers 2 --out results/hard
+	$(PY) run_eval.py --suite hard --detector oracle-2d --pose gt fixed --check-headroom --workers 2 --out results/headroom
+	$(PY) run_eval.py --suite hard --sweep calibration-pitch --detector oracle-2d --pose gt fixed --workers 2 \
+	  --out results/sweep_calibration_pitch
 	$(PY) -m evaluation.centre_error --json results/centre_error.json
 	$(PY) run_eval.py --detector ipm-classic --detector-arg pose_estimator=clgo --pose gt fixed tracked \
 	  --out results/ipm_classic --workers 2

@@ -1,6 +1,7 @@
 """Markdown tables for the README from the results files that `make report` writes.
 
-    python benchmarks/readme_tables.py   # reads results/bench_*.json, results/default, results/ipm_classic
+    python benchmarks/readme_tables.py   # reads results/bench_*.json, results/default, results/ipm_classic,
+                                         # results/hard, results/headroom (scorecards)
 """
 from __future__ import annotations
 
@@ -30,10 +31,27 @@ def closed_loop(path: Path) -> list[str]:
     return rows
 
 
+def scorecard(path: Path) -> list[str]:
+    """A run's scorecard: score with its 95 % interval, departures, F, and the paired difference
+    against gt (n.s. where its interval holds 0)."""
+    def ci(c, spec=".1f"):
+        return f"[{format(c[0], spec)}, {format(c[1], spec)}]" if c else "-"
+
+    rows = ["| scenario | pose | score [95 % CI] | departures | lat. accel > 3 m/s^2 [s] | lane F | diff vs gt [95 % CI] |",
+            "|---|---|---|---|---|---|---|"]
+    for r in json.loads(path.read_text())["rows"]:
+        sc = r["scenario"] + (f" {r['sweep']}={r['severity']:g}" if r["sweep"] else "")
+        diff = "" if r["pose"] == "gt" or r["diff_vs_gt"] is None else (
+            f"{r['diff_vs_gt']:+.1f} {ci(r['diff_ci95'], '+.1f')}" + ("" if r["significant"] else " n.s."))
+        rows.append(f"| {sc} | {r['pose']} | {r['mean_score']:.1f} {ci(r['ci95'])} | {r['departures']} | "
+                    f"{r['lat_accel_exceed_s']:.2f} | {r['lane_f_score']:.1f} | {diff} |")
+    return rows
+
+
 def main() -> None:
     print("| split | pose | Height | Pitch | F-Score | AP | Precision | X near | X far | Z near | Z far |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for s in ("balanced", "rare", "visual", "hills"):
+    for s in ("balanced", "rare", "visual", "hills", "curves"):
         p = R / f"bench_clgo_{s}.json"
         if p.exists():
             print("\n".join(offline(p, s)))
@@ -43,6 +61,11 @@ def main() -> None:
             print(f"\n{name}:\n| scenario | pose | score | RMS offset [m] | max [m] | departures | pitch err [deg] | height err [m] | F |")
             print("|---|---|---|---|---|---|---|---|---|")
             print("\n".join(closed_loop(p)))
+    for name in ("hard", "headroom", "sweep_calibration_pitch"):
+        p = R / name / "scorecard.json"
+        if p.exists():
+            print(f"\n{name} (scorecard):")
+            print("\n".join(scorecard(p)))
     p = R / "bench_ipm_classic_balanced.json"
     if p.exists():
         print("\nipm-classic offline:")

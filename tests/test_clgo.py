@@ -235,14 +235,14 @@ def test_the_features_variant_detects_through_the_detector(tmp_path):
 
 
 def test_init_from_another_basis_keeps_what_the_model_computes(tmp_path):
-    from perception.clgo.train import _load_init
+    from perception.clgo.checkpoint import load_init
 
     src = CLGo(CLGoConfig.paper()).eval()
     opt = torch.optim.Adam(src.parameters())
     w = tmp_path / "paper.pt"
     checkpoint.save_training(w, src, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
     dst = CLGo(CLGoConfig.recommended()).eval()
-    _load_init(dst, str(w))
+    load_init(dst, str(w))
     x = torch.rand(1, 3, 360, 480)
     a, b = src(x), dst(x)
     for u, v in ((a.stage1, b.stage1), (a.stage2, b.stage2)):
@@ -255,7 +255,7 @@ def test_pose_rows_branch_starts_as_a_no_op_and_then_moves_the_pose(tmp_path):
     once its last layer is non-zero the branch changes the pose (it is wired in), in every layout."""
     import dataclasses
 
-    from perception.clgo.train import _load_init
+    from perception.clgo.checkpoint import load_init
 
     torch.manual_seed(0)
     src = CLGo(CLGoConfig.recommended()).eval()
@@ -263,7 +263,7 @@ def test_pose_rows_branch_starts_as_a_no_op_and_then_moves_the_pose(tmp_path):
     w = tmp_path / "plain.pt"
     checkpoint.save_training(w, src, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [10]), 0, {})
     dst = CLGo(dataclasses.replace(CLGoConfig.recommended(), pose_rows=True)).eval()
-    _load_init(dst, str(w))
+    load_init(dst, str(w))
     x = torch.rand(2, 3, 360, 480)
     with torch.no_grad():
         a, b = src(x, run_stage2=False), dst(x, run_stage2=False)

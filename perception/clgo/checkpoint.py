@@ -1,4 +1,5 @@
-"""Training checkpoints (exact resume) and the shipped weights file, with clear errors."""
+"""Training checkpoints (exact resume) and the shipped weights file, with clear errors; starting a
+model from other weights (:func:`load_init`) and merging two runs' stages (:func:`export_merged`)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,7 +8,7 @@ import torch
 
 from clgo_env.atomic import atomic_path
 
-from .model import CLGo, CLGoConfig
+from .model import CLGo, CLGoConfig, legendre_to_monomial
 
 FORMAT = "clgo-weights-v1"
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "clgo.pt"
@@ -92,3 +93,66 @@ def _check_config(state: dict, cfg: CLGoConfig, path: Path) -> None:
     if diff:
         detail = ", ".join(f"{k}: checkpoint {a!r} vs expected {b!r}" for k, (a, b) in diff.items())
         raise ValueError(f"{path}: checkpoint is from another CLGo config ({detail})")
+
+
+# ---------------------------------------------------------------------------------------------
+# Starting from other weights, and merging the stages of two runs
+# ---------------------------------------------------------------------------------------------
+#: the lane head's last regression layer (``LaneHead.reg``'s output Linear): its outputs are the
+#: polynomial coefficients, which another basis maps linearly
+LANE_REGRESSION_OUT = "lanes.reg.4"
+#: each query's learned lateral offset (``LaneHead.x_anchor``), absent from configs without anchors
+QUERY_ANCHORS = "lanes.x_anchor"
+#: config fields that only stage 1 reads: two runs that differ only there can be merged
+STAGE1_ONLY_CONFIG = ("pose_rows",)
+
+
+def load_init(model: CLGo, path: str) -> None:
+    """Weights from ``path`` into ``model``, keeping what the model computes where configs differ:
+    lane heads of another polynomial basis are converted exactly, and query anchors that the source
+    lacks start at 0. Parameters the source lacks or that changed shape keep their initialisation."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    src_cfg = CLGoConfig.from_dict(state["config"])
+    weights = {k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()}
+    dst_cfg = model.cfg
+    n = dst_cfg.degree + 1
+    if src_cfg.poly_basis != dst_cfg.poly_basis:
+        M = legendre_to_monomial(dst_cfg.degree).double()
+        # outputs o (source basis) -> o' with o' @ M = o (legendre dst) or o' = o @ M (monomial dst)
+        T = torch.linalg.inv(M) if dst_cfg.poly_basis == "legendre" else M
+        for stage in ("stage1", "stage2"):
+            for part in ("weight", "bias"):
+                k = f"{stage}.{LANE_REGRESSION_OUT}.{part}"
+                if k in weights:
+                    w = weights[k].double()
+                    for sl in (slice(0, n), slice(n, 2 * n)):
+                        w[sl] = (T.T @ w[sl].reshape(n, -1)).reshape(w[sl].shape)
+                    weights[k] = w.float()
+    own = model.state_dict()
+    for stage in ("stage1", "stage2"):
+        k = f"{stage}.{QUERY_ANCHORS}"
+        if k in own and k not in weights:
+            weights[k] = torch.zeros_like(own[k])
+    fit = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(fit, strict=False)
+
+
+def export_merged(stage1_ckpt: Path, stage2_ckpt: Path, dest: Path) -> Path:
+    """fp16 weights with stage 1 from one training checkpoint and stage 2 from another. Their
+    configs are compared as the model reads them (a field an older checkpoint lacks had its
+    default) and only where stage 2 is concerned; the merged file carries stage 1's config."""
+    state = torch.load(stage1_ckpt, map_location="cpu", weights_only=True)
+    s2 = torch.load(stage2_ckpt, map_location="cpu", weights_only=True)
+    c1, c2 = (CLGoConfig.from_dict(c["config"]).to_dict() for c in (state, s2))
+    diff = sorted(k for k in c1 if k not in STAGE1_ONLY_CONFIG and c1[k] != c2[k])
+    if diff:
+        raise ValueError(f"{Path(stage2_ckpt).parent}: another CLGo config than {Path(stage1_ckpt).parent} "
+                         f"({', '.join(diff)}); cannot merge stage 2")
+    state["config"] = c1
+    state["model"] = {k: (s2["model"][k] if k.startswith("stage2.") else v) for k, v in state["model"].items()}
+    tmp = Path(dest).with_suffix(".merge.tmp")
+    torch.save(state, tmp)
+    try:
+        return export_weights(tmp, Path(dest))
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -45,7 +45,9 @@ STAGES = ("1", "2", "joint")
 
 @dataclass(frozen=True)
 class Recipe:
-    """Optimiser and schedule (the A/Bs behind each default are in docs/training.md)."""
+    """Optimiser and schedule (the A/Bs behind each default are in docs/training.md): the one
+    owner of these fields; the command line's ``--lr``, ``--head-lr-mult``, ``--warmup``,
+    ``--final-lr-frac``, ``--batch``, ``--clip`` and ``--no-aux-loss`` are built from them."""
 
     lr: float = 1e-3
     """peak learning rate of the body (backbone + transformer)"""
@@ -94,16 +96,12 @@ class Args:
     """what to train: 1 | 2 | joint"""
     steps: int = 20000
     """total optimisation steps (the cosine schedule ends here)"""
-    batch: int = 16
+    recipe: Recipe = dataclasses.field(default_factory=Recipe)
+    """optimiser and schedule (its fields are options of their own: --lr, --batch, ...)"""
     views: int = 16
     """frames drawn from each rendered scene (one per batch, over this many batches)"""
-    lr: float = 1e-3
-    warmup: int = 100
-    final_lr_frac: float = 0.05
-    head_lr_mult: float = 1.0
     bound_loss: str = "kl"
     """how lane bounds are scored: kl (no vanishing gradient at a saturated head) or l1 (the paper's)"""
-    no_aux_loss: bool = False
     set: str = ""
     """CLGoConfig overrides for a new model, e.g. 'top_stride=16,dropout=0.1' (default: recommended())"""
     paper: bool = False
@@ -147,9 +145,8 @@ class Args:
     """with --export: take stage 2's weights from this run directory's checkpoint"""
 
     @property
-    def recipe(self) -> Recipe:
-        return Recipe(self.lr, self.head_lr_mult, self.warmup, self.final_lr_frac, self.batch, 1.0,
-                      not self.no_aux_loss)
+    def batch(self) -> int:
+        return self.recipe.batch
 
     def scene_mix(self) -> tuple[tuple[str, float], ...]:
         from clgo_env.dataset import check_split
@@ -189,11 +186,21 @@ def parse_args(argv=None) -> Args:
     p = argparse.ArgumentParser(prog="python -m perception.clgo.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in dataclasses.fields(Args):
+        if f.name == "recipe":
+            continue
         if isinstance(f.default, bool):
             p.add_argument(f"--{f.name.replace('_', '-')}", action="store_true")
         else:
             p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
-    args = Args(**vars(p.parse_args(argv)))
+    recipe_fields = [f for f in dataclasses.fields(Recipe)]
+    for f in recipe_fields:
+        if f.name == "aux_loss":
+            p.add_argument("--no-aux-loss", dest="aux_loss", action="store_false", help="no DETR auxiliary losses")
+        else:
+            p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
+    ns = vars(p.parse_args(argv))
+    recipe = Recipe(**{f.name: ns.pop(f.name) for f in recipe_fields})
+    args = Args(**ns, recipe=recipe)
     if args.stage not in STAGES:
         p.error(f"--stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
     if args.bound_loss not in BOUND_LOSSES:
@@ -255,38 +262,6 @@ VAL_KEYS = ("val_err_h_m", "val_err_phi_deg", "val_s1_pts", "val_s2_pts", "val_s
             "val_s2_precision", "val_s2_recall", "val_s2_end_m", "val_s2_near")
 
 
-def _load_init(model: CLGo, path: str) -> None:
-    """Weights from ``path`` into ``model``, keeping what the model computes where configs differ:
-    lane heads of another polynomial basis are converted exactly, and query anchors that the source
-    lacks start at 0. Parameters the source lacks or that changed shape keep their initialisation."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    src_cfg = CLGoConfig.from_dict(state["config"])
-    weights = {k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()}
-    dst_cfg = model.cfg
-    n = dst_cfg.degree + 1
-    if src_cfg.poly_basis != dst_cfg.poly_basis:
-        from .model import legendre_to_monomial
-
-        M = legendre_to_monomial(dst_cfg.degree).double()
-        # outputs o (source basis) -> o' with o' @ M = o (legendre dst) or o' = o @ M (monomial dst)
-        T = torch.linalg.inv(M) if dst_cfg.poly_basis == "legendre" else M
-        for stage in ("stage1", "stage2"):
-            for part in ("weight", "bias"):
-                k = f"{stage}.lanes.reg.4.{part}"
-                if k in weights:
-                    w = weights[k].double()
-                    for sl in (slice(0, n), slice(n, 2 * n)):
-                        w[sl] = (T.T @ w[sl].reshape(n, -1)).reshape(w[sl].shape)
-                    weights[k] = w.float()
-    own = model.state_dict()
-    for stage in ("stage1", "stage2"):
-        k = f"{stage}.lanes.x_anchor"
-        if k in own and k not in weights:
-            weights[k] = torch.zeros_like(own[k])
-    fit = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape}
-    model.load_state_dict(fit, strict=False)
-
-
 def perturbed_pose(h: torch.Tensor, phi: torch.Tensor, args: Args, gen: torch.Generator):
     """The IPM pose for stage 2: the true pose, with Gaussian errors on a share of the frames."""
     n = h.shape[0]
@@ -312,7 +287,7 @@ class Trainer:
             cfg = CLGoConfig.from_dict(saved)
         self.model = CLGo(cfg)
         if args.init and not resuming:
-            _load_init(self.model, args.init)
+            checkpoint.load_init(self.model, args.init)
         self.model.to(self.device)
         if args.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)  # the top view follows (CLGo.channels_last)
@@ -346,7 +321,7 @@ class Trainer:
     def losses(self, batch: dict) -> tuple[torch.Tensor, dict]:
         a, model = self.args, self.model
         images = model.normalise(batch["image"])
-        aux = not a.no_aux_loss
+        aux = a.recipe.aux_loss
         if a.stage == "2":
             gen = torch.Generator().manual_seed(a.seed * 1_000_003 + self.step)
             h, phi = perturbed_pose(batch["h"], batch["phi"], a, gen)
@@ -456,32 +431,12 @@ class _ApolloStream(torch.utils.data.IterableDataset):
             n += W
 
 
-#: CLGoConfig fields that only shape stage 1: a stage-2 run may differ in them and still merge
-STAGE1_ONLY_CONFIG = ("pose_rows",)
-
-
 def export(args: Args) -> Path:
-    dest = Path(args.export)
+    """fp16 weights from the run's checkpoint; with ``--stage2-from``, stage 2 from that run's."""
     ck = Path(args.out) / "checkpoint.pt"
     if not args.stage2_from:
-        return checkpoint.export_weights(ck, dest)
-    state = torch.load(ck, map_location="cpu", weights_only=True)
-    s2 = torch.load(Path(args.stage2_from) / "checkpoint.pt", map_location="cpu", weights_only=True)
-    # configs compared as the model reads them (a field an older checkpoint lacks had its default),
-    # and only where stage 2 is concerned: the merged file carries stage 1's run's config
-    c1, c2 = (CLGoConfig.from_dict(c["config"]).to_dict() for c in (state, s2))
-    diff = sorted(k for k in c1 if k not in STAGE1_ONLY_CONFIG and c1[k] != c2[k])
-    if diff:
-        raise ValueError(f"{args.stage2_from}: another CLGo config than {args.out} ({', '.join(diff)}); "
-                         f"cannot merge stage 2")
-    state["config"] = c1
-    state["model"] = {k: (s2["model"][k] if k.startswith("stage2.") else v) for k, v in state["model"].items()}
-    tmp = dest.with_suffix(".merge.tmp")
-    torch.save(state, tmp)
-    try:
-        return checkpoint.export_weights(tmp, dest)
-    finally:
-        tmp.unlink(missing_ok=True)
+        return checkpoint.export_weights(ck, Path(args.export))
+    return checkpoint.export_merged(ck, Path(args.stage2_from) / "checkpoint.pt", Path(args.export))
 
 
 def main(argv=None) -> int:
