@@ -11,7 +11,10 @@ stage alone on them for a fixed CPU wall time with the given threads:
 * stage 1: mean height error [m] and pitch error [deg] (and its auxiliary lanes' ``|dX| + |dZ|``).
 
 ``--set KEY=VALUE`` overrides a :class:`CLGoConfig` field or a recipe field (``lr``, ``warmup``,
-``batch``), so that recipe A/Bs run at equal CPU time. A healthy recipe memorises 32 frames to
+``batch``), so that recipe A/Bs run at equal CPU time. Each step is the trainer's own
+(:meth:`perception.clgo.train.Trainer.train_step`: its losses, clipping and optimiser, stage 2 on
+the IPM of the true pose, no pose noise); only the learning rate's decay is over the CPU budget
+instead of the steps. A healthy recipe memorises 32 frames to
 < 0.05 m and < 0.05 deg / 1 cm within 3 minutes on 2 cores. Prints one table row per evaluation.
 """
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -29,9 +33,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from clgo_env import geometry  # noqa: E402
 from clgo_env.dataset import render_sample  # noqa: E402
 from perception.clgo.data import collate, frame_to_sample  # noqa: E402
-from perception.clgo.losses import WEIGHTS, SetCriterion, total  # noqa: E402
-from perception.clgo.model import CLGo, CLGoConfig, parse_config_value  # noqa: E402
-from perception.clgo.train import Recipe, make_optimizer, warmup_cosine  # noqa: E402
+from perception.clgo.losses import WEIGHTS, SetCriterion  # noqa: E402
+from perception.clgo.model import CLGo, CLGoConfig  # noqa: E402
+from perception.clgo.train import Args, Recipe, Trainer, warmup_cosine  # noqa: E402
 
 
 @torch.no_grad()
@@ -68,75 +72,62 @@ def main(argv=None) -> int:
     p.add_argument("--weight", action="append", default=[], metavar="TERM=W",
                    help="override a loss weight (losses.WEIGHTS), e.g. cam_phi=60")
     a = p.parse_args(argv)
-    torch.set_num_threads(a.threads)
-    torch.manual_seed(a.seed)
-    cfg_over, recipe_over = {}, {}
+    cfg_over, recipe_over = [], {}
     cfg_fields = {f.name for f in dataclasses.fields(CLGoConfig)}
     recipe_fields = {f.name: f for f in dataclasses.fields(Recipe)}
     for kv in a.set:
         k, _, v = kv.partition("=")
         if k in cfg_fields:
-            cfg_over[k] = parse_config_value(k, v)
+            cfg_over.append(f"{k}={v}")
         elif k in recipe_fields:
             recipe_over[k] = type(recipe_fields[k].default)(v) if not isinstance(recipe_fields[k].default, bool) \
                 else v.lower() in ("1", "true", "yes")
         else:
             p.error(f"--set {k}: not a CLGoConfig or recipe field")
-    weights = dict(WEIGHTS)
     for kv in a.weight:
-        k, _, v = kv.partition("=")
-        if k not in weights:
-            p.error(f"--weight {k}: not a loss term ({', '.join(weights)})")
-        weights[k] = float(v)
-    cfg = dataclasses.replace(CLGoConfig.recommended(), **cfg_over)
+        if kv.partition("=")[0] not in WEIGHTS:
+            p.error(f"--weight {kv.partition('=')[0]}: not a loss term ({', '.join(WEIGHTS)})")
     recipe = dataclasses.replace(Recipe(), **recipe_over)
-    if a.init:
-        from perception.clgo.checkpoint import load_model
+    with tempfile.TemporaryDirectory() as tmp:
+        args = Args(out=tmp, stage=str(a.stage), steps=10**9, recipe=recipe, set=",".join(cfg_over),
+                    weights=",".join(a.weight), init=a.init, pose_noise_p=0.0, seed=a.seed, threads=a.threads)
+        try:
+            args.loss_weights()
+        except ValueError as e:
+            p.error(str(e))
+        trainer = Trainer(args)
+        return _memorise(trainer, a, recipe)
 
-        model = load_model(a.init)
-        cfg = model.cfg
-    else:
-        model = CLGo(cfg)
+
+def _memorise(trainer: Trainer, a, recipe: Recipe) -> int:
+    model, cfg = trainer.model, trainer.model.cfg
     model.train()
     crit = SetCriterion(cfg.intrinsics)
     samples = [frame_to_sample(render_sample("balanced", "train", a.seed, i)) for i in range(a.frames)]
     full = collate(samples)
     images = model.normalise(full["image"])
-    tops = geometry.ipm_warp(images, full["h"], full["phi"], cfg.intrinsics, cfg.top_view)
-    opt, _ = make_optimizer(model.stage2 if a.stage == 2 else model.stage1, recipe, 10**9)
-    base_lrs = [g["initial_lr"] for g in opt.param_groups]  # (the scheduler scaled "lr" already)
+    tops = geometry.ipm_warp(images, full["h"], full["phi"], cfg.intrinsics, cfg.top_view)  # for the evaluations
+    base_lrs = [g["initial_lr"] for g in trainer.opt.param_groups]  # (the scheduler scaled "lr" already)
     gen = torch.Generator().manual_seed(a.seed)
-    t0, next_eval, step, cpu = time.process_time(), 0.0, 0, 0.0
+    t0, next_eval, cpu = time.process_time(), 0.0, 0.0
     wall0 = time.time()
-    print(f"stage {a.stage}, {a.frames} frames, recipe {recipe}, config {cfg}, loss weights {weights}")
+    print(f"stage {a.stage}, {a.frames} frames, recipe {recipe}, config {cfg}, loss weights {trainer.weights}")
     print("| cpu s | wall s | step | |dX|+|dZ| [m] | near 20 m [m] | precision | recall | h [cm] | pitch [deg] |")
     print("|---|---|---|---|---|---|---|---|---|")
     while True:
         cpu = time.process_time() - t0
         if cpu >= next_eval or cpu >= a.cpu_seconds:
             m = (evaluate_stage2(model, crit, tops, full) if a.stage == 2 else evaluate_stage1(model, crit, images, full))
-            print(f"| {cpu:.0f} | {time.time() - wall0:.0f} | {step} | {m['pts']:.3f} | {m['pts_near']:.3f} | {m['precision']:.2f} | "
-                  f"{m['recall']:.2f} | {m.get('h_cm', float('nan')):.2f} | {m.get('phi_deg', float('nan')):.3f} |",
-                  flush=True)
+            print(f"| {cpu:.0f} | {time.time() - wall0:.0f} | {trainer.step} | {m['pts']:.3f} | {m['pts_near']:.3f} | "
+                  f"{m['precision']:.2f} | {m['recall']:.2f} | {m.get('h_cm', float('nan')):.2f} | "
+                  f"{m.get('phi_deg', float('nan')):.3f} |", flush=True)
             next_eval += a.eval_every
             if cpu >= a.cpu_seconds:
                 break
         idx = torch.randperm(a.frames, generator=gen)[: recipe.batch]
-        b = {k: v[idx] if torch.is_tensor(v) and v.shape[:1] == (a.frames,) else v for k, v in full.items()}
-        if a.stage == 2:
-            out = model.stage2_lanes(tops[idx], aux=recipe.aux_loss)
-            losses = crit.stage2(out, b)
-        else:
-            o = model(images[idx], run_stage2=False, aux=recipe.aux_loss)
-            losses = crit.stage1(o.stage1, o.height, o.pitch, b)
-        loss = total(losses, weights)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), recipe.clip)
-        opt.step()
-        step += 1
-        for group, lr in zip(opt.param_groups, base_lrs):
-            group["lr"] = lr * warmup_cosine(step, cpu / a.cpu_seconds, recipe)  # decay over the CPU budget
+        trainer.train_step({k: v[idx] if torch.is_tensor(v) and v.shape[:1] == (a.frames,) else v for k, v in full.items()})
+        for group, lr in zip(trainer.opt.param_groups, base_lrs):  # decay over the CPU budget
+            group["lr"] = lr * warmup_cosine(trainer.step, cpu / a.cpu_seconds, recipe)
     return 0
 
 
