@@ -75,6 +75,11 @@ class LaneKeepingEnv(gym.Env):
     ``calibration_height``, ``calibration_pitch`` (what the car believes: the ``fixed`` pose), ``termination``.
     The sign convention: ``lateral_offset`` and every X are positive to the right.
 
+    ``ground_truth=False`` skips the ground truth of the view (``lane_lines``, ``lane_visibility``,
+    ``centre_lines``, ``centre_visibility``, ``ego_centre``, ``ego_centre_points`` are absent), which
+    an RL agent trained on the frames does not read: the frames, the dynamics, the reward and every
+    other info value are the same (``tests/test_env.py``).
+
     *Ragged keys*: ``lane_lines``, ``lane_visibility``, ``centre_lines`` and
     ``centre_visibility`` are lists of arrays of varying length (one per line); gymnasium's vector
     envs stack them as object arrays. Every other value has a fixed shape and stacks as numbers.
@@ -90,7 +95,7 @@ class LaneKeepingEnv(gym.Env):
 
     def __init__(self, scenario: str | Scenario = "flat_straight", render_mode: str | None = None,
                  control: str = "steering+accel", image_size: tuple[int, int] = geometry.DEFAULT_SIZE,
-                 vehicle: VehicleParams | None = None):
+                 vehicle: VehicleParams | None = None, ground_truth: bool = True):
         if isinstance(scenario, Scenario):
             self.scenario = scenario
         else:
@@ -103,6 +108,7 @@ class LaneKeepingEnv(gym.Env):
             raise ValueError(f"control must be 'steering+accel' or 'steering', got {control!r}")
         geometry.validate_size(*image_size, "image_size")
         self.render_mode, self.control = render_mode, control
+        self.ground_truth = bool(ground_truth)
         sc = self.scenario
         self.params = vehicle or VehicleParams(mount_height_m=sc.mount_height_m, mount_pitch_rad=sc.mount_pitch_rad)
         self.road = Road(sc.road)
@@ -175,6 +181,8 @@ class LaneKeepingEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array" or self._image is None:
             return None
+        if not self.ground_truth:
+            return self._image.copy()
         from .debug_view import debug_frame
 
         return debug_frame(self._image, self._info, self.K, self.road, self.scenario)
@@ -207,7 +215,6 @@ class LaneKeepingEnv(gym.Env):
         phi = float(np.clip(st.cam_pitch, *geometry.PITCH_RANGE_RAD)) if np.isfinite(st.cam_pitch) else self.params.mount_pitch_rad
         out = self.renderer.render(st.frame, s_ref, h, phi, self.traffic(), rng=self.np_random)
         self._image = out.image
-        gt = annotate(self.road, st.frame, s_ref, h, phi, self.K, out.image, None)
         lane = int(np.argmin(np.abs(self.road.lane_offsets() - st.d)))
         ego_lane = self.scenario.ego_lane
         yaw_rate = st.yaw_rate
@@ -216,16 +223,19 @@ class LaneKeepingEnv(gym.Env):
             "lateral_offset": st.d - float(self.road.lane_offsets()[ego_lane]),
             "heading_error": st.heading_error, "lane_index": lane, "speed": st.speed, "accel": st.accel,
             "yaw_rate": yaw_rate, "lat_accel": st.speed * yaw_rate,
-            "cam_height": st.cam_height, "cam_pitch": st.cam_pitch,
-            "lane_lines": gt.lane_lines, "lane_visibility": gt.lane_visibility,
-            "centre_lines": gt.centre_lines, "centre_visibility": gt.centre_visibility,
-            "ego_centre": _fixed_rows(gt.centre_lines[ego_lane]),
-            "ego_centre_points": min(EGO_CENTRE_POINTS, len(gt.centre_lines[ego_lane])), "ego_lane": ego_lane,
+            "cam_height": st.cam_height, "cam_pitch": st.cam_pitch, "ego_lane": ego_lane,
             "target_speed": self.scenario.target_speed(self.t), "lane_width": self.road.lane_width,
             "mount_height": self.params.mount_height_m, "mount_pitch": self.params.mount_pitch_rad,
             "calibration_height": self.calibration[0], "calibration_pitch": self.calibration[1],
             "steering": self._steer, "termination": "",
         }
+        if self.ground_truth:  # the lines of the view: what perception is scored against
+            gt = annotate(self.road, st.frame, s_ref, h, phi, self.K, out.image, None)
+            self._info.update({
+                "lane_lines": gt.lane_lines, "lane_visibility": gt.lane_visibility,
+                "centre_lines": gt.centre_lines, "centre_visibility": gt.centre_visibility,
+                "ego_centre": _fixed_rows(gt.centre_lines[ego_lane]),
+                "ego_centre_points": min(EGO_CENTRE_POINTS, len(gt.centre_lines[ego_lane]))})
         return {"image": out.image, "speed": np.array([min(st.speed, 50.0)], np.float32)}
 
 

@@ -87,3 +87,24 @@ def test_small_camera_frames_show_the_same_scene():
 
     down = cv2.resize(ob["image"], (128, 96), interpolation=cv2.INTER_AREA).astype(float)
     assert np.abs(down - os_["image"].astype(float)).mean() < 20  # the same road, horizon and lanes
+
+
+def test_skipping_the_ground_truth_changes_nothing_else():
+    from clgo_env.env import LaneKeepingEnv
+
+    runs = []
+    for truth in (True, False):
+        env = LaneKeepingEnv("speed_bumps", image_size=(48, 64), ground_truth=truth)
+        obs, info = env.reset(seed=2)
+        frames, infos, rewards = [obs["image"]], [info], []
+        for _ in range(15):
+            obs, r, _, _, info = env.step(np.array([0.05, 0.3], np.float32))
+            frames.append(obs["image"])
+            infos.append(info)
+            rewards.append(r)
+        runs.append((frames, infos, rewards))
+    (f1, i1, r1), (f2, i2, r2) = runs
+    assert all(np.array_equal(a, b) for a, b in zip(f1, f2)) and r1 == r2
+    assert "lane_lines" in i1[0] and "lane_lines" not in i2[0] and "ego_centre" not in i2[-1]
+    for a, b in zip(i1, i2):
+        assert all(np.array_equal(a[k], b[k]) for k in b)
