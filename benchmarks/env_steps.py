@@ -36,6 +36,24 @@ def clgo_loop(steps: int, scenario: str = "mixed"):
     return steps / (time.perf_counter() - t)
 
 
+def rl_loop(steps: int, ground_truth: bool, scenario: str = "mixed"):
+    """What an RL user runs: 96 x 128 frames, steering only, a fixed action, with or without the
+    ground truth of the view."""
+    import numpy as np
+
+    from clgo_env.env import LaneKeepingEnv
+
+    env = LaneKeepingEnv(scenario, image_size=(96, 128), control="steering", ground_truth=ground_truth)
+    env.reset(seed=0)
+    action = np.zeros(1, np.float32)
+    t = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            env.reset(seed=0)
+    return steps / (time.perf_counter() - t)
+
+
 def highway_loop(steps: int):
     import gymnasium as gym
     import highway_env  # noqa: F401
@@ -56,14 +74,20 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     a = p.parse_args()
     cv2.setNumThreads(1)
-    ours, theirs = [], []
-    for _ in range(a.repeats):  # alternated, so that a noisy neighbour hits both alike
+    ours, theirs, rl_truth, rl_bare = [], [], [], []
+    for _ in range(a.repeats):  # alternated, so that a noisy neighbour hits all alike
         ours.append(clgo_loop(a.steps))
         theirs.append(highway_loop(a.steps))
+        rl_truth.append(rl_loop(a.steps, True))
+        rl_bare.append(rl_loop(a.steps, False))
     mo, mt = statistics.median(ours), statistics.median(theirs)
-    print(f"{'env':<48}{'median steps/s':>15}{'ratio':>8}")
-    print(f"{'highway-env lane-keeping-v0 (baseline)':<48}{mt:>15.1f}{1.0:>8.2f}")
-    print(f"{'clgo_env LaneKeeping-v0 + render + oracle + PP':<48}{mo:>15.1f}{mo / mt:>8.2f}")
+    print(f"{'env':<52}{'median steps/s':>15}{'ratio':>8}")
+    print(f"{'highway-env lane-keeping-v0 (baseline)':<52}{mt:>15.1f}{1.0:>8.2f}")
+    print(f"{'clgo_env LaneKeeping-v0 + render + oracle + PP':<52}{mo:>15.1f}{mo / mt:>8.2f}")
+    for name, xs in (("clgo_env 96x128, steering, with ground truth", rl_truth),
+                     ("clgo_env 96x128, steering, ground_truth=False", rl_bare)):
+        m = statistics.median(xs)
+        print(f"{name:<52}{m:>15.1f}{m / mt:>8.2f}")
     prof = cProfile.Profile()
     prof.enable()
     clgo_loop(a.steps)
