@@ -76,12 +76,13 @@ def detector_files(name: str, args: tuple) -> list[str]:
     """The files whose contents change the results of detector ``name`` made with ``args``: its
     ``files()`` (weights, its own source, those of the detectors it wraps), and the source of the
     factory it was made by. Paths relative to the working directory where they lie below it."""
-    from perception.detector import resolve, traits
+    from perception.detector import detector_files as files_of
+    from perception.detector import resolve
 
     from .detectors import make_detector
 
     out = []
-    for f in traits(make_detector(name, args), resolve(name)).files:
+    for f in files_of(make_detector(name, args), resolve(name)):
         path = Path(f).resolve()
         try:
             path = path.relative_to(Path.cwd())

@@ -123,6 +123,7 @@ def detect(det, frames, sources, total: int | None = None, split: str = "") -> t
     """Ground-truth records, prediction records per pose source, and error counts, frame by frame
     (``det`` None: ground truth only)."""
     gt_records, preds, errors = [], {s: [] for s in sources}, {s: 0 for s in sources}
+    reads_truth = det is not None and traits(det).reads_truth
     if det is not None:
         det.reset()  # once: frames are independent scenes; a per-frame reset would repeat noise draws
     for f in tqdm(frames, total=total, desc=f"benchmark {split}", disable=total is None):
@@ -132,7 +133,7 @@ def detect(det, frames, sources, total: int | None = None, split: str = "") -> t
         truth = GroundTruth.from_frame(f)
         for s in sources:
             pose = {"gt": truth.pose, "fixed": FIXED_POSE, "predicted": None}[s]
-            d = run_detector(det, FrameInput(f.image, truth if traits(det).reads_truth else None), pose)
+            d = run_detector(det, FrameInput(f.image, truth if reads_truth else None), pose)
             errors[s] += d.error is not None
             preds[s].append(prediction_record(f.raw_file, d))
     return gt_records, preds, errors

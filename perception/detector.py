@@ -92,29 +92,34 @@ def create(name: str, **kwargs) -> Detector:
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Traits:
-    """What the runner reads of a detector (:class:`perception.types.DetectorBase`'s fields)."""
+    """What the runner reads of a detector on every frame (:class:`perception.types.DetectorBase`'s
+    fields; the files it reads are :func:`detector_files`, asked once per run)."""
 
     name: str
     estimates_pose: bool
     reads_truth: bool
-    files: tuple[str, ...]
 
 
-def traits(det, factory=None) -> Traits:
-    """``det``'s contract, with :class:`DetectorBase`'s defaults for what it does not declare. A
-    detector without ``files()`` is fingerprinted by the source files of its class and of the
-    ``factory`` that made it."""
+def traits(det) -> Traits:
+    """``det``'s contract, with :class:`DetectorBase`'s defaults for what it does not declare."""
+    return Traits(str(getattr(det, "name", type(det).__name__)), bool(getattr(det, "estimates_pose", False)),
+                  bool(getattr(det, "reads_truth", False)))
+
+
+def detector_files(det, factory=None) -> tuple[str, ...]:
+    """The files whose contents change ``det``'s results: its ``files()`` (by default the source
+    of its class), and the source of the ``factory`` that made it."""
     files = det.files() if callable(getattr(det, "files", None)) else source_files(type(det))
     if factory is not None:
         files = [*files, *source_files(factory)]
-    return Traits(str(getattr(det, "name", type(det).__name__)), bool(getattr(det, "estimates_pose", False)),
-                  bool(getattr(det, "reads_truth", False)), tuple(dict.fromkeys(str(f) for f in files)))
+    return tuple(dict.fromkeys(str(f) for f in files))
 
 
 def check_pose_source(det, source: str, label: str | None = None) -> None:
     """A clear error when ``source`` needs a pose estimate that ``det`` cannot give."""
-    if source in ESTIMATED_SOURCES and not traits(det).estimates_pose:
-        raise ValueError(f"detector {label or traits(det).name!r} does not estimate the camera pose "
+    t = traits(det)
+    if source in ESTIMATED_SOURCES and not t.estimates_pose:
+        raise ValueError(f"detector {label or t.name!r} does not estimate the camera pose "
                          f"(estimates_pose = False), so pose source {source!r} cannot run; use gt or fixed, "
                          f"or give it a pose estimator (ipm-classic: --detector-arg pose_estimator=clgo)")
 
@@ -133,8 +138,9 @@ def run_detector(det: Detector, frame: FrameInput, pose: Pose | None) -> Detecti
     estimated = None
     try:
         if pose is None:
-            if not traits(det).estimates_pose:
-                raise ValueError(f"detector {traits(det).name!r} does not estimate the camera pose; give it one")
+            t = traits(det)
+            if not t.estimates_pose:
+                raise ValueError(f"detector {t.name!r} does not estimate the camera pose; give it one")
             estimated = det.estimate_pose(frame)
             if not isinstance(estimated, Pose) or not estimated.is_finite():
                 raise ValueError(f"estimate_pose returned a non-finite pose {estimated!r}")

@@ -47,9 +47,9 @@ class IPMClassicDetector(DetectorBase):
 
     def files(self) -> list[str]:
         """Its source and, with a pose estimator, that detector's files (CLGo's weights)."""
-        from .detector import traits
+        from .detector import detector_files
 
-        return [*super().files(), *(traits(self.pose_estimator).files if self.pose_estimator is not None else ())]
+        return [*super().files(), *(detector_files(self.pose_estimator) if self.pose_estimator is not None else ())]
 
     def estimate_pose(self, frame: FrameInput) -> Pose:
         if self.pose_estimator is None:

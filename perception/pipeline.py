@@ -78,13 +78,8 @@ class PerceptionPipeline:
             if self.latency:
                 return self._predicted_late(frame)
             return run_detector(self.detector, frame, None)
-        # tracked: estimate, filter, then detect with the filtered pose
-        try:
-            est = self.detector.estimate_pose(frame)
-        except Exception as e:  # recorded like any detector failure; the tracker coasts
-            est, err = None, f"{type(e).__name__}: {e}"
-        else:
-            err = None if isinstance(est, Pose) and est.is_finite() else f"non-finite pose {est!r}"
+        # tracked: estimate, filter, then detect with the filtered pose (a failed estimate: it coasts)
+        est, err = self._estimate(frame)
         pose = self.tracker.update(est if err is None else None, info.get("accel", 0.0), info.get("t"))
         det = run_detector(self.detector, frame, self._late(pose))
         det.estimated_pose = est if err is None else None
@@ -98,14 +93,19 @@ class PerceptionPipeline:
         return (info.get("calibration_height", info["mount_height"]),
                 info.get("calibration_pitch", info["mount_pitch"]))
 
-    def _predicted_late(self, frame: FrameInput) -> Detection:
-        """``predicted`` with latency: estimate on this frame, detect with the estimate of k frames ago."""
+    def _estimate(self, frame: FrameInput) -> tuple[Pose | None, str | None]:
+        """The detector's pose estimate of ``frame``, or the error that it raised or returned."""
         try:
             est = self.detector.estimate_pose(frame)
         except Exception as e:  # recorded like any detector failure
-            return Detection([], None, None, error=f"{type(e).__name__}: {e}")
-        if not (isinstance(est, Pose) and est.is_finite()):
-            return Detection([], None, None, error=f"estimate_pose returned a non-finite pose {est!r}")
+            return None, f"{type(e).__name__}: {e}"
+        return (est, None) if isinstance(est, Pose) and est.is_finite() else (est, f"non-finite pose {est!r}")
+
+    def _predicted_late(self, frame: FrameInput) -> Detection:
+        """``predicted`` with latency: estimate on this frame, detect with the estimate of k frames ago."""
+        est, err = self._estimate(frame)
+        if err:
+            return Detection([], None, None, error=err)
         det = run_detector(self.detector, frame, self._late(est))
         det.estimated_pose = est
         return det
