@@ -44,7 +44,7 @@ def write_gallery(out: Path, results: list[dict]) -> dict[str, list[dict]]:
     return shown
 
 
-def pipelines(results: list[dict], card: dict) -> list[dict]:
+def pipelines(results: list[dict]) -> list[dict]:
     """Per scenario x detector x agent x pose (x sweep point), the worst episode (lowest score) and
     its gallery, for the page's gallery section."""
     groups: dict = {}
@@ -67,7 +67,7 @@ def write_page(out: Path, results: list[dict], card: dict, command: dict | None 
     out = Path(out)
     results = [r for r in results if not r.get("failed")]
     gallery = write_gallery(out, results)
-    pipes = pipelines(results, card)
+    pipes = pipelines(results)
     for p in pipes:
         p["moments"] = gallery.get(p["key"], [])
     scenarios = sorted({r["scenario"] for r in results if not r.get("sweep")})
@@ -79,8 +79,7 @@ def write_page(out: Path, results: list[dict], card: dict, command: dict | None 
     env.filters["fmt"] = _fmt
     html = env.get_template(TEMPLATE).render(
         card=card, pipes=pipes, plots=plots, sweep_plots=sweep_plots, videos=videos,
-        command=command or {}, n_episodes=len(results),
-        failed=[r for r in results if r.get("failed")])
+        command=command or {}, n_episodes=len(results))
     path = out / "index.html"
     atomic_write_text(path, html)
     return path
