@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test,rl,ray]'
+	$(PY) -m pip install -q -e '.[test,rl,ray,fast]'
 	touch $(STAMP)
 
 setup: $(STAMP)

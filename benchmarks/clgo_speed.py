@@ -2,10 +2,14 @@
 
     python benchmarks/clgo_speed.py [--weights PATH] [--frames 40] [--repeats 5] [--threads 2]
 
-Rows: stage 1 alone (pose + auxiliary lanes), stage 2 alone (IPM + top-view lanes), the full
-model; each in fp32 (the baseline every ratio refers to), channels-last fp32, ``fused-cl`` (batch
-norms folded into the convolutions + channels-last: the ``clgo`` detector's default, see
-``CLGo.for_inference``) and bf16 autocast where the CPU supports bf16. The paper's figure is 75 FPS
+Parts: stage 1 alone (pose + auxiliary lanes), stage 2 alone (IPM + top-view lanes), the full
+model, and the ``clgo`` detector's call (pose estimate + lanes of a new rendered frame, with the
+post-processing into metric lanes: what the closed loop pays per step). Modes: fp32 (the baseline
+every ratio refers to), channels-last fp32, ``fused-cl`` (batch norms folded into the convolutions
++ channels-last: the torch runtime's default, see ``CLGo.for_inference``), ``onnx`` (ONNX Runtime,
+each stage one graph from the uint8 frame, IPM included: ``perception/clgo/runtime.py``; where it
+is installed) and bf16 autocast where the CPU supports bf16. The onnx stage-2 row also normalises
+the frame, which the torch rows of stage 2 take ready from stage 1. The paper's figure is 75 FPS
 on a GPU.
 """
 from __future__ import annotations
@@ -14,10 +18,12 @@ import argparse
 import statistics
 import time
 
+import numpy as np
 import torch
 
 from perception.clgo.checkpoint import DEFAULT_WEIGHTS, load_model
 from perception.clgo.model import CLGo
+from perception.clgo.runtime import onnx_available
 
 
 def bench(fn, frames: int) -> float:
@@ -36,11 +42,43 @@ def _load(weights: str) -> CLGo:
         return CLGo().eval()  # speed does not depend on the weights
 
 
+def _round_robin(fns: list, frames: int, repeats: int) -> dict:
+    fps = {name: [] for name, _ in fns}
+    for _ in range(repeats):  # round-robin, so that a noisy neighbour hits every mode alike
+        for name, fn in fns:
+            fps[name].append(bench(fn, frames))
+    return {name: statistics.median(v) for name, v in fps.items()}
+
+
+def _detector_calls(weights: str, threads: int) -> list:
+    """``(mode, fn)``: one detector call per ``fn()`` on a new frame object (the stage-1 cache
+    keys on the image object), cycling through rendered balanced frames."""
+    from perception.benchmark import load_frames
+    from perception.clgo.detector import CLGoDetector
+    from perception.types import FrameInput
+
+    images = [f.image for f in load_frames("balanced", 8, 0)]
+    modes = [("fp32", dict(runtime="torch", layout="fp32")), ("fused-cl", dict(runtime="torch"))]
+    if onnx_available():
+        modes.append(("onnx", dict(runtime="onnx")))
+    out = []
+    for name, kw in modes:
+        det = CLGoDetector(weights=weights, threads=threads, **kw)
+
+        def call(det=det, k=[0]):
+            k[0] += 1
+            frame = FrameInput(images[k[0] % len(images)])
+            det.detect(frame, det.estimate_pose(frame))
+        out.append((name, call))
+    return out
+
+
 def measure(weights: str, frames: int, repeats: int, threads: int) -> list[tuple[str, str, float]]:
     """``(part, mode, median fps)`` for every part and mode (round-robin over the modes)."""
     torch.set_num_threads(threads)
     model = _load(weights)
     x = torch.randn(1, 3, 360, 480)
+    image = np.random.default_rng(0).integers(0, 256, (1, 360, 480, 3), dtype=np.uint8)
     h, phi = torch.tensor([1.6]), torch.tensor([0.05])
 
     def stage1(m, xx):
@@ -58,6 +96,13 @@ def measure(weights: str, frames: int, repeats: int, threads: int) -> list[tuple
     modes.append(("fused-cl", _load(weights).for_inference("fused-cl"), xcl, None))
     if bf16_supported():
         modes.append(("bf16 autocast", model, x, torch.bfloat16))
+    fast = None
+    if onnx_available():
+        from perception.clgo.runtime import OnnxCLGo
+
+        fast = OnnxCLGo(model, weights if _weights_exist(weights) else DEFAULT_WEIGHTS, threads)
+    onnx_parts = {"stage 1": lambda: fast.stage1(image), "stage 2": lambda: fast.stage2(image, h.numpy(), phi.numpy()),
+                  "full": lambda: (fast.stage1(image), fast.stage2(image, h.numpy(), phi.numpy()))}
     rows = []
     with torch.inference_mode():
         for part, maker in (("stage 1", stage1), ("stage 2", stage2), ("full", full)):
@@ -69,12 +114,20 @@ def measure(weights: str, frames: int, repeats: int, threads: int) -> list[tuple
                         with torch.autocast("cpu", dtype=dtype):
                             return inner()
                 fns.append((name, fn))
-            fps = {name: [] for name, _ in fns}
-            for _ in range(repeats):  # round-robin, so that a noisy neighbour hits every mode alike
-                for name, fn in fns:
-                    fps[name].append(bench(fn, frames))
-            rows += [(part, name, statistics.median(v)) for name, v in fps.items()]
+            if fast is not None:
+                fns.append(("onnx", onnx_parts[part]))
+            rows += [(part, name, f) for name, f in _round_robin(fns, frames, repeats).items()]
+        rows += [("detector", name, f) for name, f in _round_robin(_detector_calls(weights, threads), frames,
+                                                                     repeats).items()]
     return rows
+
+
+def _weights_exist(weights: str) -> bool:
+    try:
+        load_model(weights)
+        return True
+    except (FileNotFoundError, ValueError):
+        return False
 
 
 def bf16_supported() -> bool:
@@ -96,6 +149,9 @@ def main() -> None:
     print(f"{'part':<9}{'mode':<16}{'median fps':>11}{'ms/frame':>10}{'ratio':>8}")
     for part, name, f in rows:
         print(f"{part:<9}{name:<16}{f:>11.1f}{1000 / f:>10.2f}{f / base[part]:>8.2f}")
+    fps = {(part, name): f for part, name, f in rows}
+    if ("detector", "onnx") in fps:
+        print(f"detector call, onnx / fused-cl: {fps['detector', 'onnx'] / fps['detector', 'fused-cl']:.2f}")
 
 
 if __name__ == "__main__":
