@@ -97,6 +97,10 @@ def validate_size(height: int, width: int, name: str = "size", minimum: int = 16
 
 def validate_pose(h: float, phi: float) -> None:
     """Raise ``ValueError`` unless (h [m], phi [rad]) lies in the physical range."""
+    if isinstance(h, float) and isinstance(phi, float):  # one pose (every rendered frame): no NumPy
+        if math.isfinite(h) and HEIGHT_RANGE_M[0] <= h <= HEIGHT_RANGE_M[1] and math.isfinite(phi) \
+                and PITCH_RANGE_RAD[0] <= phi <= PITCH_RANGE_RAD[1]:
+            return
     lo, hi = HEIGHT_RANGE_M
     if not (np.all(np.isfinite(h)) and np.all(h >= lo) and np.all(h <= hi)):
         raise ValueError(f"cam_height must be in [{lo}, {hi}] m, got {h!r}")

@@ -289,12 +289,15 @@ class Renderer:
 
     def _draw_markings(self, img, paint_mask, markings, seg: np.ndarray, s_mid: np.ndarray) -> None:
         """The lane paint on the segments ``seg``: each stripe where the line is painted, and a
-        one-pixel centre line where the footprint is thinner than 2 px (sub-pixel far paint)."""
+        one-pixel centre line where the footprint is thinner than 2 px (sub-pixel far paint).
+        Lines are drawn one after the other (a far line's one-pixel centre line may cross its
+        neighbour's stripes); each line's stripes in one ``fillPoly``."""
         for line, (marking, stripes, foot) in enumerate(markings):
             painted = self.road.painted(line, s_mid) & seg
             color = self._marking_colour(marking)
-            for stripe in stripes:
-                stripe.fill(img, painted, color)
+            polys = [p for stripe in stripes for p in stripe.polygons(painted)]
+            if polys:
+                cv2.fillPoly(img, polys, color, cv2.LINE_8, SHIFT)
             if paint_mask is not None:
                 foot.fill(paint_mask, painted, 255)
             m = painted & foot.front
@@ -396,15 +399,16 @@ class _Strip:
     front: np.ndarray
     depth_left: np.ndarray
 
+    def polygons(self, seg: np.ndarray) -> list[np.ndarray]:
+        """The strip's outline over each run of ``seg`` (and of the segments in front)."""
+        left, right = self.left, self.right
+        return [np.concatenate([left[a:b + 1], right[b:a - 1 if a else None:-1]]) for a, b in _runs(seg & self.front)]
+
     def fill(self, img: np.ndarray, seg: np.ndarray, color) -> None:
-        _fill_strip(img, self.left, self.right, seg & self.front, color)
-
-
-def _fill_strip(img, left: np.ndarray, right: np.ndarray, seg_mask: np.ndarray, color) -> None:
-    """Fill the strip between two sampled edges ``[n_s, 2]`` (fixed-point) over runs of ``seg_mask``."""
-    polys = [np.concatenate([left[a:b + 1], right[a:b + 1][::-1]]) for a, b in _runs(seg_mask)]
-    if polys:
-        cv2.fillPoly(img, polys, color, cv2.LINE_8, SHIFT)
+        """Fill the strip over the runs of ``seg`` (one ``fillPoly``)."""
+        polys = self.polygons(seg)
+        if polys:
+            cv2.fillPoly(img, polys, color, cv2.LINE_8, SHIFT)
 
 
 def _casters(rng, road: Road, per_100m: int, across: bool) -> np.ndarray:

@@ -8,6 +8,7 @@ of lane ``k``; line ``n_lanes`` is the right road edge.
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -154,6 +155,7 @@ class Road:
             self.piece_start.append(s0)
             s0 += piece.length_m
         self.piece_start = np.array(self.piece_start)
+        self._piece_starts = self.piece_start.tolist()  # for bisect (frenet runs every sub-step)
         self.length = s0
         self.highway_road = HighwayRoad(network=self.network, np_random=np.random.default_rng(config.seed))
         self.elevation = ElevationProfile(config.elevation, self.length)
@@ -205,7 +207,7 @@ class Road:
         if hint_s is None:
             candidates = range(len(self.centre_pieces))
         else:
-            i = int(np.clip(np.searchsorted(self.piece_start, hint_s, side="right") - 1, 0, len(self.centre_pieces) - 1))
+            i = min(max(bisect.bisect_right(self._piece_starts, hint_s) - 1, 0), len(self.centre_pieces) - 1)
             candidates = [j for j in (i, i + 1, i - 1) if 0 <= j < len(self.centre_pieces)]
         best = None
         for j in candidates:
@@ -214,7 +216,7 @@ class Road:
             over = max(0.0, -s_loc, s_loc - lane.length) if j != len(self.centre_pieces) - 1 else max(0.0, -s_loc)
             score = (over, abs(lat))
             if best is None or score < best[0]:
-                best = (score, self.piece_start[j] + s_loc, -lat)
+                best = (score, self._piece_starts[j] + s_loc, -lat)
         return float(best[1]), float(best[2])
 
     # ------------------------------------------------------------------ 3D

@@ -74,15 +74,62 @@ class VehicleParams:
         return steer, float(a[1]) * (self.max_accel_mps2 if a[1] >= 0 else self.max_decel_mps2)
 
 
+def _derivative(self, time, state, **kwargs) -> np.ndarray:
+    """``BicycleVehicle.derivative_func`` (Rajamani's dynamic bicycle, as highway-env writes it) on
+    Python floats: the same numbers to the last bit, at a third less time a call (it runs four
+    times per 10 ms sub-step). NumPy stays where its results differ from ``math``'s in the last
+    bit: the slip angles' ``arctan2`` and the rotation into the world frame (a matrix product)."""
+    heading, speed, lateral_speed, yaw_rate = state[2:, 0].tolist()
+    a, b = self.LENGTH_A, self.LENGTH_B
+    theta_vf = _arctan2(lateral_speed + a * yaw_rate, speed)
+    theta_vr = _arctan2(lateral_speed - b * yaw_rate, speed)
+    f_yf = 2 * self.FRICTION_FRONT * (float(self.action["steering"]) - theta_vf)
+    f_yr = 2 * self.FRICTION_REAR * (0 - theta_vr)
+    if abs(speed) < 1:  # highway-env's low-speed damping of the lateral speed and yaw rate
+        f_yf = -self.MASS * lateral_speed - self.INERTIA_Z / a * yaw_rate
+        f_yr = -self.MASS * lateral_speed + self.INERTIA_Z / a * yaw_rate
+    d_lateral_speed = 1 / self.MASS * (f_yf + f_yr) - yaw_rate * speed
+    d_yaw_rate = 1 / self.INERTIA_Z * (a * f_yf - b * f_yr)
+    c, s = math.cos(heading), math.sin(heading)
+    v = np.array(((c, -s), (s, c))) @ np.array((speed, lateral_speed))
+    return np.array([[v[0]], [v[1]], [yaw_rate], [self.action["acceleration"]], [d_lateral_speed], [d_yaw_rate]])
+
+
+_arctan2 = np.arctan2
+_HALF_PI = np.pi / 2
+
+
+def _clip_actions(self) -> None:
+    """``BicycleVehicle.clip_actions`` with ``min``/``max`` for ``np.clip`` on scalars (equal
+    results)."""
+    a = self.action
+    if self.crashed:
+        a["steering"], a["acceleration"] = 0, -1.0 * self.speed
+    a["steering"], a["acceleration"] = float(a["steering"]), float(a["acceleration"])
+    if self.speed > self.MAX_SPEED:
+        a["acceleration"] = min(a["acceleration"], 1.0 * (self.MAX_SPEED - self.speed))
+    elif self.speed < self.MIN_SPEED:
+        a["acceleration"] = max(a["acceleration"], 1.0 * (self.MIN_SPEED - self.speed))
+    a["steering"] = min(max(a["steering"], -_HALF_PI), _HALF_PI)
+    self.yaw_rate = min(max(self.yaw_rate, -self.MAX_ANGULAR_SPEED), self.MAX_ANGULAR_SPEED)
+
+
 def _bicycle_class(p: VehicleParams):
-    """highway-env's BicycleVehicle with this vehicle's parameters."""
+    """highway-env's BicycleVehicle (its RK4 integrator) with this vehicle's parameters, the
+    derivative and the action clipping on Python scalars."""
     return type("EgoBicycle", (BicycleVehicle,), {
+        "derivative_func": _derivative, "clip_actions": _clip_actions,
         "MASS": p.mass_kg, "LENGTH_A": p.l_front_m, "LENGTH_B": p.l_rear_m, "INERTIA_Z": p.inertia_yaw_kgm2,
         "FRICTION_FRONT": p.cornering_stiffness_npr, "FRICTION_REAR": p.cornering_stiffness_npr,
         "MAX_SPEED": 45.0, "MIN_SPEED": 0.0, "LENGTH": 4.6, "WIDTH": 1.8,
         # the env tracks lanes itself (with exact Frenet coordinates); skip highway-env's lane search
         "on_state_update": lambda self: None,
     })
+
+
+_set_velocity = pymunk.Body.velocity.fset
+_get_position = pymunk.Body.position.fget
+_set_torque = pymunk.Body.torque.fset
 
 
 class PitchModel:
@@ -135,12 +182,16 @@ class PitchModel:
         under the front and rear wheels at the *end* of the step (linearly approached)."""
         n = max(1, int(round(dt / self.SUBSTEP_S)))
         h = dt / n
+        # pymunk's properties called directly: Body.__setattr__ is a Python-level wrapper that
+        # costs as much as the physics at this rate (same calls, same numbers)
+        wheels = ((self.contacts[0], z_front, vz_front), (self.contacts[1], z_rear, vz_rear))
+        torque = self.ms * accel * self.cg_height_m
         for i in range(n):
-            for c, z, vz in ((self.contacts[0], z_front, vz_front), (self.contacts[1], z_rear, vz_rear)):
+            for c, z, vz in wheels:
                 target = z - vz * (dt - (i + 1) * h)
-                c.velocity = (0.0, (target - c.position.y) / h)
+                _set_velocity(c, (0.0, (target - _get_position(c).y) / h))
             # the inertial force -m a at the CG height, reacted at the tyre contacts: a pitch moment
-            self.chassis.torque = self.ms * accel * self.cg_height_m
+            _set_torque(self.chassis, torque)
             self.space.step(h)
 
     def place_road(self, z_front: float, z_rear: float) -> None:
