@@ -20,6 +20,18 @@ class Centreline:
             y < self.y[0] or y > self.y[-1]) else float(_extrap(self.y, self.x, y))
 
 
+def line_at(y: np.ndarray, x: np.ndarray, q: float) -> float:
+    """The least-squares line through ``(y, x)`` (two points or more) evaluated at ``q``, in closed
+    form (``np.polyval(np.polyfit(y, x, 1), q)`` to rounding, at a tenth of its time)."""
+    y = np.asarray(y, float)
+    x = np.asarray(x, float)
+    ym, xm = y.mean(), x.mean()
+    dy = y - ym
+    syy = float(dy @ dy)
+    slope = float(dy @ (x - xm)) / syy if syy > 0 else 0.0
+    return float(xm + slope * (q - ym))
+
+
 def _extrap(y, x, q):
     if q < y[0]:
         k = (x[1] - x[0]) / (y[1] - y[0])

@@ -3,9 +3,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .base import LaneAgent
+from .centreline import line_at
 
 
 class PurePursuitAgent(LaneAgent):
@@ -31,5 +30,5 @@ class PurePursuitAgent(LaneAgent):
         delta = math.atan(2.0 * self.wheelbase_m * (-x) / l2)
         # the rear axle slips outwards in a curve; a small term on the near offset removes the bias
         near = (c.y <= c.y[0] + 10.0)
-        x0 = float(np.polyval(np.polyfit(c.y[near], c.x[near], 1), self.front_axle_y)) if near.sum() >= 2 else float(c.x[0])
+        x0 = line_at(c.y[near], c.x[near], self.front_axle_y) if near.sum() >= 2 else float(c.x[0])
         return delta - self.k_off * x0

@@ -228,14 +228,16 @@ class Road:
 
     def sample_lines(self, frame: EgoFrame, s_ref: float, camera_centre: tuple[float, float],
                      ahead_m: float = 125.0, behind_m: float = 2.0, step_m: float = 0.5,
-                     centre: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     centre: bool = False, offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every lane line (or centre line) around ``s_ref`` at once: arc lengths ``s [N]``, points in
         ``frame`` ``[n_lines, N, 3]`` and their terrain visibility ``[n_lines, N]``.
 
         ``camera_centre`` = ``(C_y, C_z)`` of the camera in the ego frame, for visibility.
+        ``offsets``: lines at these lateral offsets instead (e.g. lane and centre lines in one pass).
         """
         s = np.arange(s_ref - behind_m, s_ref + ahead_m + 1e-9, step_m)
-        offsets = self.lane_offsets() if centre else self.line_offsets()
+        if offsets is None:
+            offsets = self.lane_offsets() if centre else self.line_offsets()
         xy = self.position(s[None, :], offsets[:, None])
         z = np.broadcast_to(self.elevation.z(s), xy.shape[:2])
         ego = frame.to_ego(np.concatenate([xy, z[..., None]], axis=-1))

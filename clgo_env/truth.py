@@ -46,22 +46,25 @@ def annotate(road: Road, frame, s0: float, h: float, phi: float, K: geometry.Int
     """Ground truth for a rendered view: lane and centre lines with Apollo-style visibility
     (in front of the camera, not behind a crest, inside the image, not behind a vehicle)."""
     cc = geometry.camera_centre(h, phi)
-    out = {True: ([], [])}
-    for centre in (False, True) if centre_lines else (False,):
-        _, points, visible = road.sample_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M,
-                                               centre=centre)  # [n_lines, n_s, 3]: one projection for all
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv, depth = geometry.project(points, h, phi, K)
-        inside = ((depth > geometry.MIN_DEPTH_M) & (uv[..., 0] >= 0) & (uv[..., 0] <= K.width - 1)
-                  & (uv[..., 1] >= 0) & (uv[..., 1] <= K.height - 1))
-        visible = visible & inside
-        if occluder_mask is not None:
-            for v, line_uv in zip(visible, uv):
-                if v.any():
-                    iu = np.clip(np.round(line_uv[v, 0]).astype(int), 0, K.width - 1)
-                    iv = np.clip(np.round(line_uv[v, 1]).astype(int), 0, K.height - 1)
-                    idx = np.flatnonzero(v)
-                    v[idx[occluder_mask[iv, iu] > 0]] = False
-        keep = points[..., 1] > 0
-        out[centre] = ([p[k] for p, k in zip(points, keep)], [v[k].astype(np.uint8) for v, k in zip(visible, keep)])
+    offsets = [road.line_offsets()] + ([road.lane_offsets()] if centre_lines else [])
+    # lane lines and centre lines sampled and projected in one pass: [n_lines, n_s, 3]
+    _, points, visible = road.sample_lines(frame, s0, cc, ahead_m=125.0, behind_m=0.0, step_m=EXPORT_STEP_M,
+                                           offsets=np.concatenate(offsets))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv, depth = geometry.project(points, h, phi, K)
+    inside = ((depth > geometry.MIN_DEPTH_M) & (uv[..., 0] >= 0) & (uv[..., 0] <= K.width - 1)
+              & (uv[..., 1] >= 0) & (uv[..., 1] <= K.height - 1))
+    visible = visible & inside
+    if occluder_mask is not None:
+        for v, line_uv in zip(visible, uv):
+            if v.any():
+                iu = np.clip(np.round(line_uv[v, 0]).astype(int), 0, K.width - 1)
+                iv = np.clip(np.round(line_uv[v, 1]).astype(int), 0, K.height - 1)
+                idx = np.flatnonzero(v)
+                v[idx[occluder_mask[iv, iu] > 0]] = False
+    keep = points[..., 1] > 0
+    lines = [p[k] for p, k in zip(points, keep)]
+    vis = [v[k].astype(np.uint8) for v, k in zip(visible, keep)]
+    n = len(offsets[0])
+    out = {False: (lines[:n], vis[:n]), True: (lines[n:], vis[n:])}
     return Frame(image, h, phi, out[False][0], out[False][1], out[True][0], out[True][1])

@@ -105,3 +105,16 @@ def test_pose_plumbing_every_source_hands_the_detector_the_pose_it_names():
     assert run("fixed") > 0.2  # braking and accelerating pitch the camera away from the mount
     noisy, tracked = run("predicted", pose_noise_pitch_deg=0.5), run("tracked", pose_noise_pitch_deg=0.5)
     assert 0.25 < noisy < 0.8 and tracked < noisy
+
+
+def test_closed_form_line_fit_is_numpys_least_squares():
+    """Pure pursuit's near-offset line (closed form) is ``np.polyfit(y, x, 1)`` at the query, for
+    two points and more, and a vertical set of points gives the mean instead of a division by 0."""
+    from agents.centreline import line_at
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 8, 11):
+        y = np.sort(rng.uniform(3.0, 13.0, n)) + np.arange(n) * 1e-3
+        x = rng.normal(0.0, 0.5, n)
+        assert line_at(y, x, 1.2) == pytest.approx(float(np.polyval(np.polyfit(y, x, 1), 1.2)), abs=1e-9)
+    assert line_at(np.full(3, 5.0), np.array([0.1, 0.2, 0.3]), 1.2) == pytest.approx(0.2)
