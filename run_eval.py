@@ -133,9 +133,6 @@ def parse_args(argv=None) -> Args:
 def main(argv=None) -> int:
     a = parse_args(argv)
     from evaluation.check import check_setup
-    from evaluation.report import table, write_outputs
-    from evaluation.runner import run_jobs, run_jobs_ray
-    from evaluation.scorecard import table as scorecard_table
 
     try:
         with input_errors(a.debug):
@@ -147,6 +144,11 @@ def main(argv=None) -> int:
             check_setup(a, jobs)
     except InputError as e:
         return e.status
+    # imported once the input is known to be good: a bad-input error answers without them
+    from evaluation.report import table, write_outputs
+    from evaluation.runner import run_jobs, run_jobs_ray
+    from evaluation.scorecard import table as scorecard_table
+
     a.out.mkdir(parents=True, exist_ok=True)
     try:
         if a.backend == "ray":

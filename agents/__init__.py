@@ -8,16 +8,14 @@ and ``oracle`` (pure pursuit on the true centre line). Third-party agents regist
 """
 from __future__ import annotations
 
-from perception.plugins import entry_point_names, resolve_plugin
-
-from .curve_speed import CurveSpeedAgent
-from .oracle import OracleAgent
-from .pure_pursuit import PurePursuitAgent
-from .stanley import StanleyAgent
+from perception.plugins import LazyRegistry, entry_point_names, resolve_plugin
 
 ENTRY_POINT_GROUP = "clgo_env.agents"
-BUILTIN = {"pure-pursuit": PurePursuitAgent, "stanley": StanleyAgent, "oracle": OracleAgent,
-           "curve-speed": CurveSpeedAgent}
+#: the built-in agents: name -> "module:class", imported when first used (they import the vehicle
+#: model, and with it highway-env: checking an agent's name needs none of that)
+BUILTIN = LazyRegistry("agent", {"pure-pursuit": "agents.pure_pursuit:PurePursuitAgent",
+                                 "stanley": "agents.stanley:StanleyAgent", "oracle": "agents.oracle:OracleAgent",
+                                 "curve-speed": "agents.curve_speed:CurveSpeedAgent"})
 
 
 def available() -> list[str]:

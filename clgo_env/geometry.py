@@ -20,11 +20,11 @@ between points and poses) and returns the same kind, so one implementation serve
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
 Array = Any  # np.ndarray | torch.Tensor
 
@@ -45,19 +45,28 @@ HEIGHT_RANGE_M = (0.5, 3.0)
 PITCH_RANGE_RAD = (math.radians(-15.0), math.radians(25.0))
 
 
+def _is_tensor(x) -> bool:
+    """Whether ``x`` is a torch tensor, without importing torch: where nobody imported it (the
+    env, the scenario loader, run_eval's checks), nothing can be one. NumPy and torch callers
+    share this module, so torch is imported where a function needs it, not here."""
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
 def _xp(x: Array):
-    return torch if isinstance(x, torch.Tensor) else np
+    return sys.modules["torch"] if _is_tensor(x) else np
 
 
 def _stack(xs, axis: int = -1):
-    if isinstance(xs[0], torch.Tensor):
-        return torch.stack(xs, dim=axis)
+    if _is_tensor(xs[0]):
+        return sys.modules["torch"].stack(xs, dim=axis)
     return np.stack(xs, axis=axis)
 
 
 def _as_like(value, ref: Array):
     """``value`` (float or array) converted to the array kind/dtype/device of ``ref``."""
-    if isinstance(ref, torch.Tensor):
+    if _is_tensor(ref):
+        torch = sys.modules["torch"]
         if isinstance(value, torch.Tensor):
             return value.to(dtype=ref.dtype, device=ref.device)
         return torch.as_tensor(value, dtype=ref.dtype, device=ref.device)
@@ -263,6 +272,8 @@ def ipm_grid(h: torch.Tensor, phi: torch.Tensor, K: Intrinsics, top: TopView = T
     Differentiable in ``h [B]`` and ``phi [B]``.
     """
     Hm = ipm_homography(h, phi, K, top)  # [B, 3, 3]
+    import torch
+
     ys, xs = torch.meshgrid(
         torch.arange(top.height, dtype=h.dtype, device=h.device),
         torch.arange(top.width, dtype=h.dtype, device=h.device),
@@ -282,6 +293,8 @@ def ipm_warp(images: torch.Tensor, h: torch.Tensor, phi: torch.Tensor, K: Intrin
     ``K`` describes the full-resolution image; feature maps of another size are sampled in the
     same normalised coordinates, so the warp is resolution independent.
     """
+    import torch
+
     grid = ipm_grid(h.to(images.dtype), phi.to(images.dtype), K, top)
     return torch.nn.functional.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 

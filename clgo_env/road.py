@@ -13,9 +13,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from highway_env.road.lane import CircularLane, LineType, StraightLane
-from highway_env.road.road import Road as HighwayRoad
-from highway_env.road.road import RoadNetwork
 
 from .elevation import ElevationConfig, ElevationProfile
 from .spec import bounded, check_bounds
@@ -141,6 +138,12 @@ class Road:
         self.lane_width = config.lane_width_m
         self.half_width = 0.5 * config.n_lanes * config.lane_width_m
         self.markings = config.markings or standard_markings(config.n_lanes, config.wear)
+        # highway-env is imported where a road is built, not with the module: the scenario files'
+        # loader (and run_eval's checks of them) need the configs here, not highway-env's ~1 s import
+        from highway_env.road.lane import LineType
+        from highway_env.road.road import Road as HighwayRoad
+        from highway_env.road.road import RoadNetwork
+
         self.centre_pieces: list = []
         self.network = RoadNetwork()
         self.piece_start = []
@@ -289,6 +292,8 @@ def terrain_visible(ego: np.ndarray, camera_centre: tuple[float, float]) -> np.n
 
 def _sample_lane(lane, s_local: np.ndarray):
     """Vectorised ``lane.position(s, 0)`` and ``heading_at(s)``; straight beyond the lane's end."""
+    from highway_env.road.lane import StraightLane
+
     if isinstance(lane, StraightLane):
         p = lane.start[None, :] + s_local[:, None] * lane.direction[None, :]
         return p[:, 0], p[:, 1], np.full(s_local.shape, lane.heading)
@@ -303,6 +308,8 @@ def _sample_lane(lane, s_local: np.ndarray):
 
 def _build_piece(piece: Piece, start, lane_offsets: np.ndarray, width: float):
     """highway-env lanes (left to right) and the centreline lane for one piece; returns the end pose."""
+    from highway_env.road.lane import CircularLane, StraightLane
+
     x, y, yaw = start
     left = np.array([-math.sin(yaw), math.cos(yaw)])
     p0 = np.array([x, y])

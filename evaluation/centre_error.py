@@ -1,10 +1,11 @@
-"""Ego-lane centre error at 8 m along the built-in scenarios, with the true pose.
+"""Ego-lane centre error at 8 m along the built-in scenarios, with the true pose (or another).
 
-    python -m evaluation.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8]
+    python -m evaluation.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8] [--pose gt]
 
 The car is driven by the oracle agent (steering on ground truth), so that every detector sees the
 same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
-the detector runs with the true camera pose, and the ego-lane centreline that the agents steer by
+the detector runs with the true camera pose (``--pose``: another source; the frames stay the same,
+so two sources' rows differ by the pose alone), and the ego-lane centreline that the agents steer by
 (:func:`agents.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
 them) is compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
 lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit's lookahead); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
@@ -30,7 +31,7 @@ def true_centre_x(info: dict, y: float = Y_EVAL) -> float:
     return float(np.interp(y, c[:, 1], c[:, 0], left=np.nan, right=np.nan))
 
 
-def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL) -> dict:
+def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL, pose: str = "gt") -> dict:
     import agents
     from agents.centreline import ego_centreline
     from clgo_env.env import LaneKeepingEnv
@@ -41,7 +42,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
 
     sc = load(name)
     env = LaneKeepingEnv(sc)
-    pipe = PerceptionPipeline(detector, "gt")
+    pipe = PerceptionPipeline(detector, pose)
     agent = agents.create("oracle", scenario=sc, dt=1.0 / sc.policy_hz)
     pipe.reset()
     agent.reset()
@@ -83,6 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--every", type=int, default=2, help="evaluate every N-th camera frame")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--y", type=float, default=Y_EVAL, help="the distance ahead [m] at which the centre is compared")
+    p.add_argument("--pose", default="gt", choices=("gt", "fixed", "predicted", "tracked"),
+                   help="the pose the detector is given (the car is driven by the oracle whatever it is)")
     p.add_argument("--json", help="write the per-scenario figures here")
     a = p.parse_args(argv)
     try:
@@ -90,8 +93,8 @@ def main(argv=None) -> int:
     except (ValueError, KeyError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    rows = [scenario_errors(s, det, a.every, a.seed, a.y) for s in tqdm(a.scenarios, desc="scenarios")]
-    print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, true pose\n")
+    rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose) for s in tqdm(a.scenarios, desc="scenarios")]
+    print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] |\n|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['scenario']} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "

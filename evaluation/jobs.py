@@ -108,6 +108,18 @@ def check_sweep_changes(scenario: str, family: str, values) -> None:
                          f"same scenario); run it on its base scenario or on one that has what it varies")
 
 
+def _check_names(agent: str, scenarios: list[str]) -> None:
+    """Unknown or malformed scenarios and unknown agents fail here, before the fingerprints make
+    the detector (which imports torch and loads the weights): a typo answers at once."""
+    import agents
+    from scenarios import load
+
+    for sc in dict.fromkeys(scenarios):
+        load(sc)
+    if agent not in agents.BUILTIN:
+        agents.resolve(agent)
+
+
 def build_jobs(a) -> list[Job]:
     """The jobs of a run: scenarios (or a sweep) x pose sources x seeds, each fingerprinted."""
     from scenarios import SUITES, suite_scenarios
@@ -130,6 +142,7 @@ def build_jobs(a) -> list[Job]:
         specs = [(scenario, (a.sweep, v)) for v in values]
     else:
         specs = [(n, ()) for n in names]
+    _check_names(agent, [sc for sc, _ in specs])
     for sc, sw in specs:
         for pose in a.pose:
             for ep in range(seeds):

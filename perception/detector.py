@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from .plugins import entry_point, entry_point_names, resolve_plugin
+from .plugins import LazyRegistry, entry_point, entry_point_names, resolve_plugin
 from .types import (Detection, Detector, DetectorBase, FrameInput, GroundTruth, Lane3D, Pose,  # noqa: F401
                     source_files)  # (re-exported)
 
@@ -38,26 +38,7 @@ ESTIMATED_SOURCES = ("predicted", "tracked")
 # ---------------------------------------------------------------------------------------------
 # Registry
 # ---------------------------------------------------------------------------------------------
-class _Lazy(dict):
-    """name -> factory, importing a built-in's module when it is first asked for."""
-
-    def __contains__(self, name) -> bool:
-        return super().__contains__(name) or name in BUILTIN
-
-    def __getitem__(self, name):
-        if not super().__contains__(name) and name in BUILTIN:
-            module, _, attr = BUILTIN[name].partition(":")
-            try:
-                self[name] = getattr(importlib.import_module(module), attr)
-            except ImportError as e:
-                raise RuntimeError(f"built-in detector {name!r} cannot be imported: {e}") from e
-        return super().__getitem__(name)
-
-    def keys(self):
-        return set(super().keys()) | set(BUILTIN)
-
-
-_REGISTRY: dict[str, Callable[..., Detector]] = _Lazy()
+_REGISTRY: dict[str, Callable[..., Detector]] = LazyRegistry("detector", BUILTIN)
 
 
 def register(name: str):

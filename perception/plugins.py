@@ -17,6 +17,36 @@ def entry_point(group: str, name: str):
     return next((ep for ep in metadata.entry_points(group=group) if ep.name == name), None)
 
 
+class LazyRegistry(dict):
+    """name -> factory, where the built-ins are ``"module:attr"`` paths imported when first asked
+    for (so that listing or checking names imports nothing heavy); registered factories too."""
+
+    def __init__(self, kind: str, builtins: dict[str, str]):
+        super().__init__()
+        self.kind, self.builtins = kind, builtins
+
+    def __contains__(self, name) -> bool:
+        return super().__contains__(name) or name in self.builtins
+
+    def __getitem__(self, name):
+        if not super().__contains__(name) and name in self.builtins:
+            module, _, attr = self.builtins[name].partition(":")
+            try:
+                self[name] = getattr(importlib.import_module(module), attr)
+            except ImportError as e:
+                raise RuntimeError(f"built-in {self.kind} {name!r} cannot be imported: {e}") from e
+        return super().__getitem__(name)
+
+    def keys(self):
+        return set(super().keys()) | set(self.builtins)
+
+    def __iter__(self):
+        return iter(sorted(self.keys()))
+
+    def __len__(self) -> int:
+        return len(self.keys())
+
+
 def resolve_plugin(kind: str, group: str, name: str, builtins: dict):
     """The factory called ``name``; clear errors for a plug-in that fails to load or an unknown name."""
     if name in builtins:
