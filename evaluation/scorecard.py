@@ -1,5 +1,6 @@
 """The scorecard of a run: per detector x agent x scenario x pose source, the mean lane-keeping
-score with its 95 % confidence interval over seeds, departures, lateral-acceleration exceedances,
+score with its 95 % confidence interval over seeds, the RMS lateral offset (with its interval and
+its paired difference against ``gt``), departures, lateral-acceleration exceedances,
 the lane F-score, and the resilience of each pose source against the true pose, paired by seed;
 per sweep family, the area under the score-vs-severity curve (normalised to ``gt``) and the
 breakpoint severity. Explained in ``docs/benchmark.md``.
@@ -70,12 +71,17 @@ def rows(results: list[dict]) -> list[dict]:
                    "episodes_with_departure": int(sum(eps[s]["departures"] > 0 for s in seeds)),
                    "lat_accel_exceed_s": float(np.mean([eps[s].get("lat_accel_exceed_s", math.nan) for s in seeds])),
                    "lane_f_score": float(np.nanmean([eps[s]["lane_f_score"] for s in seeds])),
-                   "pitch_rms_error_deg": float(np.nanmean([eps[s]["pitch_rms_error_deg"] for s in seeds]))}
+                   "pitch_rms_error_deg": float(np.nanmean([eps[s]["pitch_rms_error_deg"] for s in seeds])),
+                   "rms_offset_m": float(np.mean([eps[s]["rms_offset_m"] for s in seeds])),
+                   "rms_offset_ci95": t_interval([eps[s]["rms_offset_m"] for s in seeds])}
             paired = [s for s in seeds if s in ref]
             if pose == REFERENCE or not paired:
                 row.update(resilience=1.0 if pose == REFERENCE else None, resilience_ci95=None,
-                           diff_vs_gt=0.0 if pose == REFERENCE else None, diff_ci95=None, significant=False)
+                           diff_vs_gt=0.0 if pose == REFERENCE else None, diff_ci95=None, significant=False,
+                           rms_diff_vs_gt=0.0 if pose == REFERENCE else None, rms_diff_ci95=None)
             else:
+                rms_diff = [eps[s]["rms_offset_m"] - ref[s]["rms_offset_m"] for s in paired]
+                row.update(rms_diff_vs_gt=float(np.mean(rms_diff)), rms_diff_ci95=t_interval(rms_diff))
                 diff = [eps[s]["composite"] - ref[s]["composite"] for s in paired]
                 ratio = [eps[s]["composite"] / ref[s]["composite"] if ref[s]["composite"] > 0 else math.nan
                          for s in paired]
@@ -128,7 +134,7 @@ def table(card: dict) -> str:
     """The scorecard as a text table (rows, then sweep summaries)."""
     sweep = any(r["sweep"] for r in card["rows"])
     head = (f"{'detector':<10} {'agent':<12} {'scenario':<20} " + (f"{'sweep':<24} " if sweep else "")
-            + f"{'pose':<9} {'n':>2} {'score':>6} {'95% CI':>13} "
+            + f"{'pose':<9} {'n':>2} {'score':>6} {'95% CI':>13} {'RMS m':>6} "
             f"{'dep':>4} {'lat>3':>6} {'F':>6} {'resil':>6} {'diff vs gt [95% CI]':>22}")
     lines = [head]
     for r in card["rows"]:
@@ -139,7 +145,7 @@ def table(card: dict) -> str:
             diff = f"{r['diff_vs_gt']:+6.1f} {_ci(r['diff_ci95'])}{mark}"
         res = f"{r['resilience']:6.2f}" if r["resilience"] is not None else "     -"
         lines.append(f"{r['detector'][:10]:<10} {r['agent'][:12]:<12} {sc}{r['pose']:<9} {r['n']:>2} "
-                     f"{r['mean_score']:6.1f} {_ci(r['ci95'])} {r['departures']:>4} {r['lat_accel_exceed_s']:6.2f} "
+                     f"{r['mean_score']:6.1f} {_ci(r['ci95'])} {r['rms_offset_m']:6.3f} {r['departures']:>4} {r['lat_accel_exceed_s']:6.2f} "
                      f"{r['lane_f_score']:6.1f} {res} {diff:>22}")
     if card["sweeps"]:
         lines += ["", f"{'detector':<10} {'agent':<12} {'sweep':<18} {'pose':<9} {'AUC/gt':>7} {'breakpoint':>10}"]

@@ -116,10 +116,10 @@ def test_t_interval_and_paired_significance():
     assert (lo + hi) / 2 == pytest.approx(2.0) and hi - lo == pytest.approx(2 * 4.302653 / math.sqrt(3), rel=1e-5)
     assert S.t_interval([5.0]) is None
 
-    def ep(pose, seed, score, dep=0, sweep=None):
+    def ep(pose, seed, score, dep=0, sweep=None, rms=0.05):
         return {"detector": "d", "agent": "a", "scenario": "s", "pose": pose, "seed": seed, "composite": score,
                 "departures": dep, "lane_f_score": 90.0, "pitch_rms_error_deg": 0.1, "lat_accel_exceed_s": 0.0,
-                "sweep": sweep}
+                "sweep": sweep, "rms_offset_m": rms}
 
     # the fixed scores vary a lot between seeds, but always sit 10 below gt on the same seed
     res = [ep("gt", s, v) for s, v in enumerate((90.0, 70.0, 80.0))] + [ep("fixed", s, v) for s, v in enumerate((80.0, 60.0, 70.1))]
@@ -129,6 +129,14 @@ def test_t_interval_and_paired_significance():
     assert rows["fixed"]["ci95"][0] < rows["gt"]["ci95"][1]  # unpaired intervals overlap ...
     assert rows["fixed"]["diff_ci95"][1] < 0  # ... the paired one excludes 0
     assert not rows["predicted"]["significant"]
+    # the RMS offset: mean and interval over seeds, and the paired difference against gt
+    res = [ep("gt", s, 90.0, rms=v) for s, v in enumerate((0.03, 0.05, 0.04))]
+    res += [ep("predicted", s, 90.0, rms=v) for s, v in enumerate((0.02, 0.04, 0.03))]
+    rows = {r["pose"]: r for r in S.rows(res)}
+    assert rows["gt"]["rms_offset_m"] == pytest.approx(0.04) and rows["gt"]["rms_diff_vs_gt"] == 0.0
+    assert rows["predicted"]["rms_diff_vs_gt"] == pytest.approx(-0.01)
+    assert rows["predicted"]["rms_diff_ci95"] == pytest.approx([-0.01, -0.01])  # always 1 cm better
+    assert rows["predicted"]["rms_offset_ci95"][0] < rows["gt"]["rms_offset_ci95"][1]
     # sweeps: AUC against gt and the first severity that breaks
     sw = [ep(p, 0, sc, dep, ["x", v]) for p, vals in (("gt", (90, 90, 90)), ("fixed", (90, 60, 40)))
           for v, sc, dep in zip((0.0, 1.0, 2.0), vals, (0, 0, 0))]
