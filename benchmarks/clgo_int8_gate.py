@@ -61,15 +61,14 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args(argv)
 
-    from perception.clgo.runtime import OnnxCLGo, onnx_available
+    from perception.clgo.runtime import onnx_available
 
     if not onnx_available():
         print("ONNX Runtime is not installed: pip install 'clgo-env[fast]'", file=sys.stderr)
         return 2
     from clgo_env.dataset import render_sample
     from perception.benchmark import detect, figures, load_frames
-    from perception.clgo.checkpoint import DEFAULT_WEIGHTS
-    from perception.clgo.detector import CLGoDetector
+    from perception.clgo.detector import CLGoDetector, OnnxStages
     from perception.metrics import evaluate_records
     from perception.types import FrameInput
 
@@ -77,14 +76,14 @@ def main(argv=None) -> int:
     fp32 = CLGoDetector(runtime="onnx", threads=a.threads)
     work = Path(tempfile.mkdtemp(prefix="clgo_int8_"))
     calib = [render_sample("balanced", "train", 0, i) for i in range(a.calibration)]
-    s1 = quantise(fp32.fast.graphs[0], work / "stage1.int8.onnx", [{"image": f.image[None]} for f in calib])
-    s2 = quantise(fp32.fast.graphs[1], work / "stage2.int8.onnx",
+    s1 = quantise(fp32.stages.graphs[0], work / "stage1.int8.onnx", [{"image": f.image[None]} for f in calib])
+    s2 = quantise(fp32.stages.graphs[1], work / "stage2.int8.onnx",
                   [{"image": f.image[None], "h": np.float32([f.cam_height]), "phi": np.float32([f.cam_pitch])}
                    for f in calib])
     candidates = {"fp32": fp32}
-    for name, graphs in (("int8 stage 2", (fp32.fast.graphs[0], s2)), ("int8 both", (s1, s2))):
+    for name, graphs in (("int8 stage 2", (fp32.stages.graphs[0], s2)), ("int8 both", (s1, s2))):
         det = CLGoDetector(runtime="onnx", threads=a.threads)
-        det.fast = OnnxCLGo(det.model, DEFAULT_WEIGHTS, a.threads, graphs=graphs)
+        det.stages = OnnxStages(graphs, fp32.stages.cfg, a.threads)
         candidates[name] = det
 
     frames = list(load_frames("balanced", a.frames, 0))

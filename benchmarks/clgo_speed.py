@@ -98,9 +98,10 @@ def measure(weights: str, frames: int, repeats: int, threads: int) -> list[tuple
         modes.append(("bf16 autocast", model, x, torch.bfloat16))
     fast = None
     if onnx_available():
-        from perception.clgo.runtime import OnnxCLGo
+        from perception.clgo.runtime import OnnxCLGo, prepare
 
-        fast = OnnxCLGo(model, weights if _weights_exist(weights) else DEFAULT_WEIGHTS, threads)
+        prepared = prepare(weights if _weights_exist(weights) else DEFAULT_WEIGHTS)
+        fast = OnnxCLGo(prepared[0], threads) if prepared else None
     onnx_parts = {"stage 1": lambda: fast.stage1(image), "stage 2": lambda: fast.stage2(image, h.numpy(), phi.numpy()),
                   "full": lambda: (fast.stage1(image), fast.stage2(image, h.numpy(), phi.numpy()))}
     rows = []

@@ -5,7 +5,9 @@ a rerun tries it again) and the run goes on."""
 from __future__ import annotations
 
 import json
+import os
 import signal
+import sys
 from pathlib import Path
 
 from clgo_env.atomic import atomic_write_text
@@ -48,11 +50,14 @@ def _run_and_store(args):
 
 
 def _set_threads(n: int) -> None:
-    """One torch thread pool per process, sized so workers x threads <= cores (oversubscribed
-    OpenMP pools run tens of times slower)."""
-    import torch
-
-    torch.set_num_threads(n)
+    """One thread pool per process, sized so workers x threads <= cores (oversubscribed pools run
+    tens of times slower): torch's now where it is loaded, else when it is (it reads
+    ``OMP_NUM_THREADS`` at import); ONNX Runtime sessions take the same count. A worker whose
+    detector runs on ONNX Runtime never imports torch."""
+    os.environ["OMP_NUM_THREADS"] = str(n)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(n)
 
 
 def _worker_init(n: int) -> None:

@@ -35,15 +35,16 @@ def test_onnx_computes_the_torch_model_to_1e4(images):
     fast, ref = CLGoDetector(runtime="onnx"), CLGoDetector(runtime="torch", layout="fp32")
     batch = np.stack(images)
     h, phi = [1.45, 1.6, 1.7, 1.5, 1.65], [0.03, 0.09, 0.0, -0.02, 0.1]
-    lanes1, hf, pf = fast.fast.stage1(batch)
-    lanes2 = fast.fast.stage2(batch, h, phi)
+    got1, _ = fast.stages.stage1(batch)
+    got2 = fast.stages.stage2(batch, None, h, phi)
     with torch.inference_mode():
-        want = ref.model(ref._tensor(list(images)), pose=(torch.tensor(h), torch.tensor(phi)))
-    pairs = [(hf, want.height), (pf, want.pitch)]
-    pairs += [(getattr(got, k), getattr(exp, k)) for got, exp in ((lanes1, want.stage1), (lanes2, want.stage2))
-              for k in ("logits", "x_coef", "z_coef", "bounds")]
+        want = ref.model(ref.model.normalise(torch.from_numpy(batch).permute(0, 3, 1, 2)),
+                         pose=(torch.tensor(h), torch.tensor(phi)))
+    pairs = [(got1["height"], want.height), (got1["pitch"], want.pitch)]
+    pairs += [(got[k], getattr(exp, k)) for got, exp in ((got1, want.stage1), (got2, want.stage2))
+              for k in rt.LANE_OUTPUTS]
     for a, b in pairs:
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(a, b.numpy(), rtol=1e-4, atol=1e-4)
 
 
 @needs_onnx
@@ -76,10 +77,10 @@ def test_export_is_cached_per_weights_file(tmp_path, monkeypatch):
 
     monkeypatch.setenv("CLGO_ENV_CACHE", str(tmp_path / "cache"))
     a = CLGoDetector(runtime="onnx")
-    assert all(str(p).startswith(str(tmp_path)) for p in a.fast.graphs)
-    mtimes = [p.stat().st_mtime_ns for p in a.fast.graphs]
+    assert all(str(p).startswith(str(tmp_path)) for p in a.stages.graphs)
+    mtimes = [p.stat().st_mtime_ns for p in a.stages.graphs]
     b = CLGoDetector(runtime="onnx")
-    assert b.fast.graphs == a.fast.graphs and [p.stat().st_mtime_ns for p in b.fast.graphs] == mtimes
+    assert b.stages.graphs == a.stages.graphs and [p.stat().st_mtime_ns for p in b.stages.graphs] == mtimes
     other = tmp_path / "other.pt"
     other.write_bytes(DEFAULT_WEIGHTS.read_bytes() + b"\0")  # same weights, different file contents
     assert rt.export_key(other) != rt.export_key(DEFAULT_WEIGHTS)
@@ -98,19 +99,47 @@ def test_the_runtime_is_part_of_the_results_identity():
     assert not any(f.endswith(".onnx") for f in torch_files)
 
 
-def test_runtime_choice_and_errors(monkeypatch):
-    model = CLGoDetector(runtime="torch").model
+def test_runtime_choice_and_errors(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="runtime must be one of auto, torch, onnx"):
-        rt.resolve_runtime("tensorrt", model)
+        CLGoDetector(runtime="tensorrt")
+    monkeypatch.setattr("perception.clgo.detector.onnx_available", lambda: False)
     monkeypatch.setattr(rt, "onnx_available", lambda: False)
-    assert rt.resolve_runtime("auto", model) == "torch"
+    assert CLGoDetector(runtime="auto").runtime == "torch"
     with pytest.raises(ValueError, match=r"pip install 'clgo-env\[fast\]'"):
-        rt.resolve_runtime("onnx", model)
-    monkeypatch.setattr(rt, "onnx_available", lambda: True)
-    assert rt.resolve_runtime("auto", model) == "onnx"
-    import dataclasses
+        CLGoDetector(runtime="onnx")
+    with pytest.raises(FileNotFoundError, match="CLGo checkpoint not found"):
+        rt.prepare(tmp_path / "missing.pt")
 
-    model.cfg = dataclasses.replace(model.cfg, ipm_on="features")
-    assert rt.resolve_runtime("auto", model) == "torch"
+
+@needs_onnx
+def test_a_model_without_graphs_runs_on_torch(tmp_path, monkeypatch):
+    """The features-IPM variant has no exported graphs: auto falls back to torch, onnx says why."""
+    import torch
+
+    from perception.clgo import checkpoint
+    from perception.clgo.model import CLGo, CLGoConfig
+
+    monkeypatch.setenv("CLGO_ENV_CACHE", str(tmp_path / "cache"))
+    model = CLGo(CLGoConfig(ipm_on="features"))
+    path = tmp_path / "features.pt"
+    torch.save({"format": checkpoint.FORMAT, "config": model.cfg.to_dict(), "model": model.state_dict(), "step": 0},
+               path)
+    assert CLGoDetector(weights=str(path)).runtime == "torch"
     with pytest.raises(ValueError, match="image-IPM variant only"):
-        rt.resolve_runtime("onnx", model)
+        CLGoDetector(weights=str(path), runtime="onnx")
+
+
+@needs_onnx
+def test_an_exported_detector_starts_without_torch():
+    """Once the graphs are cached, the onnx runtime's detector (and an episode worker) never
+    imports torch."""
+    import subprocess
+    import sys
+
+    CLGoDetector(runtime="onnx")  # the graphs exist after this
+    code = ("import sys; from evaluation.runner import _worker_init; from evaluation.detectors import make_detector; "
+            "_worker_init(1); d = make_detector('clgo', ()); from perception.types import FrameInput; "
+            "import numpy as np; f = FrameInput(np.zeros((360, 480, 3), np.uint8)); d.detect(f, d.estimate_pose(f)); "
+            "print(d.runtime, 'torch' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.split() == ["onnx", "False"]

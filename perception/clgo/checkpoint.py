@@ -11,7 +11,7 @@ from clgo_env.atomic import atomic_path
 from .model import CLGo, CLGoConfig, legendre_to_monomial
 
 FORMAT = "clgo-weights-v1"
-DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "clgo.pt"
+from .lanes import DEFAULT_WEIGHTS  # noqa: E402,F401  (one definition, torch-free)
 
 
 def _atomic_save(obj, path: Path) -> None:

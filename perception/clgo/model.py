@@ -17,13 +17,11 @@ from torch import nn
 from clgo_env import geometry
 
 from .backbone import Backbone
+from .lanes import BOUND_MAX, X_SCALE, Y_SCALE, lanes_from_arrays  # noqa: F401  (the lane parametrisation)
 from .transformer import FCHead, LaneTransformer
 
-Y_SCALE = 100.0  # [m] lane polynomials take y = Y / Y_SCALE
-X_SCALE = 10.0  # [m] predicted X coefficients are in units of X_SCALE
 H_RANGE = (1.0, 2.2)  # [m] output range of the height head
 PITCH_RANGE = (-0.1745, 0.3491)  # [rad] (-10 deg, 20 deg) output range of the pitch head
-BOUND_MAX = 1.05  # lane bounds (Y / Y_SCALE) are squashed into (0, BOUND_MAX)
 
 
 @dataclass(frozen=True)
@@ -354,31 +352,13 @@ class CLGo(nn.Module):
         return lanes2
 
 
-SAMPLE_STEP_M = 1.0
 INFERENCE_LAYOUTS = ("fp32", "channels-last", "fused-cl")
 
 
 def lanes_from_output(out: LaneOutput, b: int, min_prob: float = 0.0) -> list:
-    """The post-processing: query polynomials of batch element ``b`` sampled every metre between
-    their bounds, as :class:`perception.types.Lane3D` (ego ground frame, with their probability)."""
-    from ..types import Lane3D
-
-    prob = out.prob[b]
-    lanes = []
-    for m in range(prob.shape[0]):
-        p = float(prob[m])
-        if p < min_prob:
-            continue
-        t1, t2 = (float(v) * Y_SCALE for v in out.bounds[b, m])
-        t1, t2 = max(t1, 1.0), min(max(t2, t1 + 2.0), 150.0)
-        y = torch.arange(t1, t2 + 1e-6, SAMPLE_STEP_M, dtype=out.x_coef.dtype)
-        if y.numel() < 2:
-            y = torch.tensor([t1, t2], dtype=out.x_coef.dtype)
-        sub = LaneOutput(out.logits[b:b + 1, m:m + 1], out.x_coef[b:b + 1, m:m + 1], out.z_coef[b:b + 1, m:m + 1],
-                         out.bounds[b:b + 1, m:m + 1])
-        X, Z = lane_points(sub, y)
-        lanes.append(Lane3D(torch.stack([X[0, 0], y, Z[0, 0]], -1).numpy().astype(np.float64), p))
-    return lanes
+    """The post-processing (:func:`perception.clgo.lanes.lanes_from_arrays`) of a torch lane output."""
+    return lanes_from_arrays(out.logits.detach().numpy(), out.x_coef.detach().numpy(), out.z_coef.detach().numpy(),
+                             out.bounds.detach().numpy(), b, min_prob)
 
 
 def build(config: CLGoConfig | dict | None = None) -> CLGo:
