@@ -9,7 +9,9 @@ so two sources' rows differ by the pose alone), and the ego-lane centreline that
 (:func:`agents.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
 them) is compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
 lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit's lookahead); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
-``|error|`` [m], missing frames) and the mean over all frames.
+``|error|`` [m], missing frames, the mean signed error and the jitter: the standard deviation of
+the error's change from one evaluated frame to the next, the noise a controller steers by) and
+the mean over all frames.
 """
 from __future__ import annotations
 
@@ -68,7 +70,8 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
     return {"scenario": sc.name, "frames": len(errors) + missing, "missing": missing,
             "mean_abs_m": float(e.mean()) if e.size else float("nan"),
             "p95_abs_m": float(np.percentile(e, 95)) if e.size else float("nan"),
-            "mean_signed_m": float(np.mean(errors)) if errors else float("nan"), "abs_errors": e.tolist()}
+            "mean_signed_m": float(np.mean(errors)) if errors else float("nan"),
+            "jitter_m": float(np.std(np.diff(errors))) if len(errors) > 2 else float("nan"), "abs_errors": e.tolist()}
 
 
 def main(argv=None) -> int:
@@ -95,10 +98,11 @@ def main(argv=None) -> int:
         return 2
     rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose) for s in tqdm(a.scenarios, desc="scenarios")]
     print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}\n")
-    print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] |\n|---|---|---|---|---|---|")
+    print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] |\n"
+          "|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['scenario']} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
-              f"{r['mean_signed_m']:+.3f} |")
+              f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} |")
     allerr = np.concatenate([r["abs_errors"] for r in rows]) if rows else np.zeros(0)
     print(f"\nall frames: mean |error| {allerr.mean():.3f} m over {allerr.size} frames "
           f"({sum(r['missing'] for r in rows)} missing)")

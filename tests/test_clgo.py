@@ -374,3 +374,26 @@ def test_plot_log_table_quotes_the_validation_rows_of_a_resumed_run(tmp_path):
     lines = table(log).splitlines()
     assert lines[2] == "| frames | s2 lanes gt [m] | s2 far end [m] |"
     assert lines[4:] == ["| 320 | 0.300 | 9.000 |", "| 480 | 0.290 | 8.250 |"]
+
+
+def test_ipm_dither_is_zero_mean_per_frame_and_repeatable():
+    """The IPM dither: off by default; on, it changes the lanes of a frame the same way on every
+    call (drawn from the frame's index, not from call order), frames differ, and bad values are
+    refused."""
+    from perception.clgo.detector import CLGoDetector
+    from perception.types import FrameInput, Pose
+
+    img = render_sample("balanced", "test", 0, 0).image
+    pose = Pose(1.55, 0.035)
+    plain = CLGoDetector(runtime="torch")
+    dith = CLGoDetector(runtime="torch", ipm_dither_pitch_deg=0.3, ipm_dither_height_m=0.05)
+    ref = plain.detect(FrameInput(img, index=4), pose)
+    a = dith.detect(FrameInput(img, index=4), pose)
+    dith.detect(FrameInput(img, index=5), pose)  # another frame between two calls on frame 4
+    b = dith.detect(FrameInput(img, index=4), pose)
+    c = dith.detect(FrameInput(img, index=5), pose)
+    assert [np.array_equal(x.points, y.points) for x, y in zip(a, b)] == [True] * len(a)
+    assert not all(np.array_equal(x.points, y.points) for x, y in zip(a, ref))
+    assert not all(np.array_equal(x.points, y.points) for x, y in zip(a, c))
+    with pytest.raises(ValueError, match="must be >= 0"):
+        CLGoDetector(runtime="torch", ipm_dither_pitch_deg=-0.1)

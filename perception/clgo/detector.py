@@ -9,12 +9,15 @@ both (:func:`perception.clgo.lanes.lanes_from_arrays`).
 from __future__ import annotations
 
 import contextlib
+import math
 
 import numpy as np
 
 from ..types import DetectorBase, FrameInput, Lane3D, Pose
 from .lanes import DEFAULT_WEIGHTS, lanes_from_arrays
 from .runtime import LANE_OUTPUTS, OnnxCLGo, check_runtime, onnx_available, prepare
+
+DITHER_SEED = 20221  # the IPM dither's offsets: a function of this and the frame index
 
 
 class TorchStages:
@@ -80,14 +83,26 @@ class CLGoDetector(DetectorBase):
 
     ``runtime``: ``torch`` (the model in ``layout``), ``onnx`` (both stages in ONNX Runtime; the
     same lanes and pose to 1e-4) or ``auto`` (``onnx`` where ONNX Runtime is installed and the
-    model has graphs, i.e. the image-IPM variant). The runtime in use is :attr:`runtime`."""
+    model has graphs, i.e. the image-IPM variant). The runtime in use is :attr:`runtime`.
+
+    ``ipm_dither_pitch_deg`` / ``ipm_dither_height_m``: the standard deviations of a zero-mean
+    Gaussian offset added to the pose of stage 2's IPM, drawn per frame from the frame's index
+    (the same frame gets the same offset whatever the pose source; the same episode repeats).
+    Stage 2 is not shift-equivariant: with a steady exact pose its lanes move in small steps as
+    the car moves across the lane, and pure pursuit weaves on them (docs/training.md, round 5);
+    the dither spreads those steps out. Off by default."""
 
     name = "clgo"
     estimates_pose = True
 
     def __init__(self, weights: str | None = None, threads: int | None = None, min_prob: float = 0.0,
-                 stage1_lanes: bool = False, layout: str = "fused-cl", runtime: str = "auto"):
+                 stage1_lanes: bool = False, layout: str = "fused-cl", runtime: str = "auto",
+                 ipm_dither_pitch_deg: float = 0.0, ipm_dither_height_m: float = 0.0):
         check_runtime(runtime)
+        if not (ipm_dither_pitch_deg >= 0 and ipm_dither_height_m >= 0):
+            raise ValueError(f"ipm_dither_pitch_deg and ipm_dither_height_m must be >= 0, got "
+                             f"{ipm_dither_pitch_deg}, {ipm_dither_height_m}")
+        self.dither = (math.radians(ipm_dither_pitch_deg), float(ipm_dither_height_m))
         self.threads = threads
         self.weights = str(weights or DEFAULT_WEIGHTS)
         self.stages = None
@@ -151,7 +166,11 @@ class CLGoDetector(DetectorBase):
         batch, out, state = self._stage1(frame)
         if self.stage1_lanes:
             return self._lanes(out, 0)
-        return self._lanes(self.stages.stage2(batch, state, [pose.height_m], [pose.pitch_rad]), 0)
+        h, phi = pose.height_m, pose.pitch_rad
+        if any(self.dither):
+            dphi, dh = np.random.default_rng([DITHER_SEED, frame.index]).standard_normal(2)
+            h, phi = h + dh * self.dither[1], phi + dphi * self.dither[0]
+        return self._lanes(self.stages.stage2(batch, state, [h], [phi]), 0)
 
     def detect_batch(self, images: list[np.ndarray], poses: list[Pose] | None = None):
         """Batched: returns (lanes per frame, estimated poses). ``poses=None`` uses the estimates."""
