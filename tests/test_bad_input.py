@@ -221,6 +221,8 @@ RUN_EVAL_CASES = {
     "pose-dependent detector, tracked pose": (["--detector", "ipm-classic", "--pose", "tracked"],
                                               "pose source 'tracked' cannot run"),
     "detector arg of the wrong type": (["--detector-arg", "threads=abc"], "argument threads='abc': expected int or None"),
+    "unknown clgo runtime": (["--detector-arg", "runtime=tensorrt"], "runtime must be one of auto, torch, onnx"),
+    "negative IPM dither": (["--detector-arg", "ipm_dither_pitch_deg=-0.5"], "ipm_dither_height_m must be >= 0"),
     "sweep that changes nothing": (["--detector", "oracle", "--sweep", "bump-height"],
                                    "--sweep bump-height changes nothing in scenario 'flat_straight'"),
     "unknown sweep": (["--detector", "oracle", "--sweep", "gravity"], "--sweep must be one of"),
