@@ -4,7 +4,7 @@ highway-env's ``lane-keeping-v0`` measured in the same run (median over repeats)
     python benchmarks/env_steps.py [--steps 300] [--repeats 3]
 
 Also prints where the time of one clgo-env step goes (physics, rendering, ground truth, perception
-+ agent), from a profile of the same loop.
++ agent), from a profile of the same loop and of the 96 x 128 steering-only loop without ground truth.
 """
 from __future__ import annotations
 
@@ -88,22 +88,29 @@ def main() -> None:
                      ("clgo_env 96x128, steering, ground_truth=False", rl_bare)):
         m = statistics.median(xs)
         print(f"{name:<52}{m:>15.1f}{m / mt:>8.2f}")
+    for name, loop in (("clgo_env step (camera + oracle + pure pursuit)", lambda: clgo_loop(a.steps)),
+                       ("clgo_env 96x128 step, steering, ground_truth=False", lambda: rl_loop(a.steps, False))):
+        profile(name, loop)
+
+
+def profile(name: str, loop) -> None:
+    """Where one step's time goes, by cProfile of ``loop`` (cumulative times of its parts)."""
     prof = cProfile.Profile()
     prof.enable()
-    clgo_loop(a.steps)
+    loop()
     prof.disable()
     st = pstats.Stats(prof)
     buckets = {"vehicle physics (highway-env + pymunk)": (("vehicle.py", "advance"), ("vehicle.py", "state")),
                "rendering (render.py)": (("render.py", "render"),),
                "ground truth (truth.annotate)": (("truth.py", "annotate"),),
                "perception (oracle pipeline)": (("pipeline.py", "__call__"),), "agent (pure pursuit)": (("base.py", "act"),)}
-    tot = next(v[3] for k, v in st.stats.items() if k[2] == "clgo_loop")
-    print("\nwhere one clgo_env step's time goes (cumulative, of the loop, under cProfile):")
+    tot = next(v[3] for k, v in st.stats.items() if k[2] in ("clgo_loop", "rl_loop"))
+    print(f"\nwhere the time of one {name} goes (cumulative, of the loop, under cProfile):")
     rest = 100.0
-    for name, fns in buckets.items():
+    for part, fns in buckets.items():
         cum = sum(v[3] for k, v in st.stats.items() for file, fn in fns if k[0].endswith(file) and k[2] == fn)
         rest -= 100 * cum / tot
-        print(f"  {name:<42}{100 * cum / tot:>6.1f} %")
+        print(f"  {part:<42}{100 * cum / tot:>6.1f} %")
     print(f"  {'the rest (env.step bookkeeping, info, ...)':<42}{rest:>6.1f} %")
 
 
