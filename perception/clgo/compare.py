@@ -11,7 +11,7 @@ the error of stage 2's far lane ends with the true pose [m], stage 2's |dX| + |d
 with the true pose [m] (what the agent steers by), and the benchmark's own figures on the
 same frames (``perception.benchmark``, the standard 3D-lane metric): F-score and precision [%] at
 the best threshold with the true and the predicted pose (higher is better), over all the frames and
-the F with the predicted pose per split. The query-level
+the F with the predicted pose and stage 1's mean |pitch error| [deg] and |height error| [cm] per split. The query-level
 precision counts a query right when it is matched to a lane at all; the metric's also needs 75 % of
 the lane's length within 1.5 m, so an overlong lane fails it.
 Accepts exported weights and training checkpoints alike.
@@ -20,7 +20,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+
+import numpy as np
 
 import torch
 
@@ -37,8 +40,11 @@ COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [de
            "metric_f_gt": ("F gt [%]", 1.0), "metric_precision_gt": ("P gt [%]", 1.0),
            "metric_f_pred": ("F pred [%]", 1.0), "metric_precision_pred": ("P pred [%]", 1.0)}
 COLUMNS.update({f"metric_f_pred_{split}": (f"F pred {split}", 1.0) for split, _ in VALIDATION_SHARES})
+COLUMNS.update({f"pitch_deg_{split}": (f"pitch {split}", 1.0) for split, _ in VALIDATION_SHARES})
+COLUMNS.update({f"height_m_{split}": (f"height {split} [cm]", 100.0) for split, _ in VALIDATION_SHARES})
 KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metric_precision_pred",
-        *(f"metric_f_pred_{split}" for split, _ in VALIDATION_SHARES))
+        *(f"metric_f_pred_{split}" for split, _ in VALIDATION_SHARES),
+        *(f"pitch_deg_{split}" for split, _ in VALIDATION_SHARES), *(f"height_m_{split}" for split, _ in VALIDATION_SHARES))
 
 
 def compare(paths: list[str], frames: int = 96) -> dict[str, dict[str, float]]:
@@ -64,6 +70,10 @@ def compare(paths: list[str], frames: int = 96) -> dict[str, dict[str, float]]:
             lanes = evaluate_records([gt_records[i] for i in idx], [preds["predicted"][i] for i in idx],
                                      f"{split} predictions")["laneLines"]
             out[path][f"metric_f_pred_{split}"] = lanes["f_score"] * 100
+            out[path][f"pitch_deg_{split}"] = math.degrees(float(np.mean(
+                [abs(preds["predicted"][i]["cam_pitch"] - gt_records[i]["cam_pitch"]) for i in idx])))
+            out[path][f"height_m_{split}"] = float(np.mean(
+                [abs(preds["predicted"][i]["cam_height"] - gt_records[i]["cam_height"]) for i in idx]))
     return out
 
 
