@@ -22,9 +22,12 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only; functions that need torch import it themselves
+    import torch
 
 Array = Any  # np.ndarray | torch.Tensor
 

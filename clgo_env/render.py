@@ -402,7 +402,7 @@ class _Strip:
     def polygons(self, seg: np.ndarray) -> list[np.ndarray]:
         """The strip's outline over each run of ``seg`` (and of the segments in front)."""
         left, right = self.left, self.right
-        return [np.concatenate([left[a:b + 1], right[b:a - 1 if a else None:-1]]) for a, b in _runs(seg & self.front)]
+        return [np.concatenate([left[a:b + 1], right[a:b + 1][::-1]]) for a, b in _runs(seg & self.front)]
 
     def fill(self, img: np.ndarray, seg: np.ndarray, color) -> None:
         """Fill the strip over the runs of ``seg`` (one ``fillPoly``)."""

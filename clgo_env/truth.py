@@ -65,6 +65,5 @@ def annotate(road: Road, frame, s0: float, h: float, phi: float, K: geometry.Int
     keep = points[..., 1] > 0
     lines = [p[k] for p, k in zip(points, keep)]
     vis = [v[k].astype(np.uint8) for v, k in zip(visible, keep)]
-    n = len(offsets[0])
-    out = {False: (lines[:n], vis[:n]), True: (lines[n:], vis[n:])}
-    return Frame(image, h, phi, out[False][0], out[False][1], out[True][0], out[True][1])
+    n = len(offsets[0])  # the lane lines, then the centre lines
+    return Frame(image, h, phi, lines[:n], vis[:n], lines[n:], vis[n:])

@@ -8,8 +8,9 @@ from .jobs import Job
 
 
 def check_setup(a, jobs: list[Job]) -> None:
-    """Fail before any episode runs: unknown names, bad arguments, unreadable weights, scenario
-    errors, and pose sources the detector cannot serve."""
+    """Fail before any episode runs: bad detector or agent arguments, unreadable weights, and pose
+    sources the detector cannot serve (unknown or malformed scenarios and unknown agents failed
+    already in :func:`evaluation.jobs.build_jobs`, before the fingerprints)."""
     import agents
     from perception.detector import check_pose_source
     from scenarios import load
@@ -23,8 +24,6 @@ def check_setup(a, jobs: list[Job]) -> None:
 
             check_reachable(a.ray_address)
 
-    for sc in {j.scenario for j in jobs}:
-        load(sc)
     det = make_detector(a.detector, tuple(sorted(parse_kwargs(a.detector_arg, "--detector-arg").items())))
     for pose in sorted({j.pose for j in jobs}):
         check_pose_source(det, pose, a.detector)

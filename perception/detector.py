@@ -9,7 +9,6 @@ The data types live in :mod:`perception.types` and are re-exported here.
 """
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass
 from typing import Callable

@@ -103,7 +103,6 @@ class CLGoDetector(DetectorBase):
             raise ValueError(f"ipm_dither_pitch_deg and ipm_dither_height_m must be >= 0, got "
                              f"{ipm_dither_pitch_deg}, {ipm_dither_height_m}")
         self.dither = (math.radians(ipm_dither_pitch_deg), float(ipm_dither_height_m))
-        self.threads = threads
         self.weights = str(weights or DEFAULT_WEIGHTS)
         self.stages = None
         if runtime != "torch" and onnx_available():
@@ -173,7 +172,8 @@ class CLGoDetector(DetectorBase):
         return self._lanes(self.stages.stage2(batch, state, [h], [phi]), 0)
 
     def detect_batch(self, images: list[np.ndarray], poses: list[Pose] | None = None):
-        """Batched: returns (lanes per frame, estimated poses). ``poses=None`` uses the estimates."""
+        """Batched: returns (lanes per frame, estimated poses). ``poses=None`` uses the estimates.
+        No IPM dither here: the dither is drawn from a frame's index, which bare images lack."""
         batch = self._batch(images)
         out, state = self.stages.stage1(batch)
         est = [Pose(float(h), float(p)) for h, p in zip(out["height"], out["pitch"])]

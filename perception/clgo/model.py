@@ -10,14 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, asdict, field, fields
 
-import numpy as np
 import torch
 from torch import nn
 
 from clgo_env import geometry
 
 from .backbone import Backbone
-from .lanes import BOUND_MAX, X_SCALE, Y_SCALE, lanes_from_arrays  # noqa: F401  (the lane parametrisation)
+from .lanes import BOUND_MAX, X_SCALE, Y_SCALE  # noqa: F401  (the lane parametrisation)
 from .transformer import FCHead, LaneTransformer
 
 H_RANGE = (1.0, 2.2)  # [m] output range of the height head
@@ -353,12 +352,6 @@ class CLGo(nn.Module):
 
 
 INFERENCE_LAYOUTS = ("fp32", "channels-last", "fused-cl")
-
-
-def lanes_from_output(out: LaneOutput, b: int, min_prob: float = 0.0) -> list:
-    """The post-processing (:func:`perception.clgo.lanes.lanes_from_arrays`) of a torch lane output."""
-    return lanes_from_arrays(out.logits.detach().numpy(), out.x_coef.detach().numpy(), out.z_coef.detach().numpy(),
-                             out.bounds.detach().numpy(), b, min_prob)
 
 
 def build(config: CLGoConfig | dict | None = None) -> CLGo:
