@@ -22,7 +22,7 @@ class Centreline:
 
 def line_at(y: np.ndarray, x: np.ndarray, q: float) -> float:
     """The least-squares line through ``(y, x)`` (two points or more) evaluated at ``q``, in closed
-    form (``np.polyval(np.polyfit(y, x, 1), q)`` to rounding, at a tenth of its time)."""
+    form (``np.polyval(np.polyfit(y, x, 1), q)`` to rounding, without its least-squares solver)."""
     y = np.asarray(y, float)
     x = np.asarray(x, float)
     ym, xm = y.mean(), x.mean()

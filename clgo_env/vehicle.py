@@ -76,8 +76,8 @@ class VehicleParams:
 
 def _derivative(self, time, state, **kwargs) -> np.ndarray:
     """``BicycleVehicle.derivative_func`` (Rajamani's dynamic bicycle, as highway-env writes it) on
-    Python floats: the same numbers to the last bit, at a third less time a call (it runs four
-    times per 10 ms sub-step). NumPy stays where its results differ from ``math``'s in the last
+    Python floats: the same numbers to the last bit (``benchmarks/step_hashes.py``), in less time
+    a call (it runs four times per 10 ms sub-step). NumPy stays where its results differ from ``math``'s in the last
     bit: the slip angles' ``arctan2`` and the rotation into the world frame (a matrix product)."""
     heading, speed, lateral_speed, yaw_rate = state[2:, 0].tolist()
     a, b = self.LENGTH_A, self.LENGTH_B
