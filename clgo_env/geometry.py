@@ -269,13 +269,21 @@ def ipm_homography(h: Array, phi: Array, K: Intrinsics, top: TopView = TopView()
     return H @ _as_like(top.pixel_to_ground(), H)
 
 
-def ipm_grid(h: torch.Tensor, phi: torch.Tensor, K: Intrinsics, top: TopView = TopView()) -> torch.Tensor:
+def ipm_grid(h: torch.Tensor, phi: torch.Tensor, K: Intrinsics, top: TopView = TopView(),
+             x_shift: torch.Tensor | None = None) -> torch.Tensor:
     """Sampling grid ``[B, top.height, top.width, 2]`` for ``grid_sample(align_corners=False)``.
 
-    Differentiable in ``h [B]`` and ``phi [B]``.
+    Differentiable in ``h [B]`` and ``phi [B]``. ``x_shift [B]`` [m] moves the grid's ground region
+    laterally (top-view column ``u`` shows ground ``X(u) + x_shift``): a training augmentation.
     """
     Hm = ipm_homography(h, phi, K, top)  # [B, 3, 3]
     import torch
+
+    if x_shift is not None:
+        # column u then shows what column u + x_shift / (metres per column) showed: the pixel
+        # homography's constant column gains its u column times that many columns
+        columns = (x_shift.to(Hm.dtype) / top.pixel_to_ground()[0, 0])[..., None, None]
+        Hm = torch.cat([Hm[..., :2], Hm[..., 2:] + Hm[..., :1] * columns], dim=-1)
 
     ys, xs = torch.meshgrid(
         torch.arange(top.height, dtype=h.dtype, device=h.device),
@@ -290,15 +298,16 @@ def ipm_grid(h: torch.Tensor, phi: torch.Tensor, K: Intrinsics, top: TopView = T
 
 
 def ipm_warp(images: torch.Tensor, h: torch.Tensor, phi: torch.Tensor, K: Intrinsics,
-             top: TopView = TopView()) -> torch.Tensor:
+             top: TopView = TopView(), x_shift: torch.Tensor | None = None) -> torch.Tensor:
     """Differentiable IPM of images or feature maps ``[B, C, H', W']`` -> ``[B, C, top.height, top.width]``.
 
     ``K`` describes the full-resolution image; feature maps of another size are sampled in the
-    same normalised coordinates, so the warp is resolution independent.
+    same normalised coordinates, so the warp is resolution independent. ``x_shift``: see
+    :func:`ipm_grid`.
     """
     import torch
 
-    grid = ipm_grid(h.to(images.dtype), phi.to(images.dtype), K, top)
+    grid = ipm_grid(h.to(images.dtype), phi.to(images.dtype), K, top, x_shift)
     return torch.nn.functional.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 

@@ -397,3 +397,39 @@ def test_ipm_dither_is_zero_mean_per_frame_and_repeatable():
     assert not all(np.array_equal(x.points, y.points) for x, y in zip(a, c))
     with pytest.raises(ValueError, match="must be >= 0"):
         CLGoDetector(runtime="torch", ipm_dither_pitch_deg=-0.1)
+
+
+def test_shifted_targets_are_where_the_shifted_top_view_shows_the_lanes():
+    """Stage 2's lateral-shift augmentation: on a hill frame, every shifted target point P' seen in
+    the shifted top view lands on the image pixel of its original point P (so targets and view
+    agree off flat ground too); lanes pushed out of the top view drop out, the matcher's lanes-first
+    order kept."""
+    from clgo_env import geometry
+    from perception.clgo.data import collate, frame_to_sample
+    from perception.clgo.train import shifted_targets
+
+    frame = render_sample("hills", "test", 3, 0)
+    batch = collate([frame_to_sample(frame)])
+    assert batch["xz"][..., 1][batch["valid"]].abs().max() > 0.5  # the hill lifts the lanes
+    K = geometry.Intrinsics.apollo(*frame.image.shape[:2])
+    h, phi = float(batch["h"][0]), float(batch["phi"][0])
+    H = geometry.homography_ground_to_image(np.float64(h), np.float64(phi), K)
+    dx = 0.7
+    out = shifted_targets(batch, torch.tensor([dx]))
+    assert torch.equal(out["lane_mask"], batch["lane_mask"])  # 0.7 m drops no lane here
+    Y = batch["y"].double()
+    for lane in range(int(batch["lane_mask"][0].sum())):
+        v = out["valid"][0, lane]
+        P = torch.stack([batch["xz"][0, lane, :, 0].double(), Y, batch["xz"][0, lane, :, 1].double()], -1)[v].numpy()
+        Q = torch.stack([out["xz"][0, lane, :, 0].double(), Y, out["xz"][0, lane, :, 1].double()], -1)[v].numpy()
+        seen, _ = geometry.project(P, h, phi, K)
+        g = geometry.flat_ground(Q, h, phi)  # where the plain top view would show P'
+        shown = geometry.apply_homography(H, g + np.array([dx, 0.0]))  # what the shifted view shows there
+        np.testing.assert_allclose(shown, seen, atol=1e-3)
+        assert not np.allclose(Q[:, 0], P[:, 0] - dx, atol=1e-3)  # not a plain shift: Z matters
+    far = shifted_targets(batch, torch.tensor([9.5]))
+    n = int(far["lane_mask"][0].sum())
+    assert 0 < n < int(batch["lane_mask"][0].sum())
+    assert far["lane_mask"][0, :n].all() and not far["lane_mask"][0, n:].any()
+    assert (far["xz"][0, :n, :, 0][far["valid"][0, :n]].abs() <= 10).all()
+    assert far["valid"][0, :n].any(-1).all()

@@ -99,3 +99,18 @@ def test_intrinsics_scale_and_bad_input():
         g.validate_pose(5.0, 0.0)
     with pytest.raises(ValueError, match="cam_pitch"):
         g.validate_pose(1.5, 1.0)
+
+
+def test_ipm_lateral_shift_moves_the_top_view_by_whole_columns():
+    """A shift of k columns' width shows in column u what column u + k showed; the gradient reaches it."""
+    K, top = g.Intrinsics.apollo(36, 48), g.TopView(height=16, width=12)
+    h, phi = torch.tensor([1.5, 1.6], dtype=torch.float64), torch.tensor([0.02, -0.03], dtype=torch.float64)
+    metres_per_column = top.pixel_to_ground()[0, 0]
+    plain = g.ipm_grid(h, phi, K, top)
+    shifted = g.ipm_grid(h, phi, K, top, x_shift=torch.tensor([2.0, -3.0], dtype=torch.float64) * metres_per_column)
+    torch.testing.assert_close(shifted[0, :, :-2], plain[0, :, 2:])
+    torch.testing.assert_close(shifted[1, :, 3:], plain[1, :, :-3])
+    assert not torch.allclose(shifted, plain)
+    shift = torch.tensor([0.3, -0.2], dtype=torch.float64, requires_grad=True)
+    img = torch.rand(2, 1, 36, 48, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda s: g.ipm_warp(img, h, phi, K, top, s), (shift,))

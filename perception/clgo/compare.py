@@ -2,7 +2,7 @@
 hills and rare splits, seed 0: ``train.VALIDATION_SHARES``): the numbers that decide whether new
 weights replace the shipped ones.
 
-    python -m perception.clgo.compare perception/clgo/weights/clgo.pt runs/new.pt [--frames 96] [--json out.json]
+    python -m perception.clgo.compare perception/clgo/weights/clgo.pt runs/new.pt [--frames 192] [--json out.json]
 
 Columns (lower is better unless marked): stage 1's height and pitch error, stage 1's auxiliary
 lanes and stage 2's lanes (mean |dX| + |dZ| [m] of matched lanes) with the true pose and with the
@@ -30,7 +30,7 @@ import torch
 from clgo_env.atomic import atomic_write_text
 from .checkpoint import load_model
 from .losses import SetCriterion
-from .train import VAL_KEYS, VALIDATION_SHARES, validate, validation_frames, validation_set
+from .train import VAL_KEYS, VALIDATION_FRAMES, VALIDATION_SHARES, validate, validation_frames, validation_set
 
 COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [deg]", 1.0),
            "val_s1_pts": ("s1 lanes [m]", 1.0), "val_s2_pts": ("s2 lanes gt [m]", 1.0),
@@ -47,7 +47,7 @@ KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metri
         *(f"pitch_deg_{split}" for split, _ in VALIDATION_SHARES), *(f"height_m_{split}" for split, _ in VALIDATION_SHARES))
 
 
-def compare(paths: list[str], frames: int = 96) -> dict[str, dict[str, float]]:
+def compare(paths: list[str], frames: int = VALIDATION_FRAMES) -> dict[str, dict[str, float]]:
     """Validation figures of every weights file in ``paths`` (:data:`KEYS`)."""
     from perception.benchmark import detect
     from perception.detector import create
@@ -81,7 +81,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.clgo.compare", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("weights", nargs="+")
-    p.add_argument("--frames", type=int, default=96, help="validation frames (the trainer logs 96)")
+    p.add_argument("--frames", type=int, default=VALIDATION_FRAMES,
+                   help=f"validation frames (the trainer logs {VALIDATION_FRAMES})")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None, help="also write the figures here")
     a = p.parse_args(argv)

@@ -332,17 +332,18 @@ class CLGo(nn.Module):
         return CLGoOutput(lanes1, h, phi, lanes2, top, feat)
 
     def stage2_from(self, images: torch.Tensor, feat: torch.Tensor | None, h: torch.Tensor, phi: torch.Tensor,
-                    aux: bool = False) -> tuple[LaneOutput, torch.Tensor | None]:
+                    aux: bool = False, x_shift: torch.Tensor | None = None) -> tuple[LaneOutput, torch.Tensor | None]:
         """Stage 2 on the IPM of pose ``(h, phi)``: of the normalised images (the paper's variant) or
-        of stage 1's features ``feat`` (``ipm_on="features"``). Returns the lanes and the top view."""
+        of stage 1's features ``feat`` (``ipm_on="features"``). Returns the lanes and the top view.
+        ``x_shift [B]`` [m]: the top view's lateral shift (training augmentation, ``geometry.ipm_grid``)."""
         if self.cfg.ipm_on == "image":
-            top = geometry.ipm_warp(images, h, phi, self.K, self.top)
+            top = geometry.ipm_warp(images, h, phi, self.K, self.top, x_shift)
             if self.channels_last:  # grid_sample gives NCHW; the convolutions want what they were laid out for
                 top = top.contiguous(memory_format=torch.channels_last)
             return self.stage2_lanes(top, aux=aux), top
         top_feat_view = geometry.TopView(self.top.x_range, self.top.y_range,
                                          max(1, self.top.height // 16), max(1, self.top.width // 16))
-        lanes2, _, _ = self.stage2(None, features=geometry.ipm_warp(feat, h, phi, self.K, top_feat_view), aux=aux)
+        lanes2, _, _ = self.stage2(None, features=geometry.ipm_warp(feat, h, phi, self.K, top_feat_view, x_shift), aux=aux)
         return lanes2, None
 
     def stage2_lanes(self, top: torch.Tensor, aux: bool = False) -> LaneOutput:

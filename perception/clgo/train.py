@@ -35,12 +35,21 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from clgo_env import geometry
+
 from . import checkpoint
 from .data import SceneStream, collate, frame_to_sample
 from .losses import BOUND_LOSSES, SetCriterion, total
 from .model import CLGo, CLGoConfig, parse_config_value
 
 STAGES = ("1", "2", "joint")
+
+#: the fixed validation set's composition: test frames 0..n-1 of each split (seed 0), n a share of
+#: ``--val-frames``: the common roads, and the tight curves, hills and rare scenes CLGo must also keep.
+#: 48 frames each since round 6 (16 of curves, hills and rare before: too few to decide a split's F,
+#: which moved 4 points on them where 200 test frames moved under 1; docs/training.md)
+VALIDATION_SHARES = (("balanced", 0.25), ("curves", 0.25), ("hills", 0.25), ("rare", 0.25))
+VALIDATION_FRAMES = 192
 
 
 @dataclass(frozen=True)
@@ -114,6 +123,10 @@ class Args:
     """stage 2: share of frames whose IPM pose is perturbed"""
     pose_noise_pitch_deg: float = 0.3
     pose_noise_height_m: float = 0.05
+    shift_m: float = 0.0
+    """stage 2: shift each top view laterally by up to this much [m] (uniform), the targets with it
+    (:func:`shifted_targets`), so that stage 2 sees every offset of the lanes within its coarse
+    feature cells (5.9 m wide at stride 32); 0 = off"""
     mix: str = "balanced=0.7,rare=0.3"
     """the training scenes' split mixture, 'split=share,...' (splits of clgo_env.dataset)"""
     seed: int = 0
@@ -128,7 +141,8 @@ class Args:
     ckpt_every: int = 0
     """also checkpoint every this many steps (0 = by time only)"""
     val_every: int = 500
-    val_frames: int = 96
+    val_frames: int = VALIDATION_FRAMES
+    """the fixed validation set's size (:data:`VALIDATION_FRAMES`)"""
     apollo_dir: str = ""
     """train on an Apollo-format directory (data_splits/<split>/train.json) instead of rendering"""
     apollo_split: str = "standard"
@@ -212,11 +226,6 @@ def parse_args(argv=None) -> Args:
     return args
 
 
-#: the fixed validation set's composition: test frames 0..n-1 of each split (seed 0), n a share of
-#: ``--val-frames``: the common roads, and the tight curves, hills and rare scenes CLGo must also keep
-VALIDATION_SHARES = (("balanced", 0.5), ("curves", 1 / 6), ("hills", 1 / 6), ("rare", 1 / 6))
-
-
 def validation_frames(n: int) -> list:
     """The fixed validation set's rendered frames (``n`` in all, split by :data:`VALIDATION_SHARES`),
     each with its ``raw_file`` naming its split."""
@@ -269,6 +278,29 @@ def perturbed_pose(h: torch.Tensor, phi: torch.Tensor, args: Args, gen: torch.Ge
     dh = torch.randn(n, generator=gen) * args.pose_noise_height_m * on
     dphi = torch.randn(n, generator=gen) * math.radians(args.pose_noise_pitch_deg) * on
     return h + dh.to(h.device), phi + dphi.to(phi.device)
+
+
+def shifted_targets(batch: dict, x_shift: torch.Tensor, x_limit: float = 10.0) -> dict:
+    """The lane targets of top views shifted laterally by ``x_shift [B]`` [m] (``geometry.ipm_grid``).
+
+    A lane point P at height Z above the ego ground meets the ground, along the ray from the camera
+    centre C, at ``X_g = X C_z / (C_z - Z)``; the shifted top view shows it at ``X_g - x_shift``,
+    which is where the true camera sees the point ``X - x_shift (C_z - Z) / C_z`` at the same Y and Z.
+    So the targets move by that much: exactly ``x_shift`` on flat ground, less up a hill. Samples
+    pushed beyond ``|X| <= x_limit`` stop counting, as :func:`data.lane_targets` drops them."""
+    _, cz = geometry.camera_centre(batch["h"], batch["phi"])
+    cz = cz[:, None, None]
+    x, z = batch["xz"][..., 0], batch["xz"][..., 1]
+    x = x - x_shift[:, None, None] * (cz - z) / cz
+    valid = batch["valid"] & (x.abs() <= x_limit)
+    keep = batch["lane_mask"] & valid.any(-1)
+    order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)  # the lanes kept first, as the matcher expects
+    out = dict(batch)
+    out["xz"] = torch.stack([x, z], -1).gather(1, order[..., None, None].expand(-1, -1, *x.shape[2:], 2))
+    out["valid"] = valid.gather(1, order[..., None].expand_as(valid))
+    out["bounds"] = batch["bounds"].gather(1, order[..., None].expand_as(batch["bounds"]))
+    out["lane_mask"] = keep.gather(1, order)
+    return out
 
 
 class Trainer:
@@ -325,7 +357,11 @@ class Trainer:
         if a.stage == "2":
             gen = torch.Generator().manual_seed(a.seed * 1_000_003 + self.step)
             h, phi = perturbed_pose(batch["h"], batch["phi"], a, gen)
-            lanes2, _ = model.stage2_from(images, None, h, phi, aux=aux)
+            x_shift = None
+            if a.shift_m > 0:
+                x_shift = ((torch.rand(h.shape[0], generator=gen) * 2 - 1) * a.shift_m).to(h.device)
+                batch = shifted_targets(batch, x_shift)
+            lanes2, _ = model.stage2_from(images, None, h, phi, aux=aux, x_shift=x_shift)
             l2 = self.crit.stage2(lanes2, batch)
             return total(l2, self.weights), {f"s2_{k}": v for k, v in l2.items()}
         o = model(images, run_stage2=a.stage == "joint", detach_pose=not a.joint_pose_grad, aux=aux)
