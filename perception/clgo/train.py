@@ -219,6 +219,8 @@ def parse_args(argv=None) -> Args:
         p.error(f"--stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
     if args.bound_loss not in BOUND_LOSSES:
         p.error(f"--bound-loss must be one of {', '.join(BOUND_LOSSES)}, got {args.bound_loss!r}")
+    if not args.shift_m >= 0:
+        p.error(f"--shift-m must be >= 0 (metres), got {args.shift_m}")
     try:
         args.scene_mix()
     except ValueError as e:

@@ -1,0 +1,51 @@
+"""evaluation.ab: two runs compared episode by episode."""
+import json
+
+import pytest
+
+from evaluation.ab import ab, main
+
+
+def _episode(scenario, seed, rms, pose="gt", **kw):
+    return {"scenario": scenario, "pose": pose, "agent": "pure-pursuit", "sweep": None, "seed": seed,
+            "rms_offset_m": rms, "composite": 100 - 100 * rms, **kw}
+
+
+def _run(tmp_path, name, episodes):
+    d = tmp_path / name
+    d.mkdir()
+    (d / "results.json").write_text(json.dumps({"episodes": episodes}))
+    return str(d)
+
+
+def test_pairs_by_seed_so_that_a_consistent_small_gain_is_significant(tmp_path):
+    # seeds differ a lot between each other, B is 0.005 better on every one: only pairing shows it
+    a = [_episode("flat", s, 0.02 + 0.01 * s) for s in range(4)] + [_episode("curvy", s, 0.05) for s in range(3)]
+    b = [_episode("flat", s, 0.015 + 0.01 * s + 0.0001 * s) for s in range(4)]
+    b += [_episode("curvy", 0, 0.05), _episode("curvy", 1, 0.06), _episode("curvy", 5, 0.01)]
+    res = ab(a, b, "rms_offset_m")
+    rows = {(r["scenario"], r["pose"]): r for r in res["rows"]}
+    flat = rows[("flat", "gt")]
+    assert flat["n"] == 4 and flat["significant"] and flat["diff"] == pytest.approx(-0.00485)
+    assert flat["diff_ci95"][1] < 0
+    curvy = rows[("curvy", "gt")]
+    assert curvy["n"] == 2 and not curvy["significant"]  # seed 2 of A and seed 5 of B have no partner
+    assert rows[("all", "gt")]["n"] == 6
+    assert res["unpaired"] == 2
+
+
+def test_cli_prints_the_table_and_refuses_bad_input(tmp_path, capsys):
+    a = _run(tmp_path, "a", [_episode("flat", s, 0.03) for s in range(3)])
+    b = _run(tmp_path, "b", [_episode("flat", s, 0.02 + 0.001 * s) for s in range(3)])
+    out = tmp_path / "ab.json"
+    assert main([a, b, "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "rms_offset_m (lower is better)" in text and "composite (higher is better)" in text
+    assert json.loads(out.read_text())["metrics"][0]["rows"][0]["n"] == 3
+    assert main([a, str(tmp_path / "missing")]) == 2
+    assert "no results.json" in capsys.readouterr().err
+    assert main([a, b, "--metric", "speed"]) == 2
+    assert "expected one of" in capsys.readouterr().err
+    c = _run(tmp_path, "c", [_episode("other", 0, 0.03)])
+    assert main([a, c]) == 2
+    assert "share no episode" in capsys.readouterr().err
