@@ -9,7 +9,7 @@ The paper's multi-step strategy, each stage at its own speed:
 
 * ``--stage 2``: stage 2 alone on the IPM of the true pose, perturbed on a share of the frames by
   pose errors like stage 1's (``--pose-noise-*``), so that it learns to cope with the pose it will
-  really get. Stage 2 is ~5x cheaper per frame than stage 1 and decides the lanes under every pose
+  really get, and optionally shifted laterally with its targets (``--shift-m``). Stage 2 is ~5x cheaper per frame than stage 1 and decides the lanes under every pose
   source, so it gets its own process and its own frames.
 * ``--stage 1``: stage 1 alone (L_cam + L_3D + L_grd + L_img).
 * ``--stage joint``: both, stage 2 fed stage 1's pose (without gradient unless ``--joint-pose-grad``).
