@@ -1,6 +1,6 @@
 """Fit the pose tracker's model and noise from simulated runs; writes ``tracker_params.json``.
 
-    python -m evaluation.tracker_fit [--detector clgo] [--scenarios ...] [--every 2] [--out PATH]
+    python -m evaluation.tracker_fit [--detector clgo] [--detector-arg weights=W] [--scenarios ...] [--every 2] [--out PATH]
 
 1. Drives every given scenario (a ground-truth lateral controller and the scenario's speed
    profile, so the car pitches as it would under any agent) and records the true camera height
@@ -77,13 +77,16 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--detector", default="clgo")
+    p.add_argument("--detector-arg", action="append", default=[], metavar="KEY=VALUE",
+                   help="passed to the detector, e.g. weights=runs/new.pt (the tracker is fitted to its pose)")
     p.add_argument("--scenarios", nargs="*", default=None)
     p.add_argument("--every", type=int, default=2)
     p.add_argument("--out", type=Path, default=PARAMS_FILE)
     a = p.parse_args(argv)
     from perception.detector import create
+    from perception.plugins import parse_kwargs
 
-    det = create(a.detector) if a.detector else None
+    det = create(a.detector, **parse_kwargs(a.detector_arg)) if a.detector else None
     traces, errors = simulate(a.scenarios or scenarios.list_scenarios(), det, a.every)
     dt, F, B, Q = fit(traces)
     if len(errors):
