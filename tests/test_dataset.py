@@ -120,3 +120,31 @@ def test_training_mix_is_checked():
         parse_args(["--mix", "balanced=0.5,hillz=0.5"])
     with pytest.raises(SystemExit):
         parse_args(["--mix", "balanced=-1"])
+
+
+def test_lane_jitter_widens_the_views_without_changing_the_default_stream():
+    """render_view's lateral range: the default is the test splits' (same frame as before the
+    option existed); 0 puts the camera on a lane's centre line; the rest of the draw is the same."""
+    from clgo_env.dataset import render_view, sample_scene
+    from clgo_env.dataset.sampling import LANE_JITTER_M
+
+    scene = sample_scene(np.random.default_rng(5), "balanced")
+
+    def view(**kw):
+        return render_view(scene, np.random.default_rng(9), centre_lines=False, **kw)
+
+    plain, same, centred = view(), view(lane_jitter_m=LANE_JITTER_M), view(lane_jitter_m=0.0)
+    np.testing.assert_array_equal(plain.image, same.image)
+    def x_at_camera(frame):  # each line's X extrapolated to Y = 0 from its points at 3-15 m
+        out = []
+        for p in frame.lane_lines:
+            p = np.asarray(p, float)
+            q = p[(p[:, 1] > 3) & (p[:, 1] < 15)]
+            if len(q) >= 2:
+                out.append(np.polyval(np.polyfit(q[:, 1], q[:, 0], 1), 0.0))
+        return sorted(x for x in out if abs(x) < 3.0)
+
+    xs = x_at_camera(centred)
+    assert len(xs) == 2 and abs(xs[0] + xs[1]) < 0.02  # the ego lane's markings symmetric about the camera
+    assert abs(sum(x_at_camera(view(lane_jitter_m=1.0)))) > 0.02
+    assert (plain.cam_height, plain.cam_pitch) == (centred.cam_height, centred.cam_pitch)

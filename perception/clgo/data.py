@@ -99,9 +99,10 @@ class SceneStream(torch.utils.data.IterableDataset):
     depends on ``W``, which a resumed run must keep. Use with ``DataLoader(batch_size=None)``."""
 
     def __init__(self, seed: int = 0, start: int = 0, batch: int = 8, views: int = 16,
-                 mix=(("balanced", 0.7), ("rare", 0.3)), augment_p: float = 0.8):
+                 mix=(("balanced", 0.7), ("rare", 0.3)), augment_p: float = 0.8, lane_jitter_m: float | None = None):
         self.seed, self.start, self.batch, self.views = seed, start, batch, views
         self.mix, self.augment_p = mix, augment_p
+        self.lane_jitter_m = lane_jitter_m  # None: render_view's default
         self._scenes: tuple[int, list] | None = None
 
     def _scene(self, scene_id: int):
@@ -117,7 +118,8 @@ class SceneStream(torch.utils.data.IterableDataset):
         samples = []
         for b, scene in enumerate(self._scenes[1]):
             rng = np.random.default_rng([self.seed, block * self.batch + b, view, 11])
-            frame = render_view(scene, rng, centre_lines=False)
+            jitter = {} if self.lane_jitter_m is None else {"lane_jitter_m": self.lane_jitter_m}
+            frame = render_view(scene, rng, centre_lines=False, **jitter)
             if rng.random() < self.augment_p:
                 frame.image = augment(frame.image, rng)
             samples.append(frame_to_sample(frame))

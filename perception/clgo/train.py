@@ -123,6 +123,9 @@ class Args:
     """stage 2: share of frames whose IPM pose is perturbed"""
     pose_noise_pitch_deg: float = 0.3
     pose_noise_height_m: float = 0.05
+    lane_jitter_m: float = 0.0
+    """the training views' lateral range around a lane's centre [m]; 0 = the dataset's default
+    (``LANE_JITTER_M``, 0.5 m). Wider views teach the detected centre to follow the car (round 6)"""
     shift_m: float = 0.0
     """stage 2: shift each top view laterally by up to this much [m] (uniform), the targets with it
     (:func:`shifted_targets`), so that stage 2 sees every offset of the lanes within its coarse
@@ -219,6 +222,8 @@ def parse_args(argv=None) -> Args:
         p.error(f"--stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
     if args.bound_loss not in BOUND_LOSSES:
         p.error(f"--bound-loss must be one of {', '.join(BOUND_LOSSES)}, got {args.bound_loss!r}")
+    if not args.lane_jitter_m >= 0:
+        p.error(f"--lane-jitter-m must be >= 0 (metres), got {args.lane_jitter_m}")
     if not args.shift_m >= 0:
         p.error(f"--shift-m must be >= 0 (metres), got {args.shift_m}")
     try:
@@ -346,7 +351,8 @@ class Trainer:
 
             ds = _ApolloStream(ApolloDataset(a.apollo_dir, a.apollo_split, "train"), a.seed, self.step, a.batch)
         else:
-            ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views, mix=a.scene_mix())
+            ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views, mix=a.scene_mix(),
+                             lane_jitter_m=a.lane_jitter_m or None)
         return torch.utils.data.DataLoader(ds, batch_size=None, num_workers=a.workers,
                                            prefetch_factor=4 if a.workers else None,
                                            persistent_workers=False, pin_memory=self.device.type == "cuda",
