@@ -30,9 +30,11 @@ METRIC_HIGHER = {"composite", "lane_f_score"}
 
 
 def load_episodes(run: str | Path) -> list[dict]:
+    """A run's episodes, its failed ones (``results.json``'s ``failed`` list, each marked ``failed``) last."""
     path = Path(run) / "results.json" if Path(run).is_dir() else Path(run)
     try:
-        return json.loads(path.read_text())["episodes"]
+        doc = json.loads(path.read_text())
+        return doc["episodes"] + doc.get("failed", [])
     except FileNotFoundError:
         raise ValueError(f"{run}: no results.json (expected a run_eval.py --out directory)") from None
     except (json.JSONDecodeError, KeyError, TypeError) as e:

@@ -46,6 +46,14 @@ def test_cli_prints_the_table_and_refuses_bad_input(tmp_path, capsys):
     assert "no results.json" in capsys.readouterr().err
     assert main([a, b, "--metric", "speed"]) == 2
     assert "expected one of" in capsys.readouterr().err
+    # a failed episode (results.json lists it under "failed") is counted as left out, not paired
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "results.json").write_text(json.dumps({"episodes": [_episode("flat", s, 0.02) for s in range(2)],
+                                                "failed": [{**_episode("flat", 2, 0.0), "failed": True}]}))
+    assert main([a, str(d), "--metric", "rms_offset_m"]) == 0
+    text = capsys.readouterr().out
+    assert "flat                    gt           2" in text and "(2 episodes without a partner or failed" in text
     c = _run(tmp_path, "c", [_episode("other", 0, 0.03)])
     assert main([a, c]) == 2
     assert "share no episode" in capsys.readouterr().err
