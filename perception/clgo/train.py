@@ -36,9 +36,10 @@ import torch
 from tqdm import tqdm
 
 from clgo_env import geometry
+from clgo_env.dataset.sampling import LANE_JITTER_M
 
 from . import checkpoint
-from .data import SceneStream, collate, frame_to_sample
+from .data import X_LIMIT_M, SceneStream, collate, frame_to_sample
 from .losses import BOUND_LOSSES, SetCriterion, total
 from .model import CLGo, CLGoConfig, parse_config_value
 
@@ -123,9 +124,9 @@ class Args:
     """stage 2: share of frames whose IPM pose is perturbed"""
     pose_noise_pitch_deg: float = 0.3
     pose_noise_height_m: float = 0.05
-    lane_jitter_m: float = 0.0
-    """the training views' lateral range around a lane's centre [m]; 0 = the dataset's default
-    (``LANE_JITTER_M``, 0.5 m). Wider views teach the detected centre to follow the car (round 6)"""
+    lane_jitter_m: float = LANE_JITTER_M
+    """the training views' lateral range around a lane's centre [m] (the test splits': 0.5). Wider
+    views teach the detected centre to follow the car (round 6)"""
     shift_m: float = 0.0
     """stage 2: shift each top view laterally by up to this much [m] (uniform), the targets with it
     (:func:`shifted_targets`), so that stage 2 sees every offset of the lanes within its coarse
@@ -287,7 +288,7 @@ def perturbed_pose(h: torch.Tensor, phi: torch.Tensor, args: Args, gen: torch.Ge
     return h + dh.to(h.device), phi + dphi.to(phi.device)
 
 
-def shifted_targets(batch: dict, x_shift: torch.Tensor, x_limit: float = 10.0) -> dict:
+def shifted_targets(batch: dict, x_shift: torch.Tensor, x_limit: float = X_LIMIT_M) -> dict:
     """The lane targets of top views shifted laterally by ``x_shift [B]`` [m] (``geometry.ipm_grid``).
 
     A lane point P at height Z above the ego ground meets the ground, along the ray from the camera
@@ -352,7 +353,7 @@ class Trainer:
             ds = _ApolloStream(ApolloDataset(a.apollo_dir, a.apollo_split, "train"), a.seed, self.step, a.batch)
         else:
             ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views, mix=a.scene_mix(),
-                             lane_jitter_m=a.lane_jitter_m or None)
+                             lane_jitter_m=a.lane_jitter_m)
         return torch.utils.data.DataLoader(ds, batch_size=None, num_workers=a.workers,
                                            prefetch_factor=4 if a.workers else None,
                                            persistent_workers=False, pin_memory=self.device.type == "cuda",
