@@ -58,7 +58,7 @@ class Recording:
     gallery: list  # the worst moments (evaluation.gallery), JSON-ready
 
 
-TRACE_KEYS = ("t", "offset", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used", "lat_accel",
+TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used", "lat_accel",
               "speed", "frame_f")
 
 
@@ -89,7 +89,8 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
         return agent.act(d, obs, info)
 
     def after_step(info):
-        for k, v in (("t", info["t"]), ("offset", info["lateral_offset"]), ("pitch_true", info["cam_pitch"]),
+        for k, v in (("t", info["t"]), ("offset", info["lateral_offset"]), ("heading", info["heading_error"]),
+                     ("pitch_true", info["cam_pitch"]),
                      ("height_true", info["cam_height"]), ("lat_accel", info["lat_accel"]), ("speed", info["speed"])):
             tr[k].append(float(v))
 

@@ -168,8 +168,13 @@ class Accumulator:
             raise ValueError(f"{len(pred_lanes)} predicted lanes but {len(pred_prob)} probabilities")
         stats = frame_pair_stats(pred_lanes, gt_lanes, gt_visibility)
         frame = np.zeros((len(THRESHOLDS), 4))
+        done: dict[bytes, tuple] = {}  # the thresholds give at most n_pred + 1 distinct sets: solve each once
         for t, th in enumerate(THRESHOLDS):
-            r, p, ng, npred, errs = frame_result(stats, pred_prob > th)
+            keep = pred_prob > th
+            key = keep.tobytes()
+            if key not in done:
+                done[key] = frame_result(stats, keep)
+            r, p, ng, npred, errs = done[key]
             frame[t] = (r, p, ng, npred)
             self.errors[t].extend(errs)
         self.counts += frame

@@ -433,3 +433,58 @@ def test_shifted_targets_are_where_the_shifted_top_view_shows_the_lanes():
     assert far["lane_mask"][0, :n].all() and not far["lane_mask"][0, n:].any()
     assert (far["xz"][0, :n, :, 0][far["valid"][0, :n]].abs() <= 10).all()
     assert far["valid"][0, :n].any(-1).all()
+
+
+def test_ghost_cost_falls_on_a_confident_false_line_in_the_ego_corridor_only(batch):
+    """A query that is no true line, drawn through the ego corridor with p ~ 1, pays the ghost
+    cost; the same query made unconfident, or moved out of the corridor, does not."""
+    from perception.clgo.model import X_SCALE
+
+    crit = SetCriterion(CLGoConfig().intrinsics)
+    out = perfect_output(batch)
+    b = 0
+    n = int(batch["lane_mask"][b].sum())
+    ghost = n  # the first query without a true lane
+    true_x = batch["xz"][b, :n, 1:6, 0].mean(-1)
+    xs = torch.linspace(-1.25, 1.25, 51)
+    clearance = (xs[:, None] - true_x[None]).abs().amin(-1)
+    x0 = float(xs[int(clearance.argmax())])
+    assert float(clearance.max()) > 0.6, "the test frame should leave room for a ghost in the corridor"
+
+    def ghost_cost(x: float, logit: float) -> float:
+        out.logits[b, ghost] = torch.tensor([-logit, logit])
+        out.x_coef[b, ghost] = torch.tensor([x / X_SCALE, 0.0, 0.0, 0.0])  # a straight line at X = x
+        return float(crit.stage2(out, batch)["ghost"])
+
+    assert ghost_cost(x0, 10.0) > 5.0
+    assert crit.lane_metrics(out, batch)["ghosts"] == pytest.approx(0.5)  # one ghost over two frames
+    assert ghost_cost(x0, -10.0) < 1e-3
+    assert ghost_cost(3.0 if x0 < 0 else -3.0, 10.0) < 1e-3
+
+
+def test_recorded_states_place_training_views_where_the_car_was(tmp_path):
+    """perception.clgo.states: rows from episode traces (frames past the lane's edge left out), a
+    file round trip, and a training view rendered at a drawn state (mirrored or not)."""
+    import json
+
+    from clgo_env.dataset.sampling import render_view, sample_scene
+    from perception.clgo import states
+
+    ep = tmp_path / "run" / "episodes"
+    ep.mkdir(parents=True)
+    trace = {"offset": [0.3, -1.2, 2.5], "heading": [0.02, -0.05, 0.3], "height_true": [1.5, 1.55, 1.5],
+             "pitch_true": [0.01, -0.015, 0.02]}
+    (ep / "a.json").write_text(json.dumps({"trace": trace}))
+    rows = states.collect([tmp_path / "run"])
+    assert rows.shape == (2, 4) and np.allclose(rows[:, 0], [0.3, -1.2])
+    states.save(rows, tmp_path / "s.npz")
+    rows = states.load(tmp_path / "s.npz")
+    rng = np.random.default_rng(3)
+    st = states.draw(rows, rng)
+    assert abs(st.offset_m) in (pytest.approx(0.3), pytest.approx(1.2))
+    scene = sample_scene(np.random.default_rng(0), "bends")
+    f = render_view(scene, np.random.default_rng(1), state=st)
+    assert f.cam_height == pytest.approx(st.height_m) and f.cam_pitch == pytest.approx(st.pitch_rad)
+    (ep / "a.json").write_text(json.dumps({"trace": {"offset": [0.1]}}))
+    with pytest.raises(ValueError, match="no episode with a heading trace"):
+        states.collect([tmp_path / "run"])

@@ -20,7 +20,7 @@ from ..road import Marking, Piece, Road, RoadConfig
 from ..truth import Frame, annotate
 
 #: appended only: a split's index seeds its frames, so the frames of the earlier splits never change
-SPLITS = ("balanced", "rare", "visual", "hills", "curves", "broad")
+SPLITS = ("balanced", "rare", "visual", "hills", "curves", "broad", "bends")
 PARTS = ("train", "test")
 HEIGHT_RANGE = (1.4, 1.8)  # Apollo's [m]
 PITCH_RANGE_DEG = (0.0, 10.0)  # Apollo's
@@ -93,8 +93,12 @@ CURVES_ROADS = dataclasses.replace(COMMON_ROADS, lanes=(2, 4), p_curve=1.0, curv
 BROAD_ROADS = RoadRanges(lanes=(2, 6), p_curve=0.8, curvature=(0.0, 1 / 50), grade=(0.0, 0.07),
                          wavelength_m=(150.0, 600.0), p_feature=0.5, feature_height_m=(0.5, 2.5),
                          lane_width_m=(3.0, 4.0), normal_width=False, max_turn_rad=float(np.radians(150.0)))
+#: the bends split, for training: the 100-200 m bends where a closed loop drifts and brakes (2-3
+#: lanes, the common roads' hills), taken for up to 120 degrees
+BENDS_ROADS = dataclasses.replace(CURVES_ROADS, curvature=(1 / 200, 1 / 100))
 ROADS = {"balanced": COMMON_ROADS, "visual": COMMON_ROADS, "rare": RARE_ROADS, "hills": HILLS_ROADS,
-         "curves": CURVES_ROADS, "broad": BROAD_ROADS}
+         "curves": CURVES_ROADS, "broad": BROAD_ROADS,
+         "bends": BENDS_ROADS}
 FIRST_PIECE_M = (0.0, 60.0)  # a straight of random length, then a 260 m curve, then 100 m straight
 CURVE_PIECE_M, LAST_PIECE_M = 260.0, 100.0
 FEATURE_START_M, FEATURE_LENGTH_M = (20.0, 120.0), (60.0, 150.0)
@@ -158,19 +162,37 @@ def sample_scene(rng: np.random.Generator, split: str, size: tuple[int, int] = g
     return Scene(split, road, renderer)
 
 
+@dataclass(frozen=True)
+class ViewState:
+    """Where a view's camera is, relative to its lane: what a recorded closed-loop drive gives
+    (:mod:`perception.clgo.states`) in place of the sampled ranges."""
+
+    offset_m: float  # from the lane's centre, right positive
+    heading_rad: float  # off the road's heading, positive = left
+    height_m: float
+    pitch_rad: float
+
+
 def render_view(scene: Scene, rng: np.random.Generator, centre_lines: bool = True,
-                lane_jitter_m: float = LANE_JITTER_M, heading_std_deg: float = HEADING_STD_DEG) -> Frame:
+                lane_jitter_m: float = LANE_JITTER_M, heading_std_deg: float = HEADING_STD_DEG,
+                state: ViewState | None = None) -> Frame:
     """One view of ``scene``: a random position, heading, camera pose and traffic, with its truth
     (without centre lines when ``centre_lines`` is false: training does not use them); the camera
     within ``lane_jitter_m`` of a lane's centre, heading N(0, ``heading_std_deg``) off the road's
-    (the test splits keep the defaults; wider views train for the states a drifting car visits)."""
+    (the test splits keep the defaults; wider views train for the states a drifting car visits).
+    ``state`` replaces the sampled offset, heading and camera pose (the lane and place stay random)."""
     road, renderer = scene.road, scene.renderer
     s0 = float(rng.uniform(*VIEW_S_M))
     lane = int(rng.integers(road.n_lanes))
     d0 = float(road.lane_offsets()[lane] + rng.uniform(-lane_jitter_m, lane_jitter_m))
-    frame = road.frame_at(s0, d0, float(np.radians(rng.normal(0, heading_std_deg))))
+    heading = float(np.radians(rng.normal(0, heading_std_deg)))
     h = float(rng.uniform(*HEIGHT_RANGE))
     phi = float(np.radians(rng.uniform(*PITCH_RANGE_DEG)))
+    if state is not None:
+        d0 = float(road.lane_offsets()[lane] + state.offset_m)
+        heading, h = state.heading_rad, float(np.clip(state.height_m, *geometry.HEIGHT_RANGE_M))
+        phi = float(np.clip(state.pitch_rad, *geometry.PITCH_RANGE_RAD))
+    frame = road.frame_at(s0, d0, heading)
     obstacles = [Obstacle(s0 + float(rng.uniform(*VEHICLE_AHEAD_M)),
                           float(road.lane_offsets()[rng.integers(road.n_lanes)]),
                           color=tuple(int(c) for c in rng.integers(20, 230, 3)))

@@ -8,6 +8,8 @@ import torch
 from clgo_env.dataset import Frame, render_sample, render_view, sample_scene
 from clgo_env.dataset.sampling import HEADING_STD_DEG, LANE_JITTER_M
 
+from .states import draw as draw_state
+
 #: the paper's resampling Y positions [m]
 Y_STEPS = (3.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 65.0, 80.0, 100.0)
 MAX_LANES = 7
@@ -90,7 +92,9 @@ def collate(samples: list[dict]) -> dict:
 class SceneStream(torch.utils.data.IterableDataset):
     """The training stream, batched: each batch is ``batch`` frames of ``batch`` different scenes,
     and every scene gives ``views`` frames (one per batch over ``views`` consecutive batches:
-    another position, heading, pose, traffic and colour jitter), so that building a road and its
+    another position, heading, pose, traffic and colour jitter; with ``states``, a share
+    ``states_p`` of the views takes its offset, heading and camera pose from recorded closed-loop
+    drives instead), so that building a road and its
     renderer (~35 ms) is paid once per ``views`` frames instead of once per frame.
 
     Batch ``n`` is a pure function of ``(seed, n, workers)``: with ``W`` DataLoader workers, batch
@@ -101,8 +105,9 @@ class SceneStream(torch.utils.data.IterableDataset):
 
     def __init__(self, seed: int = 0, start: int = 0, batch: int = 8, views: int = 16,
                  mix=(("balanced", 0.7), ("rare", 0.3)), augment_p: float = 0.8, lane_jitter_m: float = LANE_JITTER_M,
-                 heading_std_deg: float = HEADING_STD_DEG):
+                 heading_std_deg: float = HEADING_STD_DEG, states=None, states_p: float = 0.0):
         self.seed, self.start, self.batch, self.views = seed, start, batch, views
+        self.states, self.states_p = states, states_p  # recorded closed-loop states (perception.clgo.states)
         self.mix, self.augment_p = mix, augment_p
         self.lane_jitter_m = lane_jitter_m
         self.heading_std_deg = heading_std_deg
@@ -121,8 +126,13 @@ class SceneStream(torch.utils.data.IterableDataset):
         samples = []
         for b, scene in enumerate(self._scenes[1]):
             rng = np.random.default_rng([self.seed, block * self.batch + b, view, 11])
+            state = None
+            if self.states is not None and self.states_p > 0:
+                srng = np.random.default_rng([self.seed, block * self.batch + b, view, 13])
+                if srng.random() < self.states_p:
+                    state = draw_state(self.states, srng)
             frame = render_view(scene, rng, centre_lines=False, lane_jitter_m=self.lane_jitter_m,
-                                  heading_std_deg=self.heading_std_deg)
+                                heading_std_deg=self.heading_std_deg, state=state)
             if rng.random() < self.augment_p:
                 frame.image = augment(frame.image, rng)
             samples.append(frame_to_sample(frame))

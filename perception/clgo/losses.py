@@ -21,7 +21,14 @@ A_CLS, A_PTS, A_BND = 1.0, 5.0, 5.0
 #: pose weights: h in m, phi in rad (100 per m and 60 per rad: 1 per cm, ~1 per degree). The first
 #: round's 5 and 10 left the pose far behind the lanes; 20 per m kept the height near a constant
 #: guess (both A/Bs in docs/training.md)
-WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 100.0, "cam_phi": 60.0, "grd": 1.0, "img": A_PTS}
+WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 100.0, "cam_phi": 60.0, "grd": 1.0, "img": A_PTS,
+           "ghost": 0.0}
+#: the ghost cost (``--weights ghost=W``, off by default): a false line near the ego steers the car
+#: where a false line far off does not, so an unmatched query whose near field (Y 5-30 m) lies
+#: inside the ego corridor (|X| < GHOST_CORRIDOR_M) with no true line within GHOST_CLEAR_M pays
+#: -log(1 - p) on top of the classification term
+GHOST_CORRIDOR_M, GHOST_CLEAR_M = 1.3, 0.5
+GHOST_NEAR = slice(1, 6)  # Y_STEPS 5, 10, 15, 20, 30 m
 NO_LANE_WEIGHT = 0.4
 MIN_RAY_DEPTH = 0.5  # [m] points closer than this below the camera height are left out of L_grd
 
@@ -66,7 +73,24 @@ class SetCriterion(nn.Module):
         d = (X[b, q] - targets["xz"][b, g, :, 0]).abs() + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
         loss_pts = ((d * valid).sum(-1) / nv).sum() / n_lanes
         loss_bnd = self._bound_loss(out, targets, b, q, g) / n_lanes
-        return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd}
+        ghost = self.ghost_mask(X, targets, cls_t > 0)
+        nolane = -F.log_softmax(out.logits.float(), -1)[..., 0]
+        loss_ghost = (nolane * ghost).sum() / out.logits.shape[0]
+        return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd, "ghost": loss_ghost}
+
+    @staticmethod
+    def ghost_mask(X: torch.Tensor, targets: dict, matched: torch.Tensor) -> torch.Tensor:
+        """``[B, Q]``: the queries that would be ghosts if they were lines: not matched, their mean
+        near-field X inside the ego corridor, no true lane within :data:`GHOST_CLEAR_M` there."""
+        with torch.no_grad():
+            xq = X[..., GHOST_NEAR]  # [B, Q, k]
+            xg = targets["xz"][..., GHOST_NEAR, 0]  # [B, G, k]
+            vg = (targets["valid"][..., GHOST_NEAR] & targets["lane_mask"][..., None]).float()
+            d = (xq[:, :, None] - xg[:, None]).abs()  # [B, Q, G, k]
+            d = (d * vg[:, None]).sum(-1) / vg[:, None].sum(-1).clamp(min=1)
+            d = torch.where(vg.sum(-1)[:, None] > 0, d, torch.full_like(d, float("inf")))
+            clear = d.amin(-1) > GHOST_CLEAR_M if d.shape[-1] else torch.ones_like(matched)
+            return (~matched & (xq.mean(-1).abs() < GHOST_CORRIDOR_M) & clear).float()
 
     def _bound_loss(self, out: LaneOutput, targets: dict, b, q, g) -> torch.Tensor:
         t = targets["bounds"][b, g]
@@ -141,7 +165,8 @@ class SetCriterion(nn.Module):
     def lane_metrics(self, out: LaneOutput, targets: dict, threshold: float = 0.5) -> dict:
         """Diagnostics of a lane output against its targets: ``pts`` = mean ``|dX| + |dZ|`` [m] of the
         matched queries over their valid samples (``pts_near``: over the samples at Y <= 20 m); ``precision`` / ``recall`` of ``p >= threshold``
-        (a positive query counts as right when it is matched to a GT lane); ``end_m`` = mean
+        (a positive query counts as right when it is matched to a GT lane); ``ghosts`` = positive
+        queries per frame that :meth:`ghost_mask` calls ghosts; ``end_m`` = mean
         ``|far end - target far end|`` [m] of the matched queries (an overlong lane fails the metric's
         precision test however well it fits)."""
         b, q, g = self._gather(self.matcher(out, targets))
@@ -154,8 +179,12 @@ class SetCriterion(nn.Module):
         positive = out.prob >= threshold
         hits = int(positive[b, q].sum())
         end = float((out.bounds[b, q, 1] - targets["bounds"][b, g, 1]).abs().mean() * 100) if len(b) else float("nan")
+        matched = torch.zeros_like(positive)
+        matched[b, q] = True
+        ghosts = self.ghost_mask(X, targets, matched) * positive.float()
         return {"pts": pts, "pts_near": pts_near, "end_m": end, "precision": hits / max(1, int(positive.sum())),
-                "recall": hits / max(1, int(targets["lane_mask"].sum()))}
+                "recall": hits / max(1, int(targets["lane_mask"].sum())),
+                "ghosts": float(ghosts.sum()) / max(1, positive.shape[0])}
 
 
 def total(losses: dict, weights: dict = WEIGHTS) -> torch.Tensor:

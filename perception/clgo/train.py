@@ -42,6 +42,7 @@ from . import checkpoint
 from .data import X_LIMIT_M, SceneStream, collate, frame_to_sample
 from .losses import BOUND_LOSSES, SetCriterion, total
 from .model import CLGo, CLGoConfig, parse_config_value
+from .states import load as load_states
 
 STAGES = ("1", "2", "joint")
 
@@ -130,6 +131,11 @@ class Args:
     heading_std_deg: float = HEADING_STD_DEG
     """the training views' heading spread off the road's [deg, standard deviation] (the test
     splits': 1.5); a car drifting in a bend is several degrees off"""
+    states: str = ""
+    """recorded closed-loop states (.npz of python -m perception.clgo.states) for a share of the
+    views: DAgger for perception (round 8)"""
+    states_p: float = 0.5
+    """with --states: the share of views placed at a recorded state"""
     shift_m: float = 0.0
     """stage 2: shift each top view laterally by up to this much [m] (uniform), the targets with it
     (:func:`shifted_targets`), so that stage 2 sees every offset of the lanes within its coarse
@@ -232,6 +238,13 @@ def parse_args(argv=None) -> Args:
         p.error(f"--heading-std-deg must be >= 0 (degrees), got {args.heading_std_deg}")
     if not args.shift_m >= 0:
         p.error(f"--shift-m must be >= 0 (metres), got {args.shift_m}")
+    if not 0 <= args.states_p <= 1:
+        p.error(f"--states-p must be in [0, 1], got {args.states_p}")
+    if args.states:
+        try:
+            load_states(args.states)
+        except (OSError, ValueError, KeyError) as e:
+            p.error(f"--states {args.states}: {e}")
     try:
         args.scene_mix()
     except ValueError as e:
@@ -274,14 +287,14 @@ def validate(model: CLGo, crit: SetCriterion, val: list[dict], device="cpu") -> 
             "val_err_phi_deg": float(torch.rad2deg((o.pitch - b["phi"]).abs()).mean()),
             "val_s1_pts": m1["pts"], "val_s2_pts": mg["pts"], "val_s2_pts_pred": mp["pts"],
             "val_s2_precision": mg["precision"], "val_s2_recall": mg["recall"], "val_s2_end_m": mg["end_m"],
-            "val_s2_near": mg["pts_near"]}))
+            "val_s2_near": mg["pts_near"], "val_s2_ghosts": mg["ghosts"]}))
     model.train(was)
     n = sum(k for k, _ in rows)
     return {key: sum(k * r[key] for k, r in rows) / n for key in rows[0][1]}
 
 
 VAL_KEYS = ("val_err_h_m", "val_err_phi_deg", "val_s1_pts", "val_s2_pts", "val_s2_pts_pred",
-            "val_s2_precision", "val_s2_recall", "val_s2_end_m", "val_s2_near")
+            "val_s2_precision", "val_s2_recall", "val_s2_end_m", "val_s2_near", "val_s2_ghosts")
 
 
 def perturbed_pose(h: torch.Tensor, phi: torch.Tensor, args: Args, gen: torch.Generator):
@@ -358,7 +371,8 @@ class Trainer:
             ds = _ApolloStream(ApolloDataset(a.apollo_dir, a.apollo_split, "train"), a.seed, self.step, a.batch)
         else:
             ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views, mix=a.scene_mix(),
-                             lane_jitter_m=a.lane_jitter_m, heading_std_deg=a.heading_std_deg)
+                             lane_jitter_m=a.lane_jitter_m, heading_std_deg=a.heading_std_deg,
+                             states=load_states(a.states) if a.states else None, states_p=a.states_p)
         return torch.utils.data.DataLoader(ds, batch_size=None, num_workers=a.workers,
                                            prefetch_factor=4 if a.workers else None,
                                            persistent_workers=False, pin_memory=self.device.type == "cuda",
