@@ -67,6 +67,7 @@ class Args:
     video: bool = False
     sweep: str | None = None
     max_steps: int = 0
+    lanes: str = "raw"
     check_headroom: bool = False
     debug: bool = False
 
@@ -84,6 +85,8 @@ HELP = {
     "sweep": "bump-height | roughness | brake-decel | calibration-pitch | calibration-height | load | "
              "mount-shift | drift | pose-latency",
     "max_steps": "cap steps per episode (smoke tests)",
+    "lanes": "raw: the agent gets the detector's lanes | tracked: lines tracked over frames on one filtered "
+             "road model, confirmed before use (perception.lane_tracker); its rows are named DETECTOR+lanes",
     "debug": "show tracebacks instead of one-line errors",
     "check_headroom": "after the run: does each scenario separate gt from fixed (evaluation.headroom)? "
                       "Writes headroom.json; exit status 1 if not",
@@ -116,6 +119,10 @@ def parse_args(argv=None) -> Args:
             p.add_argument(flag, default=default, choices=sorted(SUITES), help=HELP[f.name])
         elif f.name == "backend":
             p.add_argument(flag, default=default, choices=("local", "ray"), help=HELP[f.name])
+        elif f.name == "lanes":
+            from perception.lane_tracker import LANE_MODES
+
+            p.add_argument(flag, default=default, choices=LANE_MODES, help=HELP[f.name])
         elif f.name in ("detector_arg", "agent_arg"):
             p.add_argument(flag, action="append", **kw)
         elif isinstance(default, bool):

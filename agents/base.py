@@ -8,9 +8,8 @@ import numpy as np
 
 from clgo_env.vehicle import VehicleParams
 
+from perception.centreline import FAR_GRID, Y_GRID, Centreline, ego_centreline
 from perception.road_model import RoadModel
-
-from .centreline import FAR_GRID, Y_GRID, Centreline, ego_centreline
 
 MAX_JUMP_M = 1.0  # a centreline moving more than this between frames is treated as absurd
 
@@ -19,7 +18,7 @@ class LaneAgent:
     """Base for controllers steering on the ego-lane centreline of a filtered road model.
 
     Each frame's detected lines (of probability >= ``min_prob``, each cut at its first implausible
-    point: :func:`agents.centreline.clean_line`) give a centreline; it updates the
+    point: :func:`perception.centreline.clean_line`) give a centreline; it updates the
     :class:`perception.road_model.RoadModel`, which between frames moves with the car's speed and
     yaw (from its own commands through the actuator and bicycle models: never the env's truth)
     and gates each point, so a wild point or one frame's jump does not reach the wheel. The agent
@@ -52,7 +51,8 @@ class LaneAgent:
         #: of Vehicle Dynamics, eq. 6-15), with the static axle loads
         self.understeer_rad_per_mps2 = v.mass_kg / v.wheelbase_m * (v.l_rear_m / c - v.l_front_m / c)
         self.filtered = filtered
-        self.road = RoadModel()
+        self.own_road = RoadModel()
+        self.road = self.own_road  # or, with tracked lanes, the lane tracker's (Detection.road_model)
         self.reset()
 
     def reset(self) -> None:
@@ -63,7 +63,8 @@ class LaneAgent:
         self.wheel_angle = 0.0  # the road-wheel angle the commands reached (the actuator's model) [rad]
         self.width = 3.5
         self.invalid_frames = 0
-        self.road.reset()
+        self.own_road.reset()
+        self.road = self.own_road
 
     def target_speed(self) -> float:
         return self.scenario.target_speed(self.t + self.dt) if self.scenario is not None else 15.0
@@ -102,13 +103,21 @@ class LaneAgent:
         rate = (self.steer - self.wheel_angle) / max(v.steer_lag_s, self.dt)
         self.wheel_angle += min(max(rate, -v.steer_rate_rad_s), v.steer_rate_rad_s) * self.dt
         ds = speed * self.dt
-        self.road.predict(ds, ds * math.tan(self.wheel_angle) / (self.wheelbase_m + self.understeer_rad_per_mps2 * speed * speed))
+        self.own_road.predict(ds, ds * math.tan(self.wheel_angle) / (self.wheelbase_m + self.understeer_rad_per_mps2 * speed * speed))
 
-    def filtered_centreline(self, c: Centreline | None, speed: float) -> Centreline | None:
+    def filtered_centreline(self, c: Centreline | None, speed: float, road: RoadModel | None = None) -> Centreline | None:
         """The road model's centreline (on :data:`Y_GRID`) after fusing this frame's ``c``; None
-        when the model is not initialised, or has coasted without a measurement beyond ``hold_s``."""
-        self.move_road(speed)
-        seen = c is not None and self.road.update(c.y, c.x, c.width if c.both else None)
+        when the model is not initialised, or has coasted without a measurement beyond ``hold_s``.
+        With ``road`` (the lane tracker's, already moved and updated this frame: one filter, not
+        two) the agent reads that model instead of running its own."""
+        if road is not None:
+            self.move_road(0.0)  # the tracker moved its model; the actuator's model still steps
+            self.road = road
+            seen = road.accepted > 0
+        else:
+            self.move_road(speed)
+            self.road = self.own_road
+            seen = c is not None and self.road.update(c.y, c.x, c.width if c.both else None)
         if not self.road.initialised or (not seen and self.blind_s + self.dt > self.hold_s):
             return None
         return Centreline(Y_GRID, self.road.x_at(Y_GRID), self.road.width)
@@ -126,7 +135,8 @@ class LaneAgent:
         speed = float(obs["speed"][0])
         lanes = [l.points for l in detection.lanes if l.prob >= self.min_prob] if detection is not None else []
         c = self.centreline(lanes)
-        model = self.filtered_centreline(c, speed) if self.filtered else (self.near(c) if c else None)
+        tracked = getattr(detection, "road_model", None) if detection is not None else None
+        model = self.filtered_centreline(c, speed, tracked) if self.filtered else (self.near(c) if c else None)
         self.observe_road(c)
         if c is not None:
             self.last, self.blind_s = c, 0.0

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from .centreline import FAR_GRID, ego_centreline
+from perception.centreline import FAR_GRID, ego_centreline
 from .pure_pursuit import PurePursuitAgent
 
 PREVIEW_STEP_M = 4.0  # [m] between the preview points whose curvature is read

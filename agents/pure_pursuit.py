@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 
 from .base import LaneAgent
-from .centreline import line_at
+from perception.centreline import line_at
 
 
 class PurePursuitAgent(LaneAgent):

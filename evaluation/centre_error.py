@@ -6,7 +6,7 @@ The car is driven by the oracle agent (steering on ground truth), so that every 
 same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
 the detector runs with the true camera pose (``--pose``: another source; the frames stay the same,
 so two sources' rows differ by the pose alone), and the ego-lane centreline that the agents steer by
-(:func:`agents.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
+(:func:`perception.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
 them) is compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
 lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit's lookahead); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
 ``|error|`` [m], missing frames, the mean signed error and the jitter: the standard deviation of
@@ -35,7 +35,7 @@ def true_centre_x(info: dict, y: float = Y_EVAL) -> float:
 
 def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL, pose: str = "gt") -> dict:
     import agents
-    from agents.centreline import ego_centreline
+    from perception.centreline import ego_centreline
     from clgo_env.env import LaneKeepingEnv
     from perception.pipeline import PerceptionPipeline
     from scenarios import load

@@ -23,6 +23,7 @@ from .detectors import make_detector
 from .gallery import Gallery
 from .jobs import Job, job_config
 from .loop import drive
+from .perception_measures import ClosedLoopMeasures
 from .scorecard import lat_accel_exceed_s
 
 def load_scenario(job: Job):
@@ -56,6 +57,7 @@ class Recording:
     height0: float
     frames: list  # video frames, when asked for
     gallery: list  # the worst moments (evaluation.gallery), JSON-ready
+    perception: dict  # the closed-loop perception measures (evaluation.perception_measures)
 
 
 TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used", "lat_accel",
@@ -71,6 +73,7 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
     gallery = Gallery((base.road.lane_width - VEHICLE_WIDTH_M) / 2)
     tr = {k: [] for k in TRACE_KEYS}
     errors, frames = [], []
+    measures = ClosedLoopMeasures(base.road, base.road.lane_width)
 
     def act(obs, info):
         d = pipe(obs, info)
@@ -86,7 +89,9 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
         tr["pitch_est"].append(d.estimated_pose.pitch_rad if d.estimated_pose else math.nan)
         if job.video:
             frames.append(_overlay(obs["image"], info, lanes, base.K))
-        return agent.act(d, obs, info)
+        action = agent.act(d, obs, info)
+        measures.add(info, d.lanes, agent, info.get("target_speed", math.inf))
+        return action
 
     def after_step(info):
         for k, v in (("t", info["t"]), ("offset", info["lateral_offset"]), ("heading", info["heading_error"]),
@@ -97,7 +102,7 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
     run = drive(env, job.seed, act, after_step)
     first, last = run.first_info, run.last_info
     return Recording(tr, errors, acc, run.steps, last["s"] - first["s"], run.terminated, last.get("termination", ""),
-                     first["cam_pitch"], first["cam_height"], frames, gallery.records(base.K))
+                     first["cam_pitch"], first["cam_height"], frames, gallery.records(base.K), measures.summary())
 
 
 def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
@@ -114,7 +119,8 @@ def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
     pt_prev, ht_prev = lagged(pt, rec.pitch0), lagged(ht, rec.height0)
     lane_metric = rec.lanes.summary()
     return {
-        "key": job.key, "scenario": sc.name, "detector": job.detector, "pose": job.pose, "agent": job.agent,
+        "key": job.key, "scenario": sc.name, "detector": job.label, "lanes": job.lanes, "pose": job.pose,
+        "agent": job.agent,
         "episode": job.episode, "seed": job.seed, "sweep": list(job.sweep) or None,
         "config": job_config(job), **score.to_dict(),
         "pitch_rms_error_deg": float(np.degrees(np.sqrt(np.nanmean((pu - pt_prev) ** 2)))) if len(pu) else math.nan,
@@ -124,6 +130,7 @@ def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
         "lane_z_error_far": lane_metric["z_error_far"],
         "lat_accel_exceed_s": lat_accel_exceed_s(tr, base.dt), "faults": sc.faults.describe(),
         "detector_errors": len(rec.errors), "detector_error_examples": rec.errors[:5], "gallery": rec.gallery,
+        "perception": rec.perception,
         "trace": {k: [None if isinstance(v, float) and math.isnan(v) else v for v in vals] if k == "frame_f" else vals
                   for k, vals in tr.items()},
     }
@@ -137,7 +144,7 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
     base = LaneKeepingEnv(sc, image_size=image_size) if image_size else LaneKeepingEnv(sc)
     env = TimeLimit(base, job.max_steps) if job.max_steps else base
     pipe = PerceptionPipeline(make_detector(job.detector, job.detector_args), job.pose,
-                              latency_frames=sc.faults.latency_frames)
+                              latency_frames=sc.faults.latency_frames, lanes=job.lanes)
     agent = agents.create(job.agent, scenario=sc, dt=1.0 / sc.policy_hz, **dict(job.agent_args))
     rec = record(job, sc, base, env, pipe, agent)
     result = summarise(job, sc, base, rec)

@@ -8,6 +8,7 @@ never reused across configurations or code.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -34,6 +35,7 @@ class Job:
     video: bool = False
     sweep: tuple = ()  # (family, value) when part of a sweep
     agent_args: tuple = ()
+    lanes: str = "raw"  # raw | tracked (perception.lane_tracker)
     fingerprint: str = ""  # of every input that can change the result (see job_config)
 
     @property
@@ -41,7 +43,13 @@ class Job:
         name = Path(self.scenario).stem
         sw = f"__{self.sweep[0]}={self.sweep[1]:g}" if self.sweep else ""
         fp = f"__{self.fingerprint}" if self.fingerprint else ""
-        return f"{name}{sw}__{self.detector.replace(':', '.')}__{self.pose}__{self.agent}__ep{self.episode}{fp}"
+        return f"{name}{sw}__{self.label.replace(':', '.')}__{self.pose}__{self.agent}__ep{self.episode}{fp}"
+
+    @property
+    def label(self) -> str:
+        """The detector as the results name it: ``clgo``, or ``clgo+lanes`` with tracked lanes
+        (so that a table or a page holding both keeps them apart)."""
+        return self.detector if self.lanes == "raw" else f"{self.detector}+lanes"
 
 
 def job_config(job: Job) -> dict:
@@ -60,7 +68,7 @@ def job_config(job: Job) -> dict:
             "detector_version": distribution_version(job.detector),
             "detector_plugin": detector_plugin_sources(job.detector, job.detector_args),
             "agent": job.agent, "agent_args": {k: v for k, v in job.agent_args},
-            "agent_plugin": agent_plugin_sources(job.agent), "pose": job.pose,
+            "agent_plugin": agent_plugin_sources(job.agent), "pose": job.pose, "lanes": job.lanes,
             "episode": job.episode, "seed": job.seed, "max_steps": job.max_steps,
             "project_sha256": project_sha256(), "libraries": library_versions()}
 
@@ -89,24 +97,32 @@ def agent_plugin_sources(name: str) -> dict | None:
     return plugin_sources(agents.resolve(name))
 
 
-def detector_files(name: str, args: tuple) -> list[str]:
+def detector_files(name: str, args: tuple) -> tuple[str, ...]:
     """The files whose contents change the results of detector ``name`` made with ``args``: its
     ``files()`` (weights, its own source, those of the detectors it wraps), and the source of the
-    factory it was made by. Paths relative to the working directory where they lie below it."""
-    from perception.detector import detector_files as files_of
+    factory it was made by. Paths relative to the working directory where they lie below it.
+    Asked once per process and detector (making one to ask it loads its weights); the files'
+    contents are hashed separately, so an edit between two runs is still seen."""
     from perception.detector import resolve
+
+    return _detector_files(name, args, os.getcwd(), resolve(name))
+
+
+@functools.lru_cache(maxsize=64)
+def _detector_files(name: str, args: tuple, cwd: str, factory) -> tuple[str, ...]:
+    from perception.detector import detector_files as files_of
 
     from .detectors import make_detector
 
     out = []
-    for f in files_of(make_detector(name, args), resolve(name)):
+    for f in files_of(make_detector(name, args), factory):
         path = Path(f).resolve()
         try:
-            path = path.relative_to(Path.cwd())
+            path = path.relative_to(cwd)
         except ValueError:
             pass
         out.append(str(path))
-    return out
+    return tuple(out)
 
 
 def fingerprint(config: dict) -> str:
@@ -213,6 +229,6 @@ def build_jobs(a) -> list[Job]:
         for pose in a.pose:
             for ep in range(seeds):
                 job = Job(sc, a.detector, pose, ep, a.seed + ep, agent, args, a.max_steps, a.video, sw,
-                          agent_args)
+                          agent_args, getattr(a, "lanes", "raw"))
                 jobs.append(dataclasses.replace(job, fingerprint=fingerprint(job_config(job))))
     return jobs

@@ -30,7 +30,7 @@ def placements(scenario: str, detector, offsets: np.ndarray, frames: int, seed: 
                y_eval: float = Y_EVAL, pose: str = "gt") -> list[dict]:
     """Per start offset, the true and detected centre ``x`` at ``y_eval`` on each of ``frames`` frames."""
     import agents
-    from agents.centreline import ego_centreline
+    from perception.centreline import ego_centreline
     from clgo_env.env import LaneKeepingEnv
     from perception.pipeline import PerceptionPipeline
     from scenarios import load

@@ -13,6 +13,10 @@ Pose sources:
   :class:`perception.imu_tracker.ImuPoseTracker` (the body pitch from the gyro, the road's pitch
   under the car and the gyro's bias as states of their own, the detector's noise estimated online).
 
+``lanes``: ``"raw"`` hands the detector's lanes on as they are; ``"tracked"`` passes them through
+:class:`perception.lane_tracker.LaneTracker` (lines tracked over frames on one filtered road
+model, confirmed before use, coasting through misses), whose road model the agents then use.
+
 ``latency_frames`` delays whichever pose the source gives by that many frames (the scenario's
 ``faults.pose_latency_frames``): the lanes of frame n are detected with the pose of frame n - k.
 """
@@ -34,7 +38,12 @@ class PerceptionPipeline:
     """Runs ``detector`` with a pose source; :meth:`__call__` takes the env's (obs, info)."""
 
     def __init__(self, detector: Detector, pose_source: str = "gt", mount: Pose | None = None, tracker=None,
-                 latency_frames: int = 0):
+                 latency_frames: int = 0, lanes: str = "raw"):
+        from .lane_tracker import LANE_MODES, LaneTracker
+
+        if lanes not in LANE_MODES:
+            raise ValueError(f"lanes must be one of {', '.join(LANE_MODES)}, got {lanes!r}")
+        self.lane_tracker = LaneTracker() if lanes == "tracked" else None
         if pose_source not in POSE_SOURCES:
             raise ValueError(f"pose source must be one of {', '.join(POSE_SOURCES)}, got {pose_source!r}")
         self.detector, self.pose_source, self.mount = detector, pose_source, mount
@@ -55,6 +64,7 @@ class PerceptionPipeline:
         self._poses: deque = deque(maxlen=self.latency + 1)
         self.frame_index = 0
         self._t = None
+        self._lane_t = None
 
     def reset(self, seed: int | None = None) -> None:
         """Before an episode; ``seed`` (the episode's) reaches a detector that draws its own errors
@@ -64,9 +74,21 @@ class PerceptionPipeline:
             self.detector.seed_episode(seed)
         if self.tracker is not None:
             self.tracker.reset()
+        if self.lane_tracker is not None:
+            self.lane_tracker.reset(seed)
         self._poses.clear()
         self.frame_index = 0
         self._t = None
+        self._lane_t = None
+
+    def __call__(self, obs: dict, info: dict) -> Detection:
+        det = self._detect(obs, info)
+        if self.lane_tracker is None:
+            return det
+        t = info.get("t", 0.0)
+        dt = t - self._lane_t if self._lane_t is not None and t > self._lane_t else 0.05
+        self._lane_t = t
+        return self.lane_tracker(det, info, dt)
 
     def _late(self, pose: Pose | None) -> Pose | None:
         """The pose of ``latency`` frames ago (the oldest there is at the start of an episode)."""
@@ -75,7 +97,7 @@ class PerceptionPipeline:
         self._poses.append(pose)
         return self._poses[0]
 
-    def __call__(self, obs: dict, info: dict) -> Detection:
+    def _detect(self, obs: dict, info: dict) -> Detection:
         if self.frame_index == 0 and self.tracker is not None and "mount_height" in info:
             self.tracker.set_mount(*self._calibration(info))
         truth = truth_from_info(info)

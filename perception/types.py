@@ -75,6 +75,10 @@ class Detection:
     pose: Pose | None  # the pose the lanes were detected with
     estimated_pose: Pose | None = None  # the detector's own estimate, where it made one
     error: str | None = None
+    #: with tracked lanes (perception.lane_tracker): the filtered ego road the lanes are drawn
+    #: from, which the agents steer and plan on, and the detector's own lanes
+    road_model: object | None = None
+    raw_lanes: list | None = None
 
 
 @runtime_checkable

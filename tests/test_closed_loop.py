@@ -7,7 +7,7 @@ import pytest
 import run_eval
 import scenarios
 from agents import create as create_agent
-from agents.centreline import ego_centreline
+from perception.centreline import ego_centreline
 from perception.detector import Detection, Lane3D
 
 
@@ -110,7 +110,7 @@ def test_pose_plumbing_every_source_hands_the_detector_the_pose_it_names():
 def test_closed_form_line_fit_is_numpys_least_squares():
     """Pure pursuit's near-offset line (closed form) is ``np.polyfit(y, x, 1)`` at the query, for
     two points and more, and a vertical set of points gives the mean instead of a division by 0."""
-    from agents.centreline import line_at
+    from perception.centreline import line_at
 
     rng = np.random.default_rng(3)
     for n in (2, 3, 8, 11):

@@ -93,9 +93,11 @@ def test_perception_and_scenarios_import_nothing_above_them(module):
 def test_agents_use_only_perception_types():
     for m, imps in GRAPH.items():
         if m.startswith("agents"):
-            # the road-model filter is perception's (one filter for the agents and the lane tracker)
+            # the road-model filter and the lane geometry are perception's (one filter for the agents and the
+            # lane tracker)
             bad = {i for i in imps if i.startswith("perception")
-                   and i not in ("perception.detector", "perception.plugins", "perception.road_model")}
+                   and i not in ("perception.detector", "perception.plugins", "perception.road_model",
+                                "perception.centreline")}
             assert not bad, f"{m} imports {sorted(bad)}"
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import agents
-from agents.centreline import clean_line
+from perception.centreline import clean_line
 from perception.road_model import RoadModel
 from perception.types import Detection, Lane3D
 

@@ -1,4 +1,5 @@
-"""The ego-lane centreline from detected 3D lanes, with a sanity check against the last one."""
+"""The ego-lane centreline from detected 3D lanes, and what a detected line can plausibly be: shared
+by the agents (which steer on it) and the lane tracker (which tracks the lines it is made of)."""
 from __future__ import annotations
 
 import functools

@@ -1,0 +1,200 @@
+"""Closed-loop perception measures: what a detector's lanes do to the agent, frame by frame, in the
+states the car itself drives into (docs/metric.md, "Closed-loop perception measures").
+
+The standard F-score counts a line as found when 75 % of its points lie within 1.5 m: a centre
+line 0.4 m off, jumping by 0.3 m from frame to frame, a false line through the ego lane in one
+frame of ten, or a left line that becomes the next lane's line for a moment all pass it, and all
+steer the car. Per episode, over every frame and per frame class:
+
+* ``centre_err_8m`` / ``centre_err_la``: mean |error| [m] of the ego-lane centre the agents take
+  from the lanes (:func:`perception.centreline.ego_centreline`, lanes of p >= 0.5) against the
+  true centre, at 8 m and at pure pursuit's lookahead (0.6 s x speed, 8-25 m);
+* ``centre_jitter_8m``: the standard deviation of that error's change between frames [m];
+* ``ghost_rate``: the share of frames with a detected line (p >= 0.5) inside the ego lane's
+  corridor (its mean X over 5-30 m nearer the true centre than half the lane width less 0.5 m)
+  with no true line within 0.5 m of it;
+* ``identity_flips_per_km``: how often the line the agent takes as its left or right becomes
+  another true line (the nearest true line at 8 m changes) while the car stays in its lane;
+* ``missing``: the share of frames without a centre line;
+* with a planner that caps the speed (curve-speed's ``cap``): ``cap_error_mps``, the median
+  |cap - the cap the true road's curvature gives| on the frames where either is below the
+  scenario's speed, and ``cap_lag_s``, per bend, the time from the true cap falling below the
+  speed to the agent's doing so (positive: seen late).
+
+Frame classes, from the road under and ahead of the car: ``bend`` (|curvature| > 1/300 1/m at
+10 m ahead), ``crest_dip`` (the grade changing by more than 0.0005 per metre over 30 m, i.e. a
+vertical radius under 2 km), else ``straight``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from perception.centreline import ego_centreline
+
+CLASSES = ("straight", "bend", "crest_dip")
+BEND_CURVATURE = 1 / 300.0
+CREST_GRADE_RATE = 5e-4  # [1/m]
+GHOST_CLEAR_M, GHOST_MARGIN_M = 0.5, 0.5
+NEAR_Y = np.arange(5.0, 31.0, 5.0)
+MIN_PROB = 0.5
+
+
+def _x_at(points: np.ndarray, y) -> np.ndarray:
+    p = np.asarray(points, float)
+    p = p[np.argsort(p[:, 1], kind="mergesort")]
+    return np.interp(y, p[:, 1], p[:, 0], left=np.nan, right=np.nan)
+
+
+def lookahead_m(speed: float) -> float:
+    return float(np.clip(0.6 * speed, 8.0, 25.0))
+
+
+def frame_class(road, s: float) -> str:
+    if abs(road.curvature(s + 10.0)) > BEND_CURVATURE:
+        return "bend"
+    g = road.elevation.grade
+    if abs(float(g(s + 15.0)) - float(g(s - 15.0))) / 30.0 > CREST_GRADE_RATE:
+        return "crest_dip"
+    return "straight"
+
+
+def true_cap(road, s: float, speed_profile: float, a_lat: float, decel: float, preview=(20.0, 80.0)) -> float:
+    """The speed cap curve-speed's formula gives on the true road ahead (the same preview)."""
+    y = np.arange(preview[0], preview[1] + 1e-9, 4.0)
+    kappa = np.abs([road.curvature(s + float(v)) for v in y])
+    if not kappa.any():
+        return math.inf
+    with np.errstate(divide="ignore"):
+        v_now = np.sqrt(a_lat / kappa + 2 * decel * (y - preview[0]))
+    return float(v_now.min())
+
+
+class ClosedLoopMeasures:
+    """Fed every frame (:meth:`add`), summarised per episode (:meth:`summary`)."""
+
+    def __init__(self, road, lane_width: float):
+        self.road, self.width = road, lane_width
+        self.rows = []  # per frame: class, err8, err_la, ghost, true left/right ids, s, t, lane, caps
+        self._last = None
+
+    def add(self, info: dict, lanes, agent=None, target_speed: float = math.inf) -> None:
+        lines = [np.asarray(l.points, float) for l in lanes if l.prob >= MIN_PROB and len(l.points) >= 2]
+        truth = np.asarray(info["ego_centre"], float)[: int(info.get("ego_centre_points", len(info["ego_centre"])))]
+        truth = truth[np.all(np.isfinite(truth), axis=1)]
+        speed = float(info["speed"])
+        la = lookahead_m(speed)
+        c = ego_centreline(lines, self.width) if lines else None
+        err8 = err_la = math.nan
+        if c is not None and len(truth) >= 2:
+            err8 = c.x_at(8.0) - float(_x_at(truth, 8.0))
+            err_la = c.x_at(la) - float(_x_at(truth, la))
+        true_lines = [np.asarray(t, float) for t in info["lane_lines"] if len(t) >= 2]
+        true_near = np.array([_x_at(t, NEAR_Y) for t in true_lines]) if true_lines else np.zeros((0, len(NEAR_Y)))
+        centre_near = _x_at(truth, NEAR_Y) if len(truth) >= 2 else np.full(len(NEAR_Y), np.nan)
+        ghost = False
+        for pts in lines:
+            xn = _x_at(pts, NEAR_Y)
+            ok = np.isfinite(xn) & np.isfinite(centre_near)
+            if ok.sum() < 2:
+                continue
+            inside = np.mean(np.abs(xn[ok] - centre_near[ok])) < self.width / 2 - GHOST_MARGIN_M
+            if not inside:
+                continue
+            if len(true_near):
+                d = np.nanmean(np.abs(true_near[:, ok] - xn[ok][None]), axis=1)
+                if np.nanmin(d) <= GHOST_CLEAR_M:
+                    continue
+            ghost = True
+            break
+        ids = self._identities(lines, true_lines)
+        cap = getattr(agent, "cap", math.nan) if agent is not None else math.nan
+        tcap = math.nan
+        if agent is not None and hasattr(agent, "cap_from"):
+            tcap = true_cap(self.road, float(info["s"]), target_speed, agent.a_lat, agent.decel, agent.preview)
+        self.rows.append((frame_class(self.road, float(info["s"])), err8, err_la, ghost, ids, float(info["s"]),
+                          float(info["t"]), int(info.get("lane_index", -1)), cap, tcap, target_speed))
+
+    @staticmethod
+    def _identities(lines, true_lines) -> tuple[int, int]:
+        """The true lines (indices) nearest at 8 m to the detected lines the agent takes as its
+        left and right (the nearest left and right of the car at 8 m): -1 where none."""
+        if not lines or not true_lines:
+            return -1, -1
+        tx = np.array([float(_x_at(t, 8.0)) for t in true_lines])
+        left = right = None
+        for pts in lines:
+            x = float(_x_at(pts, 8.0))
+            if not math.isfinite(x):
+                continue
+            if x < 0 and (left is None or x > left):
+                left = x
+            elif x >= 0 and (right is None or x < right):
+                right = x
+        out = []
+        for x in (left, right):
+            if x is None or not np.isfinite(tx).any():
+                out.append(-1)
+                continue
+            d = np.abs(np.where(np.isfinite(tx), tx, np.inf) - x)
+            out.append(int(np.argmin(d)) if d.min() < 1.0 else -1)
+        return out[0], out[1]
+
+    def summary(self) -> dict:
+        if not self.rows:
+            return {}
+        cls = np.array([r[0] for r in self.rows])
+        e8 = np.array([r[1] for r in self.rows], float)
+        ela = np.array([r[2] for r in self.rows], float)
+        ghost = np.array([r[3] for r in self.rows], bool)
+        out = self._block(np.ones(len(cls), bool), e8, ela, ghost)
+        out["identity_flips_per_km"] = self._flips_per_km()
+        out.update(self._caps())
+        out["by_class"] = {k: self._block(cls == k, e8, ela, ghost) for k in CLASSES if (cls == k).any()}
+        return out
+
+    @staticmethod
+    def _block(m, e8, ela, ghost) -> dict:
+        def mean_abs(e):
+            e = e[m]
+            e = e[np.isfinite(e)]
+            return float(np.mean(np.abs(e))) if len(e) else None
+
+        e = e8.copy()
+        e[~m] = np.nan
+        d = np.diff(e)  # consecutive frames of the class only
+        d = d[np.isfinite(d)]
+        return {"frames": int(m.sum()), "centre_err_8m": mean_abs(e8), "centre_err_la": mean_abs(ela),
+                "centre_jitter_8m": float(np.std(d)) if len(d) >= 2 else None,
+                "ghost_rate": float(ghost[m].mean()) if m.any() else None,
+                "missing": float(np.mean(~np.isfinite(e8[m]))) if m.any() else None}
+
+    def _flips_per_km(self) -> float | None:
+        flips, prev = 0, None
+        s0, s1 = self.rows[0][5], self.rows[-1][5]
+        for r in self.rows:
+            ids, lane = r[4], r[7]
+            if prev is not None and lane == prev[1]:
+                flips += sum(1 for a, b in zip(ids, prev[0]) if a >= 0 and b >= 0 and a != b)
+            prev = (ids, lane)
+        km = (s1 - s0) / 1000.0
+        return float(flips / km) if km > 0.05 else None
+
+    def _caps(self) -> dict:
+        caps = np.array([r[8] for r in self.rows], float)
+        tcaps = np.array([r[9] for r in self.rows], float)
+        target = np.array([r[10] for r in self.rows], float)
+        t = np.array([r[6] for r in self.rows], float)
+        if not np.isfinite(tcaps).any() and not np.isfinite(caps).any():
+            return {}
+        low_true, low_det = tcaps < target, caps < target
+        m = (low_true | low_det) & np.isfinite(target)
+        err = np.abs(np.where(np.isfinite(caps), caps, target) - np.where(np.isfinite(tcaps), tcaps, target))[m]
+        lags = []
+        for k in np.flatnonzero(low_true[1:] & ~low_true[:-1]) + 1:  # each bend's entry in the truth
+            later = np.flatnonzero(low_det[k - min(k, 40):])  # from up to 2 s before
+            if later.size:
+                lags.append(float(t[k - min(k, 40) + later[0]] - t[k]))
+        return {"cap_error_mps": float(np.median(err)) if err.size else None,
+                "cap_lag_s": float(np.median(lags)) if lags else None, "bend_entries": len(lags)}

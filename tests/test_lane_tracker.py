@@ -1,0 +1,118 @@
+"""The lane tracker (perception.lane_tracker): ghosts never confirmed, lines coasting through
+misses, the ego motion from the car's gyro, and the pipeline stage the agents read."""
+import math
+
+import numpy as np
+import pytest
+
+from perception.lane_tracker import LaneTracker, LaneTrackerParams
+from perception.types import Detection, Lane3D
+
+DT = 0.05
+Y = np.arange(3.0, 61.0, 2.0)
+
+
+def line(x0: float, curvature: float = 0.0, y=Y, prob: float = 0.9) -> Lane3D:
+    return Lane3D(np.stack([x0 + 0.5 * curvature * y * y, y, np.zeros(len(y))], -1), prob)
+
+
+def frame(lanes, t: float, speed: float = 20.0, yaw_rate: float = 0.0) -> tuple[Detection, dict]:
+    return Detection(list(lanes), None), {"t": t, "speed": speed, "imu": {"yaw_rate": yaw_rate}}
+
+
+def road_lines():
+    return [line(-5.25), line(-1.75), line(1.75), line(5.25)]
+
+
+def xs_at(det: Detection, y: float = 8.0) -> list[float]:
+    return sorted(float(np.interp(y, l.points[:, 1], l.points[:, 0])) for l in det.lanes)
+
+
+def run(tracker, frames):
+    out = None
+    for k, lanes in enumerate(frames):
+        out = tracker(*frame(lanes, k * DT), DT)
+    return out
+
+
+def test_a_ghost_of_two_frames_never_reaches_the_output_and_a_new_line_is_confirmed_after_three():
+    tr = LaneTracker()
+    run(tr, [road_lines()] * 5)
+    ghost = line(0.3)  # through the ego corridor, where no line is
+    for k in range(2):
+        out = tr(*frame(road_lines() + [ghost], (5 + k) * DT), DT)
+        assert all(abs(x - 0.3) > 0.5 for x in xs_at(out)), "a tentative line was output"
+    out = run(tr, [road_lines()] * 3)
+    assert len(out.lanes) == 4 and tr.ghosts_suppressed == 2  # refused in both frames
+    # a real new line (a lane opening on the right) is used once seen three frames in a row
+    extra = line(8.75)
+    outs = [tr(*frame(road_lines() + [extra], (10 + k) * DT), DT) for k in range(3)]
+    assert len(outs[0].lanes) == 4 and len(outs[-1].lanes) == 5
+
+
+def test_a_missed_line_coasts_at_its_offset_and_is_dropped_after_the_coasting_frames():
+    p = LaneTrackerParams(coast_frames=8)
+    tr = LaneTracker(p)
+    run(tr, [road_lines()] * 10)
+    no_right = [line(-5.25), line(-1.75), line(5.25)]
+    for k in range(p.coast_frames):
+        out = tr(*frame(no_right, (10 + k) * DT), DT)
+        assert min(abs(x - 1.75) for x in xs_at(out)) < 0.05  # still there, where it was
+        assert out.road_model is not None
+    out = tr(*frame(no_right, 30 * DT), DT)
+    assert min(abs(x - 1.75) for x in xs_at(out)) > 0.5
+
+
+def test_a_line_whose_offset_drifts_across_the_centre_line_is_not_a_lane():
+    """A ghost in a bend crosses the ego corridor: its offset from the road model changes along
+    it, so it pairs with no track and starts none."""
+    tr = LaneTracker()
+    run(tr, [road_lines()] * 5)
+    crossing = Lane3D(np.stack([-1.5 + 0.15 * Y, Y, np.zeros(len(Y))], -1), 0.95)
+    out = run(tr, [road_lines() + [crossing]] * 6)
+    assert len(out.lanes) == 4
+
+
+def test_the_road_model_turns_with_the_gyro_not_with_the_truth():
+    """The tracker reads the IMU's yaw rate: the same frames with a yaw of 0.1 rad/s turn the
+    predicted heading by that rate x dt (the lines re-measure it, so look at one prediction)."""
+    tr = LaneTracker()
+    run(tr, [road_lines()] * 3)
+    psi = tr.road.state[1]
+    tr._predict({"speed": 20.0, "imu": {"yaw_rate": 0.1}, "yaw_rate": -5.0}, DT)
+    assert tr.road.state[1] - psi == pytest.approx(0.1 * DT, abs=1e-9)
+
+
+def test_the_tracked_bend_follows_the_lines_curvature():
+    tr = LaneTracker()
+    kappa = 1 / 150
+    out = run(tr, [[line(x, kappa) for x in (-5.25, -1.75, 1.75, 5.25)]] * 30)
+    assert float(np.median(tr.road.curvature_at(np.arange(5.0, 50.0, 5.0)))) == pytest.approx(kappa, rel=0.15)
+    assert xs_at(out, 40.0)[1] == pytest.approx(-1.75 + 0.5 * kappa * 40 ** 2, abs=0.3)
+
+
+def test_the_pipeline_stage_hands_the_agents_its_road_model():
+    """``PerceptionPipeline(lanes='tracked')``: the detection carries the tracker's road model,
+    the agent steers on it and leaves its own unused; a bad mode is refused."""
+    import agents
+    from clgo_env.env import LaneKeepingEnv
+    from perception.detector import create
+    from perception.pipeline import PerceptionPipeline
+    from scenarios import load
+
+    sc = load("highway_curves")
+    env = LaneKeepingEnv(sc, image_size=(48, 64))
+    pipe = PerceptionPipeline(create("oracle"), "gt", lanes="tracked")
+    agent = agents.create("pure-pursuit", scenario=sc, dt=1.0 / sc.policy_hz)
+    obs, info = env.reset(seed=0)
+    pipe.reset(0)
+    agent.reset()
+    for _ in range(20):
+        det = pipe(obs, info)
+        obs, _, term, _, info = env.step(agent.act(det, obs, info))
+        assert not term
+    assert det.road_model is not None and det.raw_lanes is not None
+    assert agent.road is det.road_model and not agent.own_road.initialised
+    with pytest.raises(ValueError, match="lanes must be one of raw, tracked"):
+        PerceptionPipeline(create("oracle"), "gt", lanes="smoothed")
+    assert math.isfinite(agent.road.x_at(8.0))
