@@ -68,6 +68,7 @@ class Args:
     sweep: str | None = None
     max_steps: int = 0
     lanes: str = "raw"
+    imu: str = "bmi088"
     check_headroom: bool = False
     debug: bool = False
 
@@ -87,6 +88,8 @@ HELP = {
     "max_steps": "cap steps per episode (smoke tests)",
     "lanes": "raw: the agent gets the detector's lanes | tracked: lines tracked over frames on one filtered "
              "road model, confirmed before use (perception.lane_tracker); its rows are named DETECTOR+lanes",
+    "imu": "bmi088: the IMU with an automotive MEMS unit's errors (clgo_env.imu) | exact: error-free, the bound "
+           "a gyro allows (rows named DETECTOR+exact-imu)",
     "debug": "show tracebacks instead of one-line errors",
     "check_headroom": "after the run: does each scenario separate gt from fixed (evaluation.headroom)? "
                       "Writes headroom.json; exit status 1 if not",
@@ -119,6 +122,8 @@ def parse_args(argv=None) -> Args:
             p.add_argument(flag, default=default, choices=sorted(SUITES), help=HELP[f.name])
         elif f.name == "backend":
             p.add_argument(flag, default=default, choices=("local", "ray"), help=HELP[f.name])
+        elif f.name == "imu":
+            p.add_argument(flag, default=default, choices=("bmi088", "exact"), help=HELP[f.name])
         elif f.name == "lanes":
             from perception.lane_tracker import LANE_MODES
 

@@ -12,10 +12,12 @@ import agents
 from clgo_env.atomic import atomic_path
 from clgo_env.draw import DETECTED_COLOUR, draw_lanes
 from clgo_env.env import LaneKeepingEnv
+from clgo_env.imu import ImuSpec
 from clgo_env.scenario import realise
 from clgo_env.scoring import VEHICLE_WIDTH_M, score_episode
 from perception.metrics import Accumulator, frame_f
 from perception.pipeline import PerceptionPipeline
+from perception.tracker import nis_consistency
 from scenarios import load
 from scenarios.sweeps import apply_sweep
 
@@ -58,6 +60,7 @@ class Recording:
     frames: list  # video frames, when asked for
     gallery: list  # the worst moments (evaluation.gallery), JSON-ready
     perception: dict  # the closed-loop perception measures (evaluation.perception_measures)
+    tracker_nis: list  # the pose tracker's normalised innovations squared, one per measured frame
 
 
 TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used", "lat_accel",
@@ -102,7 +105,8 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
     run = drive(env, job.seed, act, after_step)
     first, last = run.first_info, run.last_info
     return Recording(tr, errors, acc, run.steps, last["s"] - first["s"], run.terminated, last.get("termination", ""),
-                     first["cam_pitch"], first["cam_height"], frames, gallery.records(base.K), measures.summary())
+                     first["cam_pitch"], first["cam_height"], frames, gallery.records(base.K), measures.summary(),
+                     list(getattr(pipe.tracker, "nis", ())))
 
 
 def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
@@ -130,7 +134,7 @@ def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
         "lane_z_error_far": lane_metric["z_error_far"],
         "lat_accel_exceed_s": lat_accel_exceed_s(tr, base.dt), "faults": sc.faults.describe(),
         "detector_errors": len(rec.errors), "detector_error_examples": rec.errors[:5], "gallery": rec.gallery,
-        "perception": rec.perception,
+        "perception": rec.perception, "tracker_nis": nis_consistency(rec.tracker_nis),
         "trace": {k: [None if isinstance(v, float) and math.isnan(v) else v for v in vals] if k == "frame_f" else vals
                   for k, vals in tr.items()},
     }
@@ -141,7 +145,8 @@ def run_episode(job: Job, out_dir: Path | None = None, scenario=None, image_size
     the job's scenario file (tests build scenarios in code); ``image_size`` (H, W) the camera's
     (a detector that never looks at the frame, like the oracle, runs as well on 48 x 64)."""
     sc = scenario or load_scenario(job)
-    base = LaneKeepingEnv(sc, image_size=image_size) if image_size else LaneKeepingEnv(sc)
+    imu = ImuSpec.exact() if job.imu == "exact" else None
+    base = LaneKeepingEnv(sc, image_size=image_size, imu=imu) if image_size else LaneKeepingEnv(sc, imu=imu)
     env = TimeLimit(base, job.max_steps) if job.max_steps else base
     pipe = PerceptionPipeline(make_detector(job.detector, job.detector_args), job.pose,
                               latency_frames=sc.faults.latency_frames, lanes=job.lanes)

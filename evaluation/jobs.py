@@ -36,6 +36,7 @@ class Job:
     sweep: tuple = ()  # (family, value) when part of a sweep
     agent_args: tuple = ()
     lanes: str = "raw"  # raw | tracked (perception.lane_tracker)
+    imu: str = "bmi088"  # bmi088 (an automotive MEMS unit's errors) | exact (an error-free IMU: the bound)
     fingerprint: str = ""  # of every input that can change the result (see job_config)
 
     @property
@@ -47,9 +48,11 @@ class Job:
 
     @property
     def label(self) -> str:
-        """The detector as the results name it: ``clgo``, or ``clgo+lanes`` with tracked lanes
-        (so that a table or a page holding both keeps them apart)."""
-        return self.detector if self.lanes == "raw" else f"{self.detector}+lanes"
+        """The detector as the results name it: ``clgo``, ``clgo+lanes`` with tracked lanes,
+        ``+exact-imu`` with an error-free IMU (so that a table or a page holding both keeps them
+        apart)."""
+        label = self.detector if self.lanes == "raw" else f"{self.detector}+lanes"
+        return label if self.imu == "bmi088" else f"{label}+exact-imu"
 
 
 def job_config(job: Job) -> dict:
@@ -69,6 +72,7 @@ def job_config(job: Job) -> dict:
             "detector_plugin": detector_plugin_sources(job.detector, job.detector_args),
             "agent": job.agent, "agent_args": {k: v for k, v in job.agent_args},
             "agent_plugin": agent_plugin_sources(job.agent), "pose": job.pose, "lanes": job.lanes,
+            "imu": job.imu,
             "episode": job.episode, "seed": job.seed, "max_steps": job.max_steps,
             "project_sha256": project_sha256(), "libraries": library_versions()}
 
@@ -229,6 +233,6 @@ def build_jobs(a) -> list[Job]:
         for pose in a.pose:
             for ep in range(seeds):
                 job = Job(sc, a.detector, pose, ep, a.seed + ep, agent, args, a.max_steps, a.video, sw,
-                          agent_args, getattr(a, "lanes", "raw"))
+                          agent_args, getattr(a, "lanes", "raw"), getattr(a, "imu", "bmi088"))
                 jobs.append(dataclasses.replace(job, fingerprint=fingerprint(job_config(job))))
     return jobs

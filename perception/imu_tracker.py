@@ -76,7 +76,7 @@ class ImuPoseTracker:
         self.kf = kf
         self.initialised = False
         self.rejects = 0
-        self.nis: list[float] = []  # normalised innovation squared of each fused frame
+        self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
         self.nis_avg = 2.0
 
     def _init(self, pose: Pose) -> None:
@@ -112,9 +112,9 @@ class ImuPoseTracker:
             S = HPH + kf.R
             d2 = float((nu.T @ np.linalg.solve(S, nu)).item())
             self.nis_avg += (min(d2, 4 * self.gate) - self.nis_avg) / self.p.nis_window
+            self.nis.append(d2)
             if d2 <= self.gate:
                 kf.update(z)
-                self.nis.append(d2)
                 self.rejects = 0
             else:
                 self.rejects += 1

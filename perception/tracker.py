@@ -139,6 +139,7 @@ class PoseTracker:
         self.rejects = 0
         self.rejected_total = 0
         self.last_distance = 0.0
+        self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
 
     def _z(self, pose: Pose) -> np.ndarray:
         return np.array([[pose.height_m - self.params.mount_height_m], [pose.pitch_rad - self.params.mount_pitch_rad]])
@@ -157,6 +158,7 @@ class PoseTracker:
             S = kf.H @ kf.P @ kf.H.T + kf.R
             d2 = (y.T @ np.linalg.solve(S, y)).item()
             self.last_distance = d2
+            self.nis.append(d2)
             if d2 <= self.gate:
                 kf.update(z)
                 self.rejects = 0
@@ -177,3 +179,26 @@ class PoseTracker:
         """1-sigma uncertainty of (height [m], pitch [rad])."""
         P = self.kf.H @ self.kf.P @ self.kf.H.T
         return float(math.sqrt(P[0, 0])), float(math.sqrt(P[1, 1]))
+
+
+def nis_consistency(nis, dof: int = 2) -> dict | None:
+    """Is a filter's noise model right? Its normalised innovations squared (NIS) should be
+    chi-square with ``dof`` degrees of freedom and white (Bar-Shalom, Li and Kirubarajan,
+    *Estimation with Applications to Tracking and Navigation*, 5.4): the mean over N frames times N
+    is chi-square with N dof degrees of freedom, so its two-sided 95 % band is
+    ``[chi2.ppf(0.025, N dof), chi2.ppf(0.975, N dof)] / N``; the share of frames above the single
+    frame's 95 % point should be near 5 %; and the NIS of consecutive frames should not be
+    correlated (``autocorr1``, the lag-1 correlation; innovations that follow the road's slope or
+    a lagging model make it positive). None with fewer than 10 frames."""
+    from scipy import stats
+
+    d = np.asarray([v for v in nis if math.isfinite(v)], float)
+    if len(d) < 10:
+        return None
+    n = len(d)
+    lo, hi = stats.chi2.ppf([0.025, 0.975], n * dof) / n
+    c = d - d.mean()
+    ac = float((c[1:] @ c[:-1]) / (c @ c)) if c @ c > 0 else 0.0
+    return {"n": n, "dof": dof, "mean": float(d.mean()), "band95": [float(lo), float(hi)],
+            "consistent": bool(lo <= d.mean() <= hi),
+            "frac_above_95": float(np.mean(d > stats.chi2.ppf(0.95, dof))), "autocorr1": ac}

@@ -57,3 +57,30 @@ def test_cli_prints_the_table_and_refuses_bad_input(tmp_path, capsys):
     c = _run(tmp_path, "c", [_episode("other", 0, 0.03)])
     assert main([a, c]) == 2
     assert "share no episode" in capsys.readouterr().err
+
+
+def test_holm_correction_over_the_scenarios_and_pose_sources_of_one_run(tmp_path):
+    """Twenty scenarios, one with a real gain: each alone may look significant by chance, Holm's
+    step-down keeps only what survives all of them; two pose sources of one run are paired."""
+    from evaluation.ab import holm
+
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert holm([0.5, 0.001]) == pytest.approx([0.5, 0.002])
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    run = []
+    for k in range(20):
+        for s in range(5):
+            base = 0.1 + 0.05 * rng.random()
+            gain = 0.02 if k == 0 else 0.0
+            run.append(_episode(f"sc{k:02d}", s, base, pose="predicted"))
+            run.append(_episode(f"sc{k:02d}", s, base - gain + 0.002 * rng.standard_normal(), pose="tracked"))
+    res = ab(run, run, "rms_offset_m", "predicted", "tracked")
+    rows = {r["scenario"]: r for r in res["rows"] if r["scenario"] != "all"}
+    assert all(r["pose"] == "predicted>tracked" and r["n"] == 5 for r in rows.values())
+    assert rows["sc00"]["significant_holm"] and rows["sc00"]["diff"] == pytest.approx(-0.02, abs=0.003)
+    assert not any(r["significant_holm"] for k, r in rows.items() if k != "sc00")
+    assert all(r["p_holm"] >= r["p"] for r in rows.values())
+    with pytest.raises(ValueError, match="go together"):
+        ab(run, run, "rms_offset_m", "predicted", None)

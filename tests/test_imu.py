@@ -79,3 +79,22 @@ def test_the_bias_instability_is_a_slow_process():
     x = np.array([imu.read({"pitch_rate": 0.0}, 0.05)["pitch_rate"] for _ in range(40000)])
     assert np.std(x) == pytest.approx(math.radians(2.0 / 3600), rel=0.5)
     assert np.corrcoef(x[:-20], x[20:])[0, 1] > 0.98  # correlated over a second
+
+
+def test_run_eval_imu_exact_is_its_own_row_and_its_own_fingerprint():
+    """``run_eval.py --imu exact``: the episodes drive with an error-free IMU (the bound a gyro
+    allows), are named DETECTOR+exact-imu and never reuse the BMI088 run's episodes."""
+    import dataclasses
+
+    import run_eval
+    from evaluation.episode import run_episode
+    from evaluation.jobs import build_jobs
+
+    a = run_eval.parse_args(["--scenarios", "flat_straight", "--detector", "oracle", "--pose", "gt",
+                             "--max-steps", "3"])
+    b = dataclasses.replace(a, imu="exact")
+    ja, jb = build_jobs(a)[0], build_jobs(b)[0]
+    assert jb.imu == "exact" and ja.fingerprint != jb.fingerprint and ja.key != jb.key
+    ra, rb = run_episode(ja, image_size=(48, 64)), run_episode(jb, image_size=(48, 64))
+    assert ra["detector"] == "oracle" and rb["detector"] == "oracle+exact-imu"
+    assert rb["config"]["imu"] == "exact"

@@ -78,3 +78,31 @@ def test_the_fit_is_keyed_by_the_detector_and_a_mismatch_warns(tmp_path, monkeyp
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert tracker.params_for(oracle).R == own["R"]
+
+
+def test_nis_consistency_accepts_a_right_noise_model_and_flags_a_wrong_one():
+    """The chi-square check of a filter's innovations: NIS drawn from chi2(2) is consistent; the
+    same scaled by 2 (noise twice the model's variance) or correlated from frame to frame is not."""
+    import numpy as np
+
+    from perception.tracker import nis_consistency
+
+    rng = np.random.default_rng(0)
+    good = rng.chisquare(2, 2000)
+    r = nis_consistency(good)
+    assert r["consistent"] and abs(r["frac_above_95"] - 0.05) < 0.015 and abs(r["autocorr1"]) < 0.06
+    assert not nis_consistency(2 * good)["consistent"]
+    slow = np.repeat(rng.chisquare(2, 200), 10)  # each value held for 10 frames: not white
+    assert nis_consistency(slow)["autocorr1"] > 0.8
+    assert nis_consistency(good[:5]) is None
+
+
+def test_a_tracked_episode_reports_the_chi_square_check_of_its_innovations():
+    from evaluation.episode import run_episode
+    from evaluation.jobs import Job
+
+    res = run_episode(Job("flat_straight", "oracle-2d", "tracked", 0, 0, detector_args=(("pose_noise_pitch_deg", 0.2),),
+                          max_steps=60), image_size=(48, 64))
+    nis = res["tracker_nis"]
+    assert nis["n"] >= 50 and nis["dof"] == 2 and len(nis["band95"]) == 2
+    assert run_episode(Job("flat_straight", "oracle", "gt", 0, 0, max_steps=5), image_size=(48, 64))["tracker_nis"] is None
