@@ -21,6 +21,9 @@ steer the car. Per episode, over every frame and per frame class:
   scenario's speed, and ``cap_lag_s``, per bend, the time from the true cap falling below the
   speed to the agent's doing so (positive: seen late).
 
+The per-frame tests are :func:`perception.centreline.centre_errors` and
+:func:`perception.centreline.count_ghosts`, which ``perception.benchmark`` reports on single frames.
+
 Frame classes, from the road under and ahead of the car: ``bend`` (|curvature| > 1/300 1/m at
 10 m ahead), ``crest_dip`` (the grade changing by more than 0.0005 per metre over 30 m, i.e. a
 vertical radius under 2 km), else ``straight``.
@@ -31,20 +34,13 @@ import math
 
 import numpy as np
 
-from perception.centreline import ego_centreline
+from perception.centreline import centre_errors, count_ghosts
+from perception.centreline import x_along as _x_at
 
 CLASSES = ("straight", "bend", "crest_dip")
 BEND_CURVATURE = 1 / 300.0
 CREST_GRADE_RATE = 5e-4  # [1/m]
-GHOST_CLEAR_M, GHOST_MARGIN_M = 0.5, 0.5
-NEAR_Y = np.arange(5.0, 31.0, 5.0)
 MIN_PROB = 0.5
-
-
-def _x_at(points: np.ndarray, y) -> np.ndarray:
-    p = np.asarray(points, float)
-    p = p[np.argsort(p[:, 1], kind="mergesort")]
-    return np.interp(y, p[:, 1], p[:, 0], left=np.nan, right=np.nan)
 
 
 def lookahead_m(speed: float) -> float:
@@ -77,7 +73,6 @@ class ClosedLoopMeasures:
     def __init__(self, road, lane_width: float):
         self.road, self.width = road, lane_width
         self.rows = []  # per frame: class, err8, err_la, ghost, true left/right ids, s, t, lane, caps
-        self._last = None
 
     def add(self, info: dict, lanes, agent=None, target_speed: float = math.inf) -> None:
         lines = [np.asarray(l.points, float) for l in lanes if l.prob >= MIN_PROB and len(l.points) >= 2]
@@ -85,29 +80,9 @@ class ClosedLoopMeasures:
         truth = truth[np.all(np.isfinite(truth), axis=1)]
         speed = float(info["speed"])
         la = lookahead_m(speed)
-        c = ego_centreline(lines, self.width) if lines else None
-        err8 = err_la = math.nan
-        if c is not None and len(truth) >= 2:
-            err8 = c.x_at(8.0) - float(_x_at(truth, 8.0))
-            err_la = c.x_at(la) - float(_x_at(truth, la))
+        err8, err_la = centre_errors(lines, truth, (8.0, la), self.width)
         true_lines = [np.asarray(t, float) for t in info["lane_lines"] if len(t) >= 2]
-        true_near = np.array([_x_at(t, NEAR_Y) for t in true_lines]) if true_lines else np.zeros((0, len(NEAR_Y)))
-        centre_near = _x_at(truth, NEAR_Y) if len(truth) >= 2 else np.full(len(NEAR_Y), np.nan)
-        ghost = False
-        for pts in lines:
-            xn = _x_at(pts, NEAR_Y)
-            ok = np.isfinite(xn) & np.isfinite(centre_near)
-            if ok.sum() < 2:
-                continue
-            inside = np.mean(np.abs(xn[ok] - centre_near[ok])) < self.width / 2 - GHOST_MARGIN_M
-            if not inside:
-                continue
-            if len(true_near):
-                d = np.nanmean(np.abs(true_near[:, ok] - xn[ok][None]), axis=1)
-                if np.nanmin(d) <= GHOST_CLEAR_M:
-                    continue
-            ghost = True
-            break
+        ghost = len(truth) >= 2 and count_ghosts(lines, true_lines, truth, self.width) > 0
         ids = self._identities(lines, true_lines)
         cap = getattr(agent, "cap", math.nan) if agent is not None else math.nan
         tcap = math.nan

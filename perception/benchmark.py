@@ -9,8 +9,10 @@ Renders test frames ``0..N-1`` of the split (or reads ``--data``, an Apollo-layo
 runs the detector with each pose source — ``gt`` (the frame's true pose), ``fixed`` (the nominal
 mount calibration, 1.6 m and 5 deg, the middle of Apollo's ranges), ``predicted`` (the detector's
 own estimate) — writes the ground truth and one Apollo-format prediction file per source under
-``--out``, and prints Height [cm], Pitch [deg], F-Score, AP [%], X/Z error near/far [m] per source
-plus the "decrease" row (predicted - gt). ``--predictions`` scores a file made elsewhere instead.
+``--out``, and prints Height [cm], Pitch [deg], F-Score, AP [%], X/Z error near/far [m], and what
+one frame tells of the closed loop (the agents' ego-centre error at 8 m [m] and the share of frames
+with a ghost line in the ego corridor [%], docs/metric.md) per source plus the "decrease" row
+(predicted - gt). ``--predictions`` scores a file made elsewhere instead.
 """
 from __future__ import annotations
 
@@ -32,7 +34,8 @@ from .plugins import parse_kwargs
 FIXED_POSE = Pose(1.6, math.radians(5.0))
 SOURCES = ("gt", "fixed", "predicted")
 COLUMNS = [("Height", "height_cm"), ("Pitch", "pitch_deg"), ("F-Score", "f_score"), ("AP", "ap"),
-           ("X near", "x_error_near"), ("X far", "x_error_far"), ("Z near", "z_error_near"), ("Z far", "z_error_far")]
+           ("X near", "x_error_near"), ("X far", "x_error_far"), ("Z near", "z_error_near"), ("Z far", "z_error_far"),
+           ("Ctr 8m", "centre_err_8m"), ("Ghost %", "ghost_pct")]
 
 
 def frame_count(split: str, frames: int, data: Path | None = None) -> int:
@@ -111,6 +114,38 @@ def prediction_record(raw_file: str, det) -> dict:
     return rec
 
 
+def agent_view(gt_records: list[dict], pred_records: list[dict]) -> dict:
+    """What one frame can tell of the closed loop (docs/metric.md): the mean |error| [m] at 8 m of
+    the ego centre the agents take from the lanes of p >= 0.5 against the true one (the centre
+    line nearest the camera), and the share of frames [%] with a ghost line in the ego corridor
+    (:func:`perception.centreline.count_ghosts`)."""
+    from .centreline import centre_errors, count_ghosts, x_along
+
+    errs, ghosts = [], []
+    for g, p in zip(gt_records, pred_records):
+        centres = [np.asarray(c, float) for c in g.get("centerLines", []) if len(c) >= 2]
+        if not centres:
+            continue
+        at8 = [abs(float(x_along(c, 8.0))) for c in centres]
+        if not np.isfinite(at8).any():
+            continue
+        centre = centres[int(np.nanargmin(at8))]
+        true_lines = [np.asarray(l, float) for l in g["laneLines"] if len(l) >= 2]
+        xs = sorted(float(x_along(l, 8.0)) for l in true_lines)
+        xs = [x for x in xs if np.isfinite(x)]
+        c8 = float(x_along(centre, 8.0))
+        left, right = [x for x in xs if x < c8], [x for x in xs if x > c8]
+        width = right[0] - left[-1] if left and right else 3.6
+        lines = [np.asarray(l, float) for l, pr in zip(p.get("laneLines", []), p.get("laneLines_prob", []))
+                 if pr >= 0.5 and len(l) >= 2]
+        e = centre_errors(lines, centre, (8.0,), width)[0]
+        if np.isfinite(e):
+            errs.append(abs(e))
+        ghosts.append(count_ghosts(lines, true_lines, centre, width) > 0)
+    return {"centre_err_8m": float(np.mean(errs)) if errs else math.nan,
+            "ghost_pct": 100.0 * float(np.mean(ghosts)) if ghosts else math.nan}
+
+
 def figures(result: dict) -> dict:
     r, p = result["laneLines"], result["pose"]
     return {"height_cm": p["height_error_m"] * 100, "pitch_deg": p["pitch_error_deg"],
@@ -186,10 +221,14 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
         gt_records, preds, errors = detect(det, load_frames(split, n, seed, data), sources, n, split)
     results = {}
     if predictions:
-        results["external"] = figures(evaluate_records(gt_records, read_records_any(predictions), str(predictions)))
+        ext = read_records_any(predictions)
+        results["external"] = figures(evaluate_records(gt_records, ext, str(predictions)))
+        by_file = {r["raw_file"]: r for r in ext}
+        results["external"].update(agent_view(gt_records, [by_file.get(g["raw_file"], {}) for g in gt_records]))
     else:
         for s in sources:
             results[s] = figures(evaluate_records(gt_records, preds[s], f"{s} predictions"))
+            results[s].update(agent_view(gt_records, preds[s]))
             results[s]["detector_errors"] = errors[s]
         if "gt" in results and "predicted" in results:
             results["decrease"] = {k: results["predicted"][k] - results["gt"][k] for k, _ in

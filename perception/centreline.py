@@ -121,3 +121,47 @@ def ego_centreline(lanes: list[np.ndarray], default_width: float = 3.5, max_widt
     if ok.sum() < 2:
         return None
     return Centreline(grid[ok], x[ok], width, both)
+
+
+# -- what one frame's lanes do to the agent (perception.benchmark, evaluation.perception_measures) --
+GHOST_NEAR_Y = np.arange(5.0, 31.0, 5.0)  # [m] where a line is tested for being a ghost
+GHOST_CLEAR_M, GHOST_MARGIN_M = 0.5, 0.5
+
+
+def x_along(points, y) -> np.ndarray:
+    """A line's X at ``y`` (NaN outside its range)."""
+    p = np.asarray(points, float)
+    p = p[np.argsort(p[:, 1], kind="mergesort")]
+    return np.interp(y, p[:, 1], p[:, 0], left=np.nan, right=np.nan)
+
+
+def count_ghosts(lines, true_lines, true_centre, width: float) -> int:
+    """Detected ``lines`` inside the ego lane's corridor (their mean X over 5-30 m nearer the true
+    centre line than half the lane ``width`` less 0.5 m) with no true line within 0.5 m there: the
+    false lines that steer a car."""
+    centre = x_along(true_centre, GHOST_NEAR_Y)
+    truth = np.array([x_along(t, GHOST_NEAR_Y) for t in true_lines if len(t) >= 2]).reshape(-1, len(GHOST_NEAR_Y))
+    n = 0
+    for pts in lines:
+        if len(pts) < 2:
+            continue
+        xn = x_along(pts, GHOST_NEAR_Y)
+        ok = np.isfinite(xn) & np.isfinite(centre)
+        if ok.sum() < 2 or np.mean(np.abs(xn[ok] - centre[ok])) >= width / 2 - GHOST_MARGIN_M:
+            continue
+        if len(truth):
+            with np.errstate(invalid="ignore"):
+                d = np.nanmean(np.abs(truth[:, ok] - xn[ok][None]), axis=1) if ok.any() else np.array([np.inf])
+            if np.isfinite(d).any() and np.nanmin(d) <= GHOST_CLEAR_M:
+                continue
+        n += 1
+    return n
+
+
+def centre_errors(lines, true_centre, ys=(8.0,), width: float = 3.5) -> list[float]:
+    """The agents' ego centre (:func:`ego_centreline` of ``lines``) minus the true one at each of
+    ``ys`` [m]; NaN where either is missing."""
+    c = ego_centreline(list(lines), width) if len(lines) else None
+    if c is None or len(true_centre) < 2:
+        return [float("nan")] * len(ys)
+    return [c.x_at(y) - float(x_along(true_centre, y)) for y in ys]

@@ -161,3 +161,26 @@ def test_the_scorecard_is_written_with_its_rows(tmp_path):
     for r in card["rows"]:
         assert {"detector", "pose", "scenario", "n", "mean_score", "ci95", "departures", "resilience"} <= set(r)
         assert len(r["ci95"]) == 2 and r["ci95"][0] <= r["mean_score"] <= r["ci95"][1]
+
+
+def test_the_agents_view_of_one_frame_sees_a_ghost_and_a_shifted_centre():
+    """perception.benchmark's closed-loop columns: the true lanes as the prediction give no centre
+    error and no ghost; a false line through the ego lane is a ghost in every frame; lanes 0.3 m
+    to the right put the agents' centre 0.3 m off."""
+    from perception.benchmark import agent_view
+
+    gts = [dataset.render_sample("balanced", "test", 0, i).record() for i in range(3)]
+
+    def pred(shift=0.0, ghost=False):
+        out = []
+        for g in gts:
+            lanes = [[[x + shift, y, z] for x, y, z in l] for l in g["laneLines"]]
+            if ghost:
+                lanes.append([[0.3, y, 0.0] for y in range(3, 60, 3)])
+            out.append({"laneLines": lanes, "laneLines_prob": [0.9] * len(lanes)})
+        return out
+
+    perfect = agent_view(gts, pred())
+    assert perfect["centre_err_8m"] < 0.05 and perfect["ghost_pct"] == 0.0
+    assert agent_view(gts, pred(ghost=True))["ghost_pct"] == 100.0
+    assert agent_view(gts, pred(shift=0.3))["centre_err_8m"] == pytest.approx(0.3, abs=0.05)
