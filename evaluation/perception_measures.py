@@ -47,6 +47,13 @@ def lookahead_m(speed: float) -> float:
     return float(np.clip(0.6 * speed, 8.0, 25.0))
 
 
+def curvatures(road, s: np.ndarray) -> np.ndarray:
+    """``road.curvature`` at every ``s`` at once (the pieces' curvatures; 0 past the road's end)."""
+    k = np.array([p.curvature for p in road.config.pieces], float)
+    i = np.clip(np.searchsorted(road.piece_start, s, side="right") - 1, 0, len(k) - 1)
+    return np.where(np.asarray(s) <= road.length, k[i], 0.0)
+
+
 def frame_class(road, s: float) -> str:
     if abs(road.curvature(s + 10.0)) > BEND_CURVATURE:
         return "bend"
@@ -59,7 +66,7 @@ def frame_class(road, s: float) -> str:
 def true_cap(road, s: float, speed_profile: float, a_lat: float, decel: float, preview=(20.0, 80.0)) -> float:
     """The speed cap curve-speed's formula gives on the true road ahead (the same preview)."""
     y = np.arange(preview[0], preview[1] + 1e-9, 4.0)
-    kappa = np.abs([road.curvature(s + float(v)) for v in y])
+    kappa = np.abs(curvatures(road, s + y))
     if not kappa.any():
         return math.inf
     with np.errstate(divide="ignore"):

@@ -47,6 +47,14 @@ THRESHOLDS = np.linspace(0.05, 0.95, 19)
 # ---------------------------------------------------------------------------------------------
 def _interp_extrap(y: np.ndarray, v: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Linear interpolation of v(y) at q, extrapolating with the end segments (y sorted stably)."""
+    if len(y) >= 2 and np.all(y[1:] > y[:-1]):  # already increasing (every true lane): no sort
+        out = np.interp(q, y, v)
+        lo, hi = q < y[0], q > y[-1]
+        if lo.any():
+            out[lo] = v[0] + (v[1] - v[0]) / (y[1] - y[0]) * (q[lo] - y[0])
+        if hi.any():
+            out[hi] = v[-2] + (v[-1] - v[-2]) / (y[-1] - y[-2]) * (q[hi] - y[-2])
+        return out
     order = np.argsort(y, kind="mergesort")
     y, v = y[order], v[order]
     idx = np.clip(np.searchsorted(y, q, side="left"), 1, len(y) - 1)

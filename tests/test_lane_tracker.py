@@ -116,3 +116,17 @@ def test_the_pipeline_stage_hands_the_agents_its_road_model():
     with pytest.raises(ValueError, match="lanes must be one of raw, tracked"):
         PerceptionPipeline(create("oracle"), "gt", lanes="smoothed")
     assert math.isfinite(agent.road.x_at(8.0))
+
+
+def test_the_closed_loop_measures_read_the_road_as_the_road_does():
+    """evaluation.perception_measures: the vectorised curvature equals Road.curvature everywhere
+    (straights, the bend, past the end), and the frame classes follow the road."""
+    from clgo_env.env import LaneKeepingEnv
+    from evaluation.perception_measures import curvatures, frame_class
+    from scenarios import load
+
+    road = LaneKeepingEnv(load("hard/brake_into_curve"), image_size=(48, 64)).road
+    s = np.linspace(-10.0, road.length + 50.0, 997)
+    assert np.array_equal(curvatures(road, s), np.array([road.curvature(float(v)) for v in s]))
+    classes = {frame_class(road, float(v)) for v in np.linspace(0.0, road.length, 200)}
+    assert {"straight", "bend"} <= classes
