@@ -18,7 +18,9 @@ METRIC_FIELDS = ("composite", "rms_offset_m", "max_abs_offset_m", "departures", 
                  "route_completion", "pitch_rms_error_deg", "height_rms_error_m", "lane_f_score", "lane_x_error_near",
                  "lane_x_error_far", "lane_z_error_near", "lane_z_error_far", "detector_errors")
 COUNT_FIELDS = ("departures", "detector_errors")
-SUMMARY_FIELDS = GROUP_FIELDS + METRIC_FIELDS
+#: the closed-loop perception measures a row pools (an episode's ``perception``; docs/metric.md)
+PERCEPTION_FIELDS = ("centre_err_8m", "centre_jitter_8m", "ghost_rate", "identity_flips_per_km")
+SUMMARY_FIELDS = GROUP_FIELDS + METRIC_FIELDS + PERCEPTION_FIELDS
 RUN_ONLY_ARGS = ("workers", "debug", "backend", "ray_address", "ray_cpus_per_task", "check_headroom")
 
 
@@ -35,12 +37,16 @@ def aggregate(results: list[dict]) -> list[dict]:
         for k in METRIC_FIELDS:
             vals = [r[k] for r in rs]
             row[k] = float(np.sum(vals)) if k in COUNT_FIELDS else float(np.nanmean(vals))
+        for k in PERCEPTION_FIELDS:
+            vals = [v for v in ((r.get("perception") or {}).get(k) for r in rs) if v is not None]
+            row[k] = float(np.nanmean(vals)) if vals else float("nan")
         rows.append(row)
     return rows
 
 
 def table(rows: list[dict]) -> str:
-    cols = [("scenario", 17, "s"), ("sweep", 18, "s"), ("detector", 10, "s"), ("pose", 10, "s"),
+    det_w = max([10] + [len(r["detector"]) for r in rows])
+    cols = [("scenario", 17, "s"), ("sweep", 18, "s"), ("detector", det_w, "s"), ("pose", 10, "s"),
             ("composite", 9, ".1f"), ("rms_offset_m", 8, ".3f"), ("max_abs_offset_m", 8, ".3f"), ("departures", 5, ".0f"),
             ("pitch_rms_error_deg", 8, ".3f"), ("height_rms_error_m", 8, ".3f"), ("lane_f_score", 7, ".1f"),
             ("lane_x_error_near", 7, ".3f"), ("detector_errors", 6, ".0f")]

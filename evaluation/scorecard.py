@@ -23,6 +23,12 @@ BREAK_SCORE = 50.0  # a severity breaks a pipeline at the first departure or a m
 REFERENCE = "gt"
 
 
+def _perception_mean(eps: dict, seeds: list, key: str) -> float | None:
+    """An episode's closed-loop perception measure (docs/metric.md) averaged over the seeds that have it."""
+    vals = [v for v in ((eps[s].get("perception") or {}).get(key) for s in seeds) if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
 def t_interval(x, level: float = 0.95) -> list[float] | None:
     """The Student-t interval of the mean of ``x``, or None for fewer than two values."""
     from scipy import stats
@@ -72,6 +78,7 @@ def rows(results: list[dict]) -> list[dict]:
                    "lat_accel_exceed_s": float(np.mean([eps[s].get("lat_accel_exceed_s", math.nan) for s in seeds])),
                    "lane_f_score": float(np.nanmean([eps[s]["lane_f_score"] for s in seeds])),
                    "pitch_rms_error_deg": float(np.nanmean([eps[s]["pitch_rms_error_deg"] for s in seeds])),
+                   **{k: _perception_mean(eps, seeds, k) for k in ("centre_err_8m", "ghost_rate")},
                    "rms_offset_m": float(np.mean([eps[s]["rms_offset_m"] for s in seeds])),
                    "rms_offset_ci95": t_interval([eps[s]["rms_offset_m"] for s in seeds])}
             paired = [s for s in seeds if s in ref]
