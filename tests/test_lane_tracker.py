@@ -130,3 +130,37 @@ def test_the_closed_loop_measures_read_the_road_as_the_road_does():
     assert np.array_equal(curvatures(road, s), np.array([road.curvature(float(v)) for v in s]))
     classes = {frame_class(road, float(v)) for v in np.linspace(0.0, road.length, 200)}
     assert {"straight", "bend"} <= classes
+
+
+def test_closed_loop_measures_count_ghosts_flips_and_centre_errors():
+    """evaluation.perception_measures on a straight road, frames built by hand: the true lines
+    give no error, ghost or flip; a false line in every other frame is a ghost rate of 0.5; the
+    left line taken from the next lane for one frame is two identity flips; lanes 0.2 m right are
+    a centre error of 0.2 m."""
+    from clgo_env.env import LaneKeepingEnv
+    from evaluation.perception_measures import ClosedLoopMeasures
+    from scenarios import load
+
+    road = LaneKeepingEnv(load("flat_straight"), image_size=(48, 64)).road
+    truth = [np.stack([np.full(len(Y), x), Y, np.zeros(len(Y))], -1) for x in (-5.25, -1.75, 1.75, 5.25)]
+    centre = np.stack([np.zeros(len(Y)), Y, np.zeros(len(Y))], -1)
+
+    def info(k):
+        return {"ego_centre": centre, "ego_centre_points": len(Y), "lane_lines": truth, "speed": 20.0,
+                "s": 50.0 + k, "t": k * DT, "lane_index": 1}
+
+    def measure(lanes_of):
+        m = ClosedLoopMeasures(road, 3.5)
+        for k in range(100):
+            m.add(info(k), lanes_of(k))
+        return m.summary()
+
+    exact = measure(lambda k: [Lane3D(t, 0.9) for t in truth])
+    assert exact["centre_err_8m"] < 1e-9 and exact["ghost_rate"] == 0 and exact["identity_flips_per_km"] == 0
+    assert exact["by_class"]["straight"]["frames"] == 100
+    ghosty = measure(lambda k: [Lane3D(t, 0.9) for t in truth] + ([line(0.2)] if k % 2 else []))
+    assert ghosty["ghost_rate"] == pytest.approx(0.5)
+    flip = measure(lambda k: [Lane3D(t, 0.9) for t in (truth if k != 50 else [truth[0], truth[2], truth[3]])])
+    assert flip["identity_flips_per_km"] == pytest.approx(2 / 0.099, rel=0.01)
+    shifted = measure(lambda k: [Lane3D(t + [0.2, 0, 0], 0.9) for t in truth])
+    assert shifted["centre_err_8m"] == pytest.approx(0.2, abs=1e-6) and shifted["centre_jitter_8m"] < 1e-9
