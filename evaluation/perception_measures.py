@@ -24,6 +24,11 @@ steer the car. Per episode, over every frame and per frame class:
 The per-frame tests are :func:`perception.centreline.centre_errors` and
 :func:`perception.centreline.count_ghosts`, which ``perception.benchmark`` reports on single frames.
 
+Each figure is also given over the frames before the car's first departure
+(``before_departure``): once a wheel is over a line the car sees the road from where no detector
+was meant to, and those frames would make every measure look predictive of the departure they
+follow.
+
 Frame classes, from the road under and ahead of the car: ``bend`` (|curvature| > 1/300 1/m at
 10 m ahead), ``crest_dip`` (the grade changing by more than 0.0005 per metre over 30 m, i.e. a
 vertical radius under 2 km), else ``straight``.
@@ -77,9 +82,12 @@ def true_cap(road, s: float, speed_profile: float, a_lat: float, decel: float, p
 class ClosedLoopMeasures:
     """Fed every frame (:meth:`add`), summarised per episode (:meth:`summary`)."""
 
-    def __init__(self, road, lane_width: float):
+    def __init__(self, road, lane_width: float, margin_m: float | None = None):
         self.road, self.width = road, lane_width
+        #: |offset| beyond which a wheel is over a line (the first departure ends ``before_departure``)
+        self.margin = margin_m if margin_m is not None else (lane_width - 1.8) / 2
         self.rows = []  # per frame: class, err8, err_la, ghost, true left/right ids, s, t, lane, caps
+        self.departed_at: int | None = None  # the first frame past the margin
 
     def add(self, info: dict, lanes, agent=None, target_speed: float = math.inf) -> None:
         lines = [np.asarray(l.points, float) for l in lanes if l.prob >= MIN_PROB and len(l.points) >= 2]
@@ -95,6 +103,8 @@ class ClosedLoopMeasures:
         tcap = math.nan
         if agent is not None and hasattr(agent, "cap_from"):
             tcap = true_cap(self.road, float(info["s"]), target_speed, agent.a_lat, agent.decel, agent.preview)
+        if self.departed_at is None and abs(float(info.get("lateral_offset", 0.0))) > self.margin:
+            self.departed_at = len(self.rows)
         self.rows.append((frame_class(self.road, float(info["s"])), err8, err_la, ghost, ids, float(info["s"]),
                           float(info["t"]), int(info.get("lane_index", -1)), cap, tcap, target_speed))
 
@@ -124,15 +134,26 @@ class ClosedLoopMeasures:
         return out[0], out[1]
 
     def summary(self) -> dict:
-        if not self.rows:
+        """Over every frame, per class (``by_class``) and over the frames before the first
+        departure (``before_departure``: what led to it, not what the car saw once off its lane)."""
+        out = self._summary(self.rows)
+        if out:
+            out["before_departure"] = self._summary(self.rows[: self.departed_at]) if self.departed_at else dict(
+                {k: v for k, v in out.items() if k != "by_class"})
+            out["before_departure"].pop("by_class", None)
+            out["departed_at_s"] = self.rows[self.departed_at][6] if self.departed_at else None
+        return out
+
+    def _summary(self, rows) -> dict:
+        if len(rows) < 2:
             return {}
-        cls = np.array([r[0] for r in self.rows])
-        e8 = np.array([r[1] for r in self.rows], float)
-        ela = np.array([r[2] for r in self.rows], float)
-        ghost = np.array([r[3] for r in self.rows], bool)
+        cls = np.array([r[0] for r in rows])
+        e8 = np.array([r[1] for r in rows], float)
+        ela = np.array([r[2] for r in rows], float)
+        ghost = np.array([r[3] for r in rows], bool)
         out = self._block(np.ones(len(cls), bool), e8, ela, ghost)
-        out["identity_flips_per_km"] = self._flips_per_km()
-        out.update(self._caps())
+        out["identity_flips_per_km"] = self._flips_per_km(rows)
+        out.update(self._caps(rows))
         out["by_class"] = {k: self._block(cls == k, e8, ela, ghost) for k in CLASSES if (cls == k).any()}
         return out
 
@@ -152,10 +173,11 @@ class ClosedLoopMeasures:
                 "ghost_rate": float(ghost[m].mean()) if m.any() else None,
                 "missing": float(np.mean(~np.isfinite(e8[m]))) if m.any() else None}
 
-    def _flips_per_km(self) -> float | None:
+    @staticmethod
+    def _flips_per_km(rows) -> float | None:
         flips, prev = 0, None
-        s0, s1 = self.rows[0][5], self.rows[-1][5]
-        for r in self.rows:
+        s0, s1 = rows[0][5], rows[-1][5]
+        for r in rows:
             ids, lane = r[4], r[7]
             if prev is not None and lane == prev[1]:
                 flips += sum(1 for a, b in zip(ids, prev[0]) if a >= 0 and b >= 0 and a != b)
@@ -163,11 +185,12 @@ class ClosedLoopMeasures:
         km = (s1 - s0) / 1000.0
         return float(flips / km) if km > 0.05 else None
 
-    def _caps(self) -> dict:
-        caps = np.array([r[8] for r in self.rows], float)
-        tcaps = np.array([r[9] for r in self.rows], float)
-        target = np.array([r[10] for r in self.rows], float)
-        t = np.array([r[6] for r in self.rows], float)
+    @staticmethod
+    def _caps(rows) -> dict:
+        caps = np.array([r[8] for r in rows], float)
+        tcaps = np.array([r[9] for r in rows], float)
+        target = np.array([r[10] for r in rows], float)
+        t = np.array([r[6] for r in rows], float)
         if not np.isfinite(tcaps).any() and not np.isfinite(caps).any():
             return {}
         low_true, low_det = tcaps < target, caps < target

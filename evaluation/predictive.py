@@ -9,9 +9,11 @@ given (its episodes' mean over seeds). For each measure, Kendall's tau-b (ties c
 ``scipy.stats.kendalltau``) between the measure and the row's composite score, signed so that
 +1 means "the better the measure, the better the drive" (an error's tau is negated), with a 95 %
 bootstrap interval over *scenarios* (scenarios drawn with replacement, every row of a drawn
-scenario kept: rows of one scenario are not independent). ``--no-sweeps`` leaves out sweep rows
-(oracle-2d's pose-noise sweeps make pose error and score move together by construction);
-``--drop-detector`` leaves out a detector's rows.
+scenario kept: rows of one scenario are not independent). The closed-loop measures are read over
+the frames before each episode's first departure (what led to it; after it every measure is large
+because the car is off its lane), the lane F and the pitch error over the whole episode, as the
+scorecard has them. ``--no-sweeps`` leaves out sweep rows (oracle-2d's pose-noise sweeps make pose
+error and score move together by construction); ``--drop-detector`` leaves out a detector's rows.
 """
 from __future__ import annotations
 
@@ -26,19 +28,26 @@ from clgo_env.atomic import atomic_write_text
 
 from .ab import load_episodes
 
+def _pre(e: dict, key: str):
+    """A closed-loop measure over the frames before the episode's first departure (all of its
+    frames in runs recorded before that split existed)."""
+    p = e.get("perception") or {}
+    return (p.get("before_departure") or p).get(key)
+
+
 #: (name, how to read it from an episode, higher is better)
 MEASURES = (
     ("lane_f_score", lambda e: e.get("lane_f_score"), True),
     ("pitch_rms_error_deg", lambda e: e.get("pitch_rms_error_deg"), False),
-    ("centre_err_8m", lambda e: (e.get("perception") or {}).get("centre_err_8m"), False),
-    ("centre_err_la", lambda e: (e.get("perception") or {}).get("centre_err_la"), False),
-    ("centre_jitter_8m", lambda e: (e.get("perception") or {}).get("centre_jitter_8m"), False),
+    ("centre_err_8m", lambda e: _pre(e, "centre_err_8m"), False),
+    ("centre_err_la", lambda e: _pre(e, "centre_err_la"), False),
+    ("centre_jitter_8m", lambda e: _pre(e, "centre_jitter_8m"), False),
     ("bend_centre_err_8m", lambda e: ((e.get("perception") or {}).get("by_class", {}).get("bend") or {}).get(
         "centre_err_8m"), False),
-    ("ghost_rate", lambda e: (e.get("perception") or {}).get("ghost_rate"), False),
-    ("identity_flips_per_km", lambda e: (e.get("perception") or {}).get("identity_flips_per_km"), False),
-    ("missing", lambda e: (e.get("perception") or {}).get("missing"), False),
-    ("cap_error_mps", lambda e: (e.get("perception") or {}).get("cap_error_mps"), False),
+    ("ghost_rate", lambda e: _pre(e, "ghost_rate"), False),
+    ("identity_flips_per_km", lambda e: _pre(e, "identity_flips_per_km"), False),
+    ("missing", lambda e: _pre(e, "missing"), False),
+    ("cap_error_mps", lambda e: _pre(e, "cap_error_mps"), False),
 )
 
 

@@ -164,3 +164,22 @@ def test_closed_loop_measures_count_ghosts_flips_and_centre_errors():
     assert flip["identity_flips_per_km"] == pytest.approx(2 / 0.099, rel=0.01)
     shifted = measure(lambda k: [Lane3D(t + [0.2, 0, 0], 0.9) for t in truth])
     assert shifted["centre_err_8m"] == pytest.approx(0.2, abs=1e-6) and shifted["centre_jitter_8m"] < 1e-9
+
+
+def test_closed_loop_measures_before_the_first_departure_leave_out_what_followed_it():
+    from clgo_env.env import LaneKeepingEnv
+    from evaluation.perception_measures import ClosedLoopMeasures
+    from scenarios import load
+
+    road = LaneKeepingEnv(load("flat_straight"), image_size=(48, 64)).road
+    truth = [np.stack([np.full(len(Y), x), Y, np.zeros(len(Y))], -1) for x in (-1.75, 1.75)]
+    centre = np.stack([np.zeros(len(Y)), Y, np.zeros(len(Y))], -1)
+    m = ClosedLoopMeasures(road, 3.5, margin_m=0.85)
+    for k in range(100):
+        off = 0.0 if k < 60 else 1.2  # a wheel over the line from frame 60 on
+        lanes = [Lane3D(t, 0.9) for t in truth] + ([line(0.2)] if k >= 60 else [])
+        m.add({"ego_centre": centre, "lane_lines": truth, "speed": 20.0, "s": 50.0 + k, "t": k * DT,
+               "lane_index": 0, "lateral_offset": off}, lanes)
+    s = m.summary()
+    assert s["ghost_rate"] == pytest.approx(0.4) and s["before_departure"]["ghost_rate"] == 0.0
+    assert s["departed_at_s"] == pytest.approx(60 * DT)
