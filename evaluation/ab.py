@@ -112,14 +112,15 @@ def ab(a: list[dict], b: list[dict], metric: str, pose_a: str | None = None, pos
 def table(res: dict, name_a: str, name_b: str) -> str:
     m = res["metric"]
     better = "higher" if res["higher_is_better"] else "lower"
+    pw = max([11] + [len(r["pose"]) + 1 for r in res["rows"]])
     lines = [f"{m} ({better} is better); A = {name_a}, B = {name_b}",
-             f"{'scenario':<24}{'pose':<11}{'n':>3}{'A':>10}{'B':>10}{'B - A':>10}  95 % interval"
+             f"{'scenario':<24}{'pose':<{pw}}{'n':>3}{'A':>10}{'B':>10}{'B - A':>10}  95 % interval"
              f"{'':<10}p (Holm)"]
     for r in res["rows"]:
         ci = "" if r["diff_ci95"] is None else f"[{r['diff_ci95'][0]:+.4f}, {r['diff_ci95'][1]:+.4f}]"
         ci += " *" if r["significant"] else ""
         ph = "" if r.get("p_holm") is None else f"{r['p_holm']:.3f}{' **' if r['significant_holm'] else ''}"
-        lines.append(f"{r['scenario']:<24}{r['pose']:<11}{r['n']:>3}{r['a']:>10.4f}{r['b']:>10.4f}"
+        lines.append(f"{r['scenario']:<24}{r['pose']:<{pw}}{r['n']:>3}{r['a']:>10.4f}{r['b']:>10.4f}"
                      f"{r['diff']:>+10.4f}  {ci:<30}{ph}")
     if res["unpaired"]:
         lines.append(f"({res['unpaired']} episodes without a partner or failed, left out)")
