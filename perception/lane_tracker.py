@@ -78,7 +78,6 @@ class Track:
     prob: float = 1.0
     y_range: tuple[float, float] = (3.0, 40.0)
     z_profile: tuple[np.ndarray, np.ndarray] = (np.array([0.0, 100.0]), np.zeros(2))
-    ident: int = 0
 
 
 class LaneTracker:
@@ -89,13 +88,11 @@ class LaneTracker:
         self.road = RoadModel(params.road)
         self.tracks: list[Track] = []
         self._rng = np.random.default_rng(seed)
-        self._next_id = 0
         self.ghosts_suppressed = 0  # detected lines never used (refused, or dropped unconfirmed), over the episode
 
     def reset(self, seed: int | None = None) -> None:
         self.road.reset()
         self.tracks = []
-        self._next_id = 0
         self.ghosts_suppressed = 0
         if seed is not None:
             self._rng = np.random.default_rng([int(seed), 97])
@@ -128,12 +125,12 @@ class LaneTracker:
             return None
         y = near[:, 1]
         r = near[:, 0] - self.road.x_at(y)
-        if len(near) >= 3 and np.ptp(y) > 1.0:
-            slope, icpt = np.polyfit(y, r, 1)
-            spread = float(np.std(r - (icpt + slope * y)))
-        else:
-            slope, icpt, spread = 0.0, float(np.mean(r)), 0.0
-        return float(icpt + slope * 8.0), float(slope), spread
+        ym, rm = float(y.mean()), float(r.mean())
+        dy = y - ym
+        syy = float(dy @ dy)
+        slope = float(dy @ (r - rm)) / syy if len(y) >= 3 and syy > 1.0 else 0.0  # least squares, closed form
+        spread = float(np.std(r - rm - slope * dy))
+        return rm + slope * (8.0 - ym), slope, spread
 
     def _bootstrap(self, lines: list[np.ndarray]) -> None:
         """The first frame with lines: the road model from the raw ego centreline, every line a
@@ -149,8 +146,7 @@ class LaneTracker:
                 self._new_track(m[0], pts, confirmed=True)
 
     def _new_track(self, offset: float, pts: np.ndarray, confirmed: bool = False) -> Track:
-        t = Track(offset, self.p.offset_std_m ** 2, confirmed=confirmed, ident=self._next_id)
-        self._next_id += 1
+        t = Track(offset, self.p.offset_std_m ** 2, confirmed=confirmed)
         self._see(t, pts, 1.0)
         self.tracks.append(t)
         return t
