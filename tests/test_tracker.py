@@ -106,3 +106,25 @@ def test_a_tracked_episode_reports_the_chi_square_check_of_its_innovations():
     nis = res["tracker_nis"]
     assert nis["n"] >= 50 and nis["dof"] == 2 and len(nis["band95"]) == 2
     assert run_episode(Job("flat_straight", "oracle", "gt", 0, 0, max_steps=5), image_size=(48, 64))["tracker_nis"] is None
+
+
+def test_tracker_report_gives_the_pitch_ratios_the_chi_square_share_and_the_score_tests(tmp_path, capsys):
+    import json
+
+    from evaluation.tracker_report import main, report
+
+    eps = []
+    for s in range(3):
+        for pose, pitch in (("predicted", 0.4), ("tracked", 0.2), ("tracked-imu", 0.1)):
+            nis = None if pose == "predicted" else {"mean": 2.0, "autocorr1": 0.1, "consistent": s != 0}
+            eps.append({"scenario": "a", "pose": pose, "agent": "x", "sweep": None, "seed": s,
+                        "pitch_rms_error_deg": pitch, "composite": 90.0 + s + (pose == "tracked"), "tracker_nis": nis})
+    (r,) = report(eps)
+    assert r["tracked_ratio"] == pytest.approx(0.5) and r["tracked-imu_ratio"] == pytest.approx(0.25)
+    assert r["tracked_nis"]["consistent"] == pytest.approx(2 / 3)
+    assert r["tracked_vs_predicted"]["diff"] == pytest.approx(1.0)
+    assert r["tracked-imu_vs_tracked"]["diff"] == pytest.approx(-1.0)
+    d = tmp_path / "run"
+    d.mkdir()
+    (d / "results.json").write_text(json.dumps({"episodes": eps}))
+    assert main([str(d)]) == 0 and "0.50" in capsys.readouterr().out

@@ -1,0 +1,106 @@
+"""What the pose trackers buy in one run: pitch error ratios, the chi-square check, score tests.
+
+    python -m evaluation.tracker_report RUN [RUN ...] [--json out.json]
+
+For each run (a ``run_eval.py --out`` directory with ``predicted`` and the tracked sources) and
+each scenario: the pitch RMS error [deg] of ``predicted``, ``tracked`` and ``tracked-imu`` (the
+seeds' mean), the trackers' ratios to ``predicted``, the share of episodes whose normalised
+innovations pass the chi-square check (``tracker_nis``: the mean within its 95 % band) with the
+NIS mean and lag-1 autocorrelation, and the paired score difference of each tracker against the
+source it must not fall below (``tracked`` vs ``predicted``, ``tracked-imu`` vs ``tracked``) with
+Holm's correction over the run's scenarios (``evaluation.ab``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from clgo_env.atomic import atomic_write_text
+
+from .ab import ab, load_episodes
+
+SOURCES = ("predicted", "tracked", "tracked-imu")
+TESTS = (("predicted", "tracked"), ("tracked", "tracked-imu"))
+
+
+def report(episodes: list[dict]) -> list[dict]:
+    eps = [e for e in episodes if not e.get("failed") and e["pose"] in SOURCES]
+    tests = {(a, b): {r["scenario"]: r for r in ab(episodes, episodes, "composite", a, b)["rows"]}
+             for a, b in TESTS if {a, b} <= {e["pose"] for e in eps}}
+    out = []
+    for sc in sorted({e["scenario"] for e in eps}):
+        row = {"scenario": sc}
+        for pose in SOURCES:
+            es = [e for e in eps if e["scenario"] == sc and e["pose"] == pose]
+            p = [e["pitch_rms_error_deg"] for e in es if math.isfinite(e["pitch_rms_error_deg"])]
+            row[pose] = float(np.mean(p)) if p else math.nan
+            nis = [e["tracker_nis"] for e in es if e.get("tracker_nis")]
+            if nis and pose != "predicted":
+                row[f"{pose}_nis"] = {"consistent": sum(n["consistent"] for n in nis) / len(nis),
+                                      "mean": float(np.mean([n["mean"] for n in nis])),
+                                      "autocorr1": float(np.mean([n["autocorr1"] for n in nis]))}
+        for pose in SOURCES[1:]:
+            row[f"{pose}_ratio"] = row[pose] / row["predicted"] if row["predicted"] > 0 else math.nan
+        for (a, b), rows in tests.items():
+            r = rows.get(sc)
+            if r:
+                row[f"{b}_vs_{a}"] = {"diff": r["diff"], "ci95": r["diff_ci95"], "p_holm": r["p_holm"],
+                                      "significant_holm": r["significant_holm"]}
+        out.append(row)
+    return out
+
+
+def text(name: str, rows: list[dict]) -> str:
+    def f(v, spec=".3f"):
+        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+
+    def test(r, key):
+        t = r.get(key)
+        if not t:
+            return "-"
+        return f"{t['diff']:+.1f}{' (Holm p ' + f(t['p_holm'], '.3f') + ')' if t['p_holm'] is not None else ''}" \
+               f"{' **' if t['significant_holm'] else ''}"
+
+    def nis(r, pose):
+        n = r.get(f"{pose}_nis")
+        return "-" if not n else f"{n['mean']:.2f}/{n['autocorr1']:+.2f}/{100 * n['consistent']:.0f}%"
+
+    lines = [name, f"{'scenario':<20}{'pitch RMS [deg]: pred':>22}{'tracked':>9}{'imu':>8}{'ratio t':>9}{'ratio i':>9}"
+                   f"  {'NIS t mean/ac1/ok':>19}{'NIS i':>19}  {'score t-p':>22}  {'score i-t':>22}"]
+    for r in rows:
+        lines.append(f"{r['scenario']:<20}{f(r['predicted']):>22}{f(r['tracked']):>9}{f(r['tracked-imu']):>8}"
+                     f"{f(r['tracked_ratio'], '.2f'):>9}{f(r['tracked-imu_ratio'], '.2f'):>9}"
+                     f"  {nis(r, 'tracked'):>19}{nis(r, 'tracked-imu'):>19}"
+                     f"  {test(r, 'tracked_vs_predicted'):>22}  {test(r, 'tracked-imu_vs_tracked'):>22}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m evaluation.tracker_report", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run_eval.py --out directories")
+    p.add_argument("--json", default=None, help="also write the rows here")
+    a = p.parse_args(argv)
+    try:
+        from perception.cli import check_output_file
+
+        check_output_file(a.json)
+        res = {run: report(load_episodes(run)) for run in a.runs}
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if not any(res.values()):
+        print("error: no predicted, tracked or tracked-imu episodes in the runs given", file=sys.stderr)
+        return 2
+    print("\n\n".join(text(run, rows) for run, rows in res.items()))
+    if a.json:
+        atomic_write_text(a.json, json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
