@@ -125,7 +125,7 @@ def parse_args(argv=None) -> Args:
         elif f.name == "imu":
             p.add_argument(flag, default=default, choices=("bmi088", "exact"), help=HELP[f.name])
         elif f.name == "lanes":
-            from perception.lane_tracker import LANE_MODES
+            from perception.types import LANE_MODES
 
             p.add_argument(flag, default=default, choices=LANE_MODES, help=HELP[f.name])
         elif f.name in ("detector_arg", "agent_arg"):

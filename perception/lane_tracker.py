@@ -42,9 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .road_model import RoadModel, RoadModelParams
-from .types import Detection, Lane3D
-
-LANE_MODES = ("raw", "tracked")
+from .types import LANE_MODES, Detection, Lane3D  # noqa: F401 (LANE_MODES: the modes, named here too)
 GYRO_NOISE_RAD_S = math.radians(0.1)  # a MEMS gyro's per-frame noise, when the env gives no IMU
 
 

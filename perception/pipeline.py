@@ -25,7 +25,7 @@ from __future__ import annotations
 from collections import deque
 
 from .detector import check_pose, check_pose_source, run_detector, traits
-from .types import Detection, Detector, FrameInput, GroundTruth, Pose
+from .types import LANE_MODES, Detection, Detector, FrameInput, GroundTruth, Pose
 
 POSE_SOURCES = ("gt", "fixed", "predicted", "tracked", "tracked-imu")
 
@@ -39,11 +39,14 @@ class PerceptionPipeline:
 
     def __init__(self, detector: Detector, pose_source: str = "gt", mount: Pose | None = None, tracker=None,
                  latency_frames: int = 0, lanes: str = "raw"):
-        from .lane_tracker import LANE_MODES, LaneTracker
-
         if lanes not in LANE_MODES:
             raise ValueError(f"lanes must be one of {', '.join(LANE_MODES)}, got {lanes!r}")
-        self.lane_tracker = LaneTracker() if lanes == "tracked" else None
+        if lanes == "tracked":
+            from .lane_tracker import LaneTracker
+
+            self.lane_tracker = LaneTracker()
+        else:
+            self.lane_tracker = None
         if pose_source not in POSE_SOURCES:
             raise ValueError(f"pose source must be one of {', '.join(POSE_SOURCES)}, got {pose_source!r}")
         self.detector, self.pose_source, self.mount = detector, pose_source, mount

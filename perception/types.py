@@ -19,6 +19,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+#: what the agent is handed: the detector's lanes as they are, or tracked over frames
+#: (``perception.lane_tracker``); here, where a command line can read it without importing filters
+LANE_MODES = ("raw", "tracked")
+
 
 @dataclass(frozen=True)
 class Pose:
