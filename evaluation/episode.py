@@ -67,57 +67,9 @@ TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est",
               "speed", "frame_f")
 
 
-class _Bookkeeper:
-    """What each frame adds to the episode's record but the drive does not wait for (the lane
-    metric, the gallery, the closed-loop measures), done in order on one thread beside the loop:
-    it runs while the next frame's detector call (ONNX Runtime and OpenCV release the GIL) and the
-    env's step run, instead of between them. At most ``depth`` frames wait, so that the frames
-    it holds stay few; :meth:`close` waits for the last and re-raises any error."""
-
-    def __init__(self, depth: int = 8):
-        from collections import deque
-        from concurrent.futures import ThreadPoolExecutor
-
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bookkeeping")
-        self._pending: deque = deque()
-        self.depth = depth
-
-    def submit(self, fn, *args) -> None:
-        self._pending.append(self._pool.submit(fn, *args))
-        while len(self._pending) > self.depth:
-            self._pending.popleft().result()
-
-    def close(self) -> None:
-        try:
-            while self._pending:
-                self._pending.popleft().result()
-        finally:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-
-
-@dataclass(frozen=True)
-class _AgentView:
-    """What the closed-loop measures read of the agent, as it was when it acted on a frame."""
-
-    cap: float
-    a_lat: float
-    decel: float
-    preview: tuple
-
-    @classmethod
-    def of(cls, agent):
-        if not hasattr(agent, "cap_from"):
-            return None
-        return cls(float(agent.cap), agent.a_lat, agent.decel, tuple(agent.preview))
-
-    def cap_from(self):  # marks a planner that caps the speed (evaluation.perception_measures)
-        return self.cap
-
-
 def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, agent) -> Recording:
     """Drive one episode: perception, agent and env, step by step, recording the traces, the
-    detector's errors, the lane metric, the video frames and the gallery's worst moments (the
-    per-frame bookkeeping on a thread beside the loop: :class:`_Bookkeeper`)."""
+    detector's errors, the lane metric, the video frames and the gallery's worst moments."""
     pipe.reset(job.seed)
     agent.reset()
     acc = Accumulator()
@@ -125,27 +77,23 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
     tr = {k: [] for k in TRACE_KEYS}
     errors, frames = [], []
     measures = ClosedLoopMeasures(base.road, base.road.lane_width, (base.road.lane_width - VEHICLE_WIDTH_M) / 2)
-    books = _Bookkeeper()
-
-    def keep(image, info, d, view):
-        lanes = [l.points for l in d.lanes]
-        f = frame_f(acc.add(lanes, [l.prob for l in d.lanes], info["lane_lines"], info["lane_visibility"]))
-        gallery.offer(image, info, lanes, d.pose, f)
-        tr["frame_f"].append(f)
-        measures.add(info, d.lanes, view, info.get("target_speed", math.inf))
 
     def act(obs, info):
         d = pipe(obs, info)
         if d.error:
             errors.append({"t": info["t"], "error": d.error})
+        lanes = [l.points for l in d.lanes]
+        f = frame_f(acc.add(lanes, [l.prob for l in d.lanes], info["lane_lines"], info["lane_visibility"]))
+        gallery.offer(obs["image"], info, lanes, d.pose, f)
+        tr["frame_f"].append(f)
         pose = d.pose
         tr["pitch_used"].append(pose.pitch_rad if pose else math.nan)
         tr["height_used"].append(pose.height_m if pose else math.nan)
         tr["pitch_est"].append(d.estimated_pose.pitch_rad if d.estimated_pose else math.nan)
         if job.video:
-            frames.append(_overlay(obs["image"], info, [l.points for l in d.lanes], base.K))
+            frames.append(_overlay(obs["image"], info, lanes, base.K))
         action = agent.act(d, obs, info)
-        books.submit(keep, obs["image"], info, d, _AgentView.of(agent))
+        measures.add(info, d.lanes, agent, info.get("target_speed", math.inf))
         return action
 
     def after_step(info):
@@ -154,10 +102,7 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
                      ("height_true", info["cam_height"]), ("lat_accel", info["lat_accel"]), ("speed", info["speed"])):
             tr[k].append(float(v))
 
-    try:
-        run = drive(env, job.seed, act, after_step)
-    finally:
-        books.close()
+    run = drive(env, job.seed, act, after_step)
     first, last = run.first_info, run.last_info
     return Recording(tr, errors, acc, run.steps, last["s"] - first["s"], run.terminated, last.get("termination", ""),
                      first["cam_pitch"], first["cam_height"], frames, gallery.records(base.K), measures.summary(),
