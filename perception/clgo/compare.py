@@ -36,7 +36,7 @@ COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [de
            "val_s1_pts": ("s1 lanes [m]", 1.0), "val_s2_pts": ("s2 lanes gt [m]", 1.0),
            "val_s2_pts_pred": ("s2 lanes pred [m]", 1.0), "val_s2_precision": ("precision", 1.0),
            "val_s2_recall": ("recall", 1.0), "val_s2_end_m": ("s2 far end gt [m]", 1.0),
-           "val_s2_near": ("s2 near gt [m]", 1.0),
+           "val_s2_near": ("s2 near gt [m]", 1.0), "val_s2_ghosts": ("s2 ghosts/frame", 1.0),
            "metric_f_gt": ("F gt [%]", 1.0), "metric_precision_gt": ("P gt [%]", 1.0),
            "metric_f_pred": ("F pred [%]", 1.0), "metric_precision_pred": ("P pred [%]", 1.0)}
 COLUMNS.update({f"metric_f_pred_{split}": (f"F pred {split}", 1.0) for split, _ in VALIDATION_SHARES})
