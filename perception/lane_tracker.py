@@ -76,6 +76,7 @@ class Track:
     prob: float = 1.0
     y_range: tuple[float, float] = (3.0, 40.0)
     z_profile: tuple[np.ndarray, np.ndarray] = (np.array([0.0, 100.0]), np.zeros(2))
+    points: np.ndarray | None = None  # the last detection paired with it (this frame's when misses == 0)
 
 
 class LaneTracker:
@@ -151,6 +152,7 @@ class LaneTracker:
 
     @staticmethod
     def _see(t: Track, pts: np.ndarray, prob: float) -> None:
+        t.points = pts
         t.y_range = (float(pts[0, 1]), float(pts[-1, 1]))
         t.z_profile = (pts[:, 1].copy(), pts[:, 2].copy() if pts.shape[1] > 2 else np.zeros(len(pts)))
         t.prob = prob
@@ -222,7 +224,7 @@ class LaneTracker:
                 self._new_track(m[0], lines[i])
             else:  # not parallel to the road, or inside a lane: not used
                 self.ghosts_suppressed += 1
-        self._update_road(lines, pairs)
+        self._update_road()
         return self._output(detection)
 
     def _ego_pair(self) -> tuple[Track | None, Track | None]:
@@ -239,17 +241,13 @@ class LaneTracker:
                 right = t
         return left, right
 
-    def _update_road(self, lines: list[np.ndarray], pairs: dict[int, int]) -> None:
+    def _update_road(self) -> None:
         """The road model's measurement: the centre line between the ego pair's paired lines when
         both were seen this frame (as the agents take it, with the measured width), else the one
         seen shifted by its track's offset."""
         from .centreline import FAR_GRID, ego_centreline
 
-        left, right = self._ego_pair()
-        by_track = {j: i for i, j in pairs.items()}
-        index = {id(u): j for j, u in enumerate(self.tracks)}
-        seen = [(t, lines[by_track[index[id(t)]]]) for t in (left, right)
-                if t is not None and not t.misses and index[id(t)] in by_track]
+        seen = [(t, t.points) for t in self._ego_pair() if t is not None and not t.misses]
         if len(seen) == 2:
             c = ego_centreline([pts for _, pts in seen], self.road.width, self.p.max_width_m, FAR_GRID)
             if c is not None and c.both:

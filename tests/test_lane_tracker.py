@@ -183,3 +183,20 @@ def test_closed_loop_measures_before_the_first_departure_leave_out_what_followed
     s = m.summary()
     assert s["ghost_rate"] == pytest.approx(0.4) and s["before_departure"]["ghost_rate"] == 0.0
     assert s["departed_at_s"] == pytest.approx(60 * DT)
+
+
+def test_the_road_is_updated_from_the_ego_lines_in_the_frame_another_track_is_dropped():
+    """When a track ends (here the outer left line after its coasting frames), the ego lane's
+    lines seen in that frame still update the road model: a track knows the detection it was
+    paired with, whatever became of the list of tracks."""
+    p = LaneTrackerParams(coast_frames=3)
+    tr = LaneTracker(p)
+    run(tr, [road_lines()] * 5)
+    assert min(abs(t.offset + 5.25) for t in tr.tracks) < 0.05
+    inner = [line(-1.75), line(1.75), line(5.25)]
+    for k in range(p.coast_frames + 1):
+        n = len(tr.tracks)
+        tr(*frame(inner, (5 + k) * DT), DT)
+        assert tr.road.accepted > 0, f"frame {k}: the ego lines were not used"
+    assert len(tr.tracks) == n - 1  # the outer line's track ended in the last frame
+    assert abs(tr.road.x_at(8.0)) < 0.05
