@@ -20,11 +20,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
 import numpy as np
 
 from clgo_env.atomic import atomic_write_text
+from perception.cli import check_output_file, input_errors, main_status
 
 from .ab import load_episodes
 
@@ -109,6 +109,10 @@ def text(res: list[dict], n_rows: int, n_scen: int) -> str:
 
 
 def main(argv=None) -> int:
+    return main_status(_main, argv)
+
+
+def _main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.predictive", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run_eval.py --out directories")
@@ -119,19 +123,13 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.boot < 100:
         p.error(f"--boot must be >= 100, got {a.boot}")
-    try:
-        from perception.cli import check_output_file
-
+    with input_errors():
         check_output_file(a.json)
         eps = [e for run in a.runs for e in load_episodes(run)]
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    table = rows(eps, a.no_sweeps, set(a.drop_detector))
-    n_scen = len({r["scenario"] for r in table})
-    if len(table) < 4 or n_scen < 2:
-        print(f"error: {len(table)} rows over {n_scen} scenarios: too few to rank (give more runs)", file=sys.stderr)
-        return 2
+        table = rows(eps, a.no_sweeps, set(a.drop_detector))
+        n_scen = len({r["scenario"] for r in table})
+        if len(table) < 4 or n_scen < 2:
+            raise ValueError(f"{len(table)} rows over {n_scen} scenarios: too few to rank (give more runs)")
     res = predictive(table, a.boot)
     print(text(res, len(table), n_scen))
     if a.json:

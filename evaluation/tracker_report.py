@@ -15,11 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
 import numpy as np
 
 from clgo_env.atomic import atomic_write_text
+from perception.cli import check_output_file, input_errors, main_status
 
 from .ab import ab, load_episodes
 
@@ -80,22 +80,20 @@ def text(name: str, rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
+    return main_status(_main, argv)
+
+
+def _main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.tracker_report", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run_eval.py --out directories")
     p.add_argument("--json", default=None, help="also write the rows here")
     a = p.parse_args(argv)
-    try:
-        from perception.cli import check_output_file
-
+    with input_errors():
         check_output_file(a.json)
         res = {run: report(load_episodes(run)) for run in a.runs}
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if not any(res.values()):
-        print("error: no predicted, tracked or tracked-imu episodes in the runs given", file=sys.stderr)
-        return 2
+        if not any(res.values()):
+            raise ValueError("no predicted, tracked or tracked-imu episodes in the runs given")
     print("\n\n".join(text(run, rows) for run, rows in res.items()))
     if a.json:
         atomic_write_text(a.json, json.dumps(res, indent=1))

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from clgo_env.atomic import atomic_write_bytes
+from perception.cli import input_errors, main_status
 from clgo_env.dataset.sampling import ViewState
 
 FIELDS = ("offset_m", "heading_rad", "height_m", "pitch_rad")
@@ -73,16 +74,17 @@ def draw(rows: np.ndarray, rng: np.random.Generator) -> ViewState:
 
 
 def main(argv=None) -> int:
+    return main_status(_main, argv)
+
+
+def _main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.clgo.states", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("results", nargs="+", help="result directories of run_eval.py (or episode JSON files)")
     p.add_argument("--out", required=True, help="the .npz to write")
     a = p.parse_args(argv)
-    try:
+    with input_errors():
         rows = collect(a.results)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     save(rows, a.out)
     o, hd = np.abs(rows[:, 0]), np.degrees(np.abs(rows[:, 1]))
     print(f"{len(rows)} states -> {a.out}: |offset| p50 {np.median(o):.2f} p95 {np.percentile(o, 95):.2f} m, "
