@@ -29,6 +29,14 @@ from .pure_pursuit import PurePursuitAgent
 PREVIEW_STEP_M = 4.0  # [m] between the preview points whose curvature is read
 
 
+def planned_speed(y: np.ndarray, kappa: np.ndarray, a_lat: float, decel: float, y_start: float) -> float:
+    """The speed [m/s] now that takes the curvatures ``|kappa|`` [1/m] at distances ``y`` [m] at
+    ``a_lat``, braking at ``decel`` from ``y_start`` (inf where the road is straight)."""
+    with np.errstate(divide="ignore"):
+        v_curve = np.sqrt(a_lat / kappa)
+    return float(np.sqrt(v_curve ** 2 + 2 * decel * (y - y_start)).min())
+
+
 class CurveSpeedAgent(PurePursuitAgent):
     """Pure pursuit plus a target speed planned from the curvature of the detected road ahead."""
 
@@ -64,10 +72,7 @@ class CurveSpeedAgent(PurePursuitAgent):
             return None
         y, kappa = y[ok], np.abs(kappa[ok])
         self.curvature = float(kappa.max())
-        with np.errstate(divide="ignore"):
-            v_curve = np.sqrt(self.a_lat / kappa)
-        v_now = np.sqrt(v_curve ** 2 + 2 * self.decel * (y - self.preview[0]))
-        return max(self.min_speed, float(v_now.min()))
+        return max(self.min_speed, planned_speed(y, kappa, self.a_lat, self.decel, self.preview[0]))
 
     def model_cap(self) -> float | None:
         """The cap from the filtered road model, read out to where its points reached."""

@@ -200,10 +200,13 @@ class Road:
         """Centreline heading [rad, CCW from world x] at ``s``."""
         return np.interp(s, self._s, self._yaw)
 
-    def curvature(self, s: float) -> float:
-        """Centreline curvature [1/m, positive = left] at ``s``."""
-        i = int(np.clip(np.searchsorted(self.piece_start, s, side="right") - 1, 0, len(self.config.pieces) - 1))
-        return self.config.pieces[i].curvature if s <= self.length else 0.0
+    def curvature(self, s):
+        """Centreline curvature [1/m, positive = left] at ``s`` (a float, or an array at every
+        element of an array); 0 past the road's end."""
+        k = np.array([p.curvature for p in self.config.pieces], float)
+        i = np.clip(np.searchsorted(self.piece_start, s, side="right") - 1, 0, len(k) - 1)
+        out = np.where(np.asarray(s) <= self.length, k[i], 0.0)
+        return float(out) if np.ndim(s) == 0 else out
 
     def frenet(self, xy, hint_s: float | None = None) -> tuple[float, float]:
         """Exact Frenet coordinates ``(s, d)`` [m] of a world point (highway-env's local_coordinates).

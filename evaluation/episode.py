@@ -76,7 +76,7 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
     gallery = Gallery((base.road.lane_width - VEHICLE_WIDTH_M) / 2)
     tr = {k: [] for k in TRACE_KEYS}
     errors, frames = [], []
-    measures = ClosedLoopMeasures(base.road, base.road.lane_width, (base.road.lane_width - VEHICLE_WIDTH_M) / 2)
+    measures = ClosedLoopMeasures(base.road, base.road.lane_width)
 
     def act(obs, info):
         d = pipe(obs, info)

@@ -39,6 +39,8 @@ import math
 
 import numpy as np
 
+from agents.curve_speed import planned_speed
+from clgo_env.scoring import VEHICLE_WIDTH_M
 from perception.centreline import centre_errors, count_ghosts
 from perception.centreline import x_along as _x_at
 
@@ -52,13 +54,6 @@ def lookahead_m(speed: float) -> float:
     return float(np.clip(0.6 * speed, 8.0, 25.0))
 
 
-def curvatures(road, s: np.ndarray) -> np.ndarray:
-    """``road.curvature`` at every ``s`` at once (the pieces' curvatures; 0 past the road's end)."""
-    k = np.array([p.curvature for p in road.config.pieces], float)
-    i = np.clip(np.searchsorted(road.piece_start, s, side="right") - 1, 0, len(k) - 1)
-    return np.where(np.asarray(s) <= road.length, k[i], 0.0)
-
-
 def frame_class(road, s: float) -> str:
     if abs(road.curvature(s + 10.0)) > BEND_CURVATURE:
         return "bend"
@@ -68,15 +63,10 @@ def frame_class(road, s: float) -> str:
     return "straight"
 
 
-def true_cap(road, s: float, speed_profile: float, a_lat: float, decel: float, preview=(20.0, 80.0)) -> float:
+def true_cap(road, s: float, a_lat: float, decel: float, preview=(20.0, 80.0)) -> float:
     """The speed cap curve-speed's formula gives on the true road ahead (the same preview)."""
     y = np.arange(preview[0], preview[1] + 1e-9, 4.0)
-    kappa = np.abs(curvatures(road, s + y))
-    if not kappa.any():
-        return math.inf
-    with np.errstate(divide="ignore"):
-        v_now = np.sqrt(a_lat / kappa + 2 * decel * (y - preview[0]))
-    return float(v_now.min())
+    return planned_speed(y, np.abs(road.curvature(s + y)), a_lat, decel, preview[0])
 
 
 class ClosedLoopMeasures:
@@ -85,7 +75,7 @@ class ClosedLoopMeasures:
     def __init__(self, road, lane_width: float, margin_m: float | None = None):
         self.road, self.width = road, lane_width
         #: |offset| beyond which a wheel is over a line (the first departure ends ``before_departure``)
-        self.margin = margin_m if margin_m is not None else (lane_width - 1.8) / 2
+        self.margin = margin_m if margin_m is not None else (lane_width - VEHICLE_WIDTH_M) / 2
         self.rows = []  # per frame: class, err8, err_la, ghost, true left/right ids, s, t, lane, caps
         self.departed_at: int | None = None  # the first frame past the margin
 
@@ -102,7 +92,7 @@ class ClosedLoopMeasures:
         cap = getattr(agent, "cap", math.nan) if agent is not None else math.nan
         tcap = math.nan
         if agent is not None and hasattr(agent, "cap_from"):
-            tcap = true_cap(self.road, float(info["s"]), target_speed, agent.a_lat, agent.decel, agent.preview)
+            tcap = true_cap(self.road, float(info["s"]), agent.a_lat, agent.decel, agent.preview)
         if self.departed_at is None and abs(float(info.get("lateral_offset", 0.0))) > self.margin:
             self.departed_at = len(self.rows)
         self.rows.append((frame_class(self.road, float(info["s"])), err8, err_la, ghost, ids, float(info["s"]),
@@ -138,10 +128,11 @@ class ClosedLoopMeasures:
         departure (``before_departure``: what led to it, not what the car saw once off its lane)."""
         out = self._summary(self.rows)
         if out:
-            out["before_departure"] = self._summary(self.rows[: self.departed_at]) if self.departed_at else dict(
-                {k: v for k, v in out.items() if k != "by_class"})
-            out["before_departure"].pop("by_class", None)
-            out["departed_at_s"] = self.rows[self.departed_at][6] if self.departed_at else None
+            departed = self.departed_at is not None
+            pre = self._summary(self.rows[: self.departed_at]) if departed else dict(out)
+            pre.pop("by_class", None)
+            out["before_departure"] = pre
+            out["departed_at_s"] = self.rows[self.departed_at][6] if departed else None
         return out
 
     def _summary(self, rows) -> dict:

@@ -151,7 +151,7 @@ def count_ghosts(lines, true_lines, true_centre, width: float) -> int:
             continue
         if len(truth):
             with np.errstate(invalid="ignore"):
-                d = np.nanmean(np.abs(truth[:, ok] - xn[ok][None]), axis=1) if ok.any() else np.array([np.inf])
+                d = np.nanmean(np.abs(truth[:, ok] - xn[ok][None]), axis=1)
             if np.isfinite(d).any() and np.nanmin(d) <= GHOST_CLEAR_M:
                 continue
         n += 1

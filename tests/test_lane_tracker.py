@@ -119,15 +119,19 @@ def test_the_pipeline_stage_hands_the_agents_its_road_model():
 
 
 def test_the_closed_loop_measures_read_the_road_as_the_road_does():
-    """evaluation.perception_measures: the vectorised curvature equals Road.curvature everywhere
-    (straights, the bend, past the end), and the frame classes follow the road."""
+    """Road.curvature at an array of places (what the closed-loop measures read) is each piece's
+    curvature (straights, the bend, 0 past the end), and the frame classes follow the road."""
     from clgo_env.env import LaneKeepingEnv
-    from evaluation.perception_measures import curvatures, frame_class
+    from evaluation.perception_measures import frame_class
     from scenarios import load
 
     road = LaneKeepingEnv(load("hard/brake_into_curve"), image_size=(48, 64)).road
     s = np.linspace(-10.0, road.length + 50.0, 997)
-    assert np.array_equal(curvatures(road, s), np.array([road.curvature(float(v)) for v in s]))
+    starts = list(road.piece_start) + [np.inf]
+    want = [0.0 if v > road.length else next(p.curvature for p, a, b in zip(road.config.pieces, starts, starts[1:])
+                                              if v < b or b == np.inf) for v in s]
+    assert np.array_equal(road.curvature(s), np.array(want))
+    assert road.curvature(float(s[500])) == want[500] and isinstance(road.curvature(float(s[500])), float)
     classes = {frame_class(road, float(v)) for v in np.linspace(0.0, road.length, 200)}
     assert {"straight", "bend"} <= classes
 
