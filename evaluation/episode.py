@@ -63,8 +63,11 @@ class Recording:
     tracker_nis: list  # the pose tracker's normalised innovations squared, one per measured frame
 
 
-TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used", "lat_accel",
-              "speed", "frame_f")
+#: per frame; ``accel`` (the achieved acceleration), ``gyro_pitch_rate`` (the IMU's) and the raw
+#: estimate (``pitch_est``, ``height_est``) are what the pose trackers were given, so a tracker can be
+#: replayed on a recorded episode (evaluation.tracker_replay)
+TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used",
+              "height_est", "accel", "gyro_pitch_rate", "lat_accel", "speed", "frame_f")
 
 
 def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, agent) -> Recording:
@@ -90,6 +93,9 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
         tr["pitch_used"].append(pose.pitch_rad if pose else math.nan)
         tr["height_used"].append(pose.height_m if pose else math.nan)
         tr["pitch_est"].append(d.estimated_pose.pitch_rad if d.estimated_pose else math.nan)
+        tr["height_est"].append(d.estimated_pose.height_m if d.estimated_pose else math.nan)
+        tr["accel"].append(float(info.get("accel", 0.0)))
+        tr["gyro_pitch_rate"].append(float(info["imu"]["pitch_rate"]) if info.get("imu") else math.nan)
         if job.video:
             frames.append(_overlay(obs["image"], info, lanes, base.K))
         action = agent.act(d, obs, info)

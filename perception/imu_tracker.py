@@ -11,12 +11,15 @@ road plane's under the car, which moves with the road's grade and with one axle 
     h'    = -(h - h_mount) / tau_h + w_h   the camera height [m]: back to the mount's, pushed by load
 
 and each frame's pose estimate ``(phi, h)`` from the detector updates it. The measurement noise is
-the detector's own, estimated online from the innovations (covariance matching: ``R`` follows the
-average of ``nu nu^T - H P H^T`` with a time constant of ``r_window`` frames), so the filter adapts
-to whichever detector it serves instead of assuming one. An innovation outside the chi-square gate
-is not fused; after ``max_rejects`` in a row the state's uncertainty is widened (not reset): pitch
-the road itself causes is a state here, not an outlier, and while the innovations run high the
-road rate's process noise is raised (up to tenfold), so a crest is followed, not fought.
+the detector's own, learnt online from its measurements (:mod:`perception.noise_estimate`, the
+same estimate as ``tracked``'s), so the filter adapts to whichever detector it serves instead of
+assuming one. How fast the road may pitch under the car is not one number: a smooth road, a rough
+one (bumps: the road plane and the camera's pitch relative to it move within a frame) and a step
+(a load, a mount that shifts) are three modes of an interacting multiple model (filterpy's
+``IMMEstimator``), chosen frame by frame by the innovations. A measurement that even the rough
+mode cannot explain (the chi-square gate, 2 dof, times 4) is not fused; after ``max_rejects`` in a
+row the state's uncertainty is widened (not reset): pitch the road itself causes is a state here,
+not an outlier, so a crest is followed, not fought.
 """
 from __future__ import annotations
 
@@ -36,107 +39,142 @@ CHI2_2DOF_999 = 13.82
 @dataclass(frozen=True)
 class ImuTrackerParams:
     q_bias_rad_s: float = math.radians(0.02)  # the bias' random walk per sqrt(s)
-    # the road plane's pitch rate: crests, dips and axles over bumps. Chosen by hand on single
-    # episodes of the hard suite with oracle-2d at 0.25 deg of white pitch noise: a loose fixed
-    # value followed crests but passed noise on smooth roads, a tight one lost a crest (and the
-    # road); a tight base with the boost below did both. The measured result is the README's
-    # trackers run (run_eval.py --suite hard ... --pose predicted tracked tracked-imu)
-    q_road_rate: float = 0.02  # [rad/s per sqrt(s)], on a smooth road
+    # the road plane's pitch rate: crests, dips and axles over bumps, in three modes mixed as an
+    # interacting multiple model: a smooth road (q_road_rate), a rough one where the road plane
+    # under the car pitches fast and the camera's pitch relative to it moves directly
+    # (rough_road_rate, rough_pitch per sqrt(s)), and a step (a load put in, a mount that shifts:
+    # jump_pitch, jump_height per frame). Chosen on replays of recorded episodes of both suites
+    # (evaluation.tracker_replay) with oracle-2d at 0.1-0.4 deg of white pitch noise
+    q_road_rate: float = 0.01  # [rad/s per sqrt(s)], on a smooth road
     tau_road_s: float = 0.5
-    # ... raised while the innovations say the road pitches more than that (a crest, a dip, a bump):
-    # q_road_rate x min(max_road_boost, max(1, nis_avg / 2)), nis_avg the normalised innovation
-    # squared averaged over nis_window frames (2 on average where the model holds)
-    nis_window: float = 10.0
-    max_road_boost: float = 10.0
+    rough_road_rate: float = 0.2  # [rad/s per sqrt(s)]
+    rough_pitch: float = math.radians(1.0)  # [rad per sqrt(s)]
+    jump_pitch: float = math.radians(0.5)  # [rad per frame]
+    jump_height: float = 0.03  # [m per frame]
+    stay: tuple = (0.99, 0.8, 0.8)  # each mode's probability of holding for another frame
     q_height_m: float = 0.01  # [m per sqrt(s)]
     tau_height_s: float = 5.0
     gyro_noise_rad_s: float = math.radians(0.05)  # the gyro's white noise at the frame rate (inflated for the model)
-    r_pitch_rad: float = math.radians(0.3)  # the detector's pitch noise before any innovation is seen
+    r_pitch_rad: float = math.radians(0.3)  # the detector's pitch noise before any frame is seen
     r_height_m: float = 0.05
-    r_window: float = 100.0  # frames: the time constant of the online noise estimate
-    r_floor: tuple = (math.radians(0.02), 0.005)  # the estimate's floor (pitch [rad], height [m])
+    r_floor: tuple = (math.radians(0.02), 0.002)  # the noise estimate's floor (pitch [rad], height [m])
     max_rejects: int = 5
+
+
+P_INIT = (math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2)
 
 
 class ImuPoseTracker:
     """``update(pose_or_None, imu, dt) -> Pose`` once per frame (``imu``: the env's ``info["imu"]``)."""
 
     def __init__(self, params: ImuTrackerParams = ImuTrackerParams(), gate: float = CHI2_2DOF_999):
+        from .noise_estimate import MeasurementNoise
+
         self.p, self.gate = params, gate
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
+        self.noise = MeasurementNoise([params.r_pitch_rad ** 2, params.r_height_m ** 2], np.array(params.r_floor) ** 2)
         self.reset()
 
     def set_mount(self, height_m: float, pitch_rad: float) -> None:
         self.mount = (float(height_m), float(pitch_rad))
 
     def reset(self) -> None:
-        kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=1)
-        kf.H = np.array([[1.0, 0, 0, 0], [0, 0, 0, 1.0]])
-        kf.R = np.diag([self.p.r_pitch_rad ** 2, self.p.r_height_m ** 2])
-        self.kf = kf
+        from filterpy.kalman import IMMEstimator
+
+        filters = []
+        for _ in range(3):
+            kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=2)
+            kf.H = np.array([[1.0, 0, 0, 0], [0, 0, 0, 1.0]])
+            kf.R = np.diag([self.p.r_pitch_rad ** 2, self.p.r_height_m ** 2])
+            kf.x = np.zeros((4, 1))
+            kf.P = np.diag(P_INIT)
+            filters.append(kf)
+        s = self.p.stay
+        M = np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
+        self.imm = IMMEstimator(filters, [0.9, 0.05, 0.05], M)
+        self.noise.reset()
         self.initialised = False
         self.rejects = 0
         self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
-        self.nis_avg = 2.0
+
+    @property
+    def kf(self):
+        """The smooth mode's filter (its ``R`` is the noise in use)."""
+        return self.imm.filters[0]
+
+    @property
+    def R(self) -> np.ndarray:
+        """The measurement covariance in use (pitch rad^2, height m^2)."""
+        return self.imm.filters[0].R
 
     def _init(self, pose: Pose) -> None:
-        kf = self.kf
-        kf.x = np.array([[pose.pitch_rad], [0.0], [0.0], [pose.height_m]])
-        kf.P = np.diag([math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2])
+        for kf in self.imm.filters:
+            kf.x = np.array([[pose.pitch_rad], [0.0], [0.0], [pose.height_m]])
+            kf.P = np.diag(P_INIT)
+        self.imm.x = self.imm.filters[0].x.copy()
         self.initialised = True
 
     def _predict(self, omega: float, dt: float) -> None:
-        p, kf = self.p, self.kf
+        p = self.p
         a_r, a_h = math.exp(-dt / p.tau_road_s), math.exp(-dt / p.tau_height_s)
-        kf.F = np.array([[1.0, dt, dt, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, a_r, 0.0], [0.0, 0.0, 0.0, a_h]])
-        kf.B = np.array([[-dt], [0.0], [0.0], [0.0]])
-        boost = min(p.max_road_boost, max(1.0, self.nis_avg / 2.0))
-        kf.Q = np.diag([(p.gyro_noise_rad_s * dt) ** 2, p.q_bias_rad_s ** 2 * dt, (boost * p.q_road_rate) ** 2 * dt,
-                        p.q_height_m ** 2 * dt])
-        kf.predict(u=np.array([[omega]]))
-        kf.x[3, 0] += (1 - a_h) * self.mount[0]  # the height relaxes to the mount's
+        F = np.array([[1.0, dt, dt, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, a_r, 0.0], [0.0, 0.0, 0.0, a_h]])
+        B = np.array([[-dt, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, (1 - a_h) * self.mount[0]]])  # the height relaxes to the mount's
+        base = [(p.gyro_noise_rad_s * dt) ** 2, p.q_bias_rad_s ** 2 * dt, p.q_road_rate ** 2 * dt, p.q_height_m ** 2 * dt]
+        for mode, kf in enumerate(self.imm.filters):
+            q = list(base)
+            if mode == 1:
+                q[0] += p.rough_pitch ** 2 * dt
+                q[2] = p.rough_road_rate ** 2 * dt
+            elif mode == 2:
+                q[0] += p.jump_pitch ** 2
+                q[3] += p.jump_height ** 2
+            kf.F, kf.B, kf.Q = F, B, np.diag(q)
+        self.imm.predict(u=np.array([[omega], [1.0]]))
 
     def update(self, pose: Pose | None, imu: dict | None, dt: float) -> Pose:
-        kf = self.kf
         if not self.initialised:
             if pose is None:
                 return Pose(*self.mount)
+            self.noise.add([pose.pitch_rad, pose.height_m])
             self._init(pose)
             return self.estimate()
-        omega = float(imu["pitch_rate"]) if imu else 0.0
-        self._predict(omega, dt)
-        if pose is not None and pose.is_finite():
+        measured = pose is not None and pose.is_finite()
+        if measured:
             z = np.array([[pose.pitch_rad], [pose.height_m]])
-            nu = z - kf.H @ kf.x
-            HPH = kf.H @ kf.P @ kf.H.T
-            S = HPH + kf.R
-            d2 = float((nu.T @ np.linalg.solve(S, nu)).item())
-            self.nis_avg += (min(d2, 4 * self.gate) - self.nis_avg) / self.p.nis_window
+            R = np.diag(self.noise.add(z[:, 0]))
+            for kf in self.imm.filters:
+                kf.R = R
+        rate = (imu or {}).get("pitch_rate")
+        omega = float(rate) if rate is not None else 0.0
+        self._predict(omega, dt)
+        if measured:
+            imm, H = self.imm, self.imm.filters[0].H
+            nu = z - H @ imm.x_prior
+            d2 = float((nu.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, nu)).item())
             self.nis.append(d2)
-            if d2 <= self.gate:
-                kf.update(z)
+            rough = imm.filters[1]
+            y1 = z - H @ rough.x
+            if (y1.T @ np.linalg.solve(H @ rough.P @ H.T + R, y1)).item() <= 4 * self.gate:
+                imm.update(z)
                 self.rejects = 0
             else:
                 self.rejects += 1
                 if self.rejects >= self.p.max_rejects:  # lost: widen, do not forget what is known
-                    kf.P[0, 0] += math.radians(0.5) ** 2
-                    kf.P[2, 2] += 0.05 ** 2
-                    kf.P[3, 3] += 0.03 ** 2
+                    for kf in imm.filters:
+                        kf.P[0, 0] += math.radians(0.5) ** 2
+                        kf.P[2, 2] += 0.05 ** 2
+                        kf.P[3, 3] += 0.03 ** 2
                     self.rejects = 0
-            # covariance matching: the detector's own noise, from its innovations
-            a = 1.0 / self.p.r_window
-            r = (1 - a) * np.diag(kf.R) + a * np.maximum((nu[:, 0] ** 2) - np.diag(HPH), 0.0)
-            floor = np.array(self.p.r_floor) ** 2
-            kf.R = np.diag(np.maximum(r, floor))
         return self.estimate()
 
     def estimate(self) -> Pose:
-        x = self.kf.x[:, 0]
+        x = self.imm.x[:, 0]
         return Pose(float(x[3]), float(x[0]))
 
     @property
     def gyro_bias(self) -> float:
-        return float(self.kf.x[1, 0])
+        return float(self.imm.x[1, 0])
 
     def std(self) -> tuple[float, float]:
-        return float(math.sqrt(self.kf.P[3, 3])), float(math.sqrt(self.kf.P[0, 0]))
+        P = self.imm.P
+        return float(math.sqrt(P[3, 3])), float(math.sqrt(P[0, 0]))

@@ -1,19 +1,21 @@
-"""A filterpy Kalman filter over camera height and pitch and their rates.
+"""A filterpy filter over camera height and pitch and their rates: the ``tracked`` pose source.
 
 State, per axis (height, pitch) around the mount pose ``(h0, phi0)``: a slowly drifting *level*
 (random walk: load, calibration drift, detector bias) and the suspension *deviation* that relaxes
 as ``dev' = a dev + b u`` with ``u`` the longitudinal acceleration the tyres achieved [m/s^2]
 (``info["accel"]``; braking pitches the nose down): ``x = [level_h, dev_h, level_phi, dev_phi]``; the detector
-measures ``z = [h - h0, phi - phi0] = [level_h + dev_h, level_phi + dev_phi]``. ``a``, ``b``, the
-deviation's process noise and the measurement noise ``R`` are fitted from simulated runs by
-:mod:`evaluation.tracker_fit` per detector: ``tracker_params.json`` beside this file holds the
-shipped CLGo's; ``tracker_params/<detector>-<hash>.json`` another detector's (the hash of its
-weights and data files). :func:`params_for` picks the file that matches the detector at hand and
-warns, naming the command to fit one, when none does.
+measures ``z = [h - h0, phi - phi0] = [level_h + dev_h, level_phi + dev_phi]``. ``a``, ``b`` and the
+deviation's process noise are fitted from simulated runs by :mod:`evaluation.tracker_fit` per
+detector: ``tracker_params.json`` beside this file holds the shipped CLGo's;
+``tracker_params/<detector>-<hash>.json`` another detector's (the hash of its weights and data
+files). :func:`params_for` picks the file that matches the detector at hand and warns, naming the
+command to fit one, when none does.
 
-Outliers are gated by the Mahalanobis distance of the innovation (chi-square, 2 dof); after
-``max_rejects`` consecutive rejections the state's uncertainty is widened (not reset). A missing
-measurement (``None``) only predicts. :meth:`reset` starts a new episode.
+The filter mixes three motion modes (smooth road, rough road, a step in the level: :class:`Modes`)
+as an interacting multiple model, and learns the detector's measurement noise online from its
+measurements (:mod:`perception.noise_estimate`; the fitted ``R`` is only its prior), so it
+neither distrusts an accurate detector nor smooths a bump away. A missing measurement (``None``)
+only predicts. :meth:`reset` starts a new episode.
 """
 from __future__ import annotations
 
@@ -112,12 +114,55 @@ def params_for(det) -> TrackerParams:
     return p
 
 
-class PoseTracker:
-    """``update(pose_or_None, accel) -> Pose`` once per frame; ``std()`` gives the 1-sigma uncertainty."""
+@dataclass(frozen=True)
+class Modes:
+    """The three motion modes the tracker mixes (an IMM): how the camera pose may move in a frame.
 
-    def __init__(self, params: TrackerParams | None = None, gate: float = CHI2_2DOF_999, max_rejects: int = 5):
+    * ``smooth``: the fitted suspension model with ``smooth_dev`` of its fitted process noise and a
+      slow level (``level_step``: per frame, height m and pitch rad), what a smooth road does;
+    * ``rough``: the same with ``rough_dev`` times the noise on the deviation: bumps, potholes and
+      rough surface pitch the camera faster than the fitted model predicts;
+    * ``jump``: the level may step by ``level_jump`` in a frame (a load put in, a mount that shifts).
+
+    The fitted noise is one Gaussian over every road, which is too loose for a smooth road and too
+    tight for a bump; the modes let the innovations choose. ``stay`` is each mode's probability of
+    holding for another frame (a smooth road leaves to rough twice as often as to a jump).
+    Chosen on replays of recorded episodes of both suites (evaluation.tracker_replay) with
+    oracle-2d at 0.1, 0.25 and 0.4 deg of white pitch noise and at 0.25 deg correlated over 1 s.
+    """
+    smooth_dev: float = 0.1
+    rough_dev: float = 30.0
+    level_step: tuple = (0.0005, math.radians(0.01))
+    level_jump: tuple = (0.03, math.radians(0.5))
+    stay: tuple = (0.99, 0.8, 0.8)
+
+    def transitions(self) -> np.ndarray:
+        s = self.stay
+        return np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
+
+
+#: the floor of the online noise estimate (height m, pitch rad)
+R_FLOOR = (0.002, math.radians(0.02))
+
+
+class PoseTracker:
+    """``update(pose_or_None, accel) -> Pose`` once per frame; ``std()`` gives the 1-sigma uncertainty.
+
+    An interacting-multiple-model filter (filterpy's ``IMMEstimator``) over the fitted suspension
+    model in three :class:`Modes`; the measurement noise is the detector's own, learnt online from
+    its measurements (:class:`perception.noise_estimate.MeasurementNoise`, the fitted ``R`` as the
+    prior), so one fit serves detectors of any accuracy. A measurement that even the rough mode
+    cannot explain (``gate``, chi-square of 2 dof, times 4) is not fused; after ``max_rejects`` in a
+    row the state's uncertainty is widened (not reset)."""
+
+    def __init__(self, params: TrackerParams | None = None, gate: float = CHI2_2DOF_999, max_rejects: int = 5,
+                 modes: Modes = Modes()):
+        from .noise_estimate import MeasurementNoise
+
         self.params = params or TrackerParams.load()
-        self.gate, self.max_rejects = gate, max_rejects
+        self.gate, self.max_rejects, self.modes = gate, max_rejects, modes
+        R = np.array(self.params.R, float)
+        self.noise = MeasurementNoise(np.diag(R), np.array(R_FLOOR) ** 2)
         self.reset()
 
     def set_mount(self, height_m: float, pitch_rad: float) -> None:
@@ -125,59 +170,97 @@ class PoseTracker:
         self.params.mount_height_m, self.params.mount_pitch_rad = float(height_m), float(pitch_rad)
 
     def reset(self) -> None:
-        p = self.params
-        kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=1)
-        kf.F = np.array(p.F, float)
-        kf.B = np.array(p.B, float)
-        kf.Q = np.array(p.Q, float)
-        kf.R = np.array(p.R, float)
-        kf.H = np.array([[1.0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
-        kf.x = np.zeros((4, 1))
-        kf.P = np.diag(P0)
-        self.kf = kf
+        from filterpy.kalman import IMMEstimator
+
+        p, m = self.params, self.modes
+        Q = np.array(p.Q, float)
+        filters = []
+        for mode in range(3):
+            kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=1)
+            kf.F = np.array(p.F, float)
+            kf.B = np.array(p.B, float)
+            q = Q.copy()
+            if mode < 2:
+                scale = m.smooth_dev if mode == 0 else m.rough_dev
+                q[1, 1] *= scale
+                q[3, 3] *= scale
+                q[0, 0], q[2, 2] = m.level_step[0] ** 2, m.level_step[1] ** 2
+            else:
+                q[0, 0] += m.level_jump[0] ** 2
+                q[2, 2] += m.level_jump[1] ** 2
+            kf.Q = q
+            kf.R = np.array(p.R, float)
+            kf.H = np.array([[1.0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
+            kf.x = np.zeros((4, 1))
+            kf.P = np.diag(P0)
+            filters.append(kf)
+        self.imm = IMMEstimator(filters, [0.9, 0.05, 0.05], m.transitions())
+        self.noise.reset()
         self.initialised = False
         self.rejects = 0
         self.rejected_total = 0
         self.last_distance = 0.0
         self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
 
+    @property
+    def R(self) -> np.ndarray:
+        """The measurement covariance in use (height m^2, pitch rad^2)."""
+        return self.imm.filters[0].R
+
     def _z(self, pose: Pose) -> np.ndarray:
         return np.array([[pose.height_m - self.params.mount_height_m], [pose.pitch_rad - self.params.mount_pitch_rad]])
 
     def update(self, pose: Pose | None, accel: float = 0.0, t: float | None = None) -> Pose:
-        kf = self.kf
-        if pose is not None and not self.initialised:
-            kf.x = np.zeros((4, 1))
-            kf.x[0, 0], kf.x[2, 0] = self._z(pose)[:, 0]  # start as a level offset
+        imm = self.imm
+        measured = pose is not None and pose.is_finite()
+        if measured and not self.initialised:
+            z = self._z(pose)
+            self.noise.add(z[:, 0])
+            for f in imm.filters:  # start as a level offset
+                f.x = np.array([[z[0, 0]], [0.0], [z[1, 0]], [0.0]])
+            imm.x = imm.filters[0].x.copy()
             self.initialised = True
             return self.estimate()
-        kf.predict(u=np.array([[float(accel)]]))
-        if pose is not None and pose.is_finite():
+        if measured:
             z = self._z(pose)
-            y = z - kf.H @ kf.x
-            S = kf.H @ kf.P @ kf.H.T + kf.R
-            d2 = (y.T @ np.linalg.solve(S, y)).item()
+            R = np.diag(self.noise.add(z[:, 0]))
+            for f in imm.filters:
+                f.R = R
+        imm.predict(u=np.array([[float(accel)]]))
+        if measured:
+            H = imm.filters[0].H
+            y = z - H @ imm.x_prior
+            d2 = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, y)).item()
             self.last_distance = d2
             self.nis.append(d2)
-            if d2 <= self.gate:
-                kf.update(z)
+            rough = imm.filters[1]
+            y1 = z - H @ rough.x
+            if (y1.T @ np.linalg.solve(H @ rough.P @ H.T + R, y1)).item() <= 4 * self.gate:
+                imm.update(z)
                 self.rejects = 0
             else:
                 self.rejects += 1
                 self.rejected_total += 1
                 if self.rejects >= self.max_rejects:  # lost: widen the state (not reset: pitch the
                     # road itself causes is not an outlier to start again from)
-                    kf.P = kf.P + np.diag(P0)
+                    for f in imm.filters:
+                        f.P = f.P + np.diag(P0)
                     self.rejects = 0
         return self.estimate()
 
+    @property
+    def mode_probabilities(self) -> np.ndarray:
+        """The probability of each of the :class:`Modes` (smooth, rough, jump) now."""
+        return self.imm.mu.copy()
+
     def estimate(self) -> Pose:
-        x = self.kf.x[:, 0]
+        x = self.imm.x[:, 0]
         return Pose(float(x[0] + x[1] + self.params.mount_height_m), float(x[2] + x[3] + self.params.mount_pitch_rad))
 
     def std(self) -> tuple[float, float]:
         """1-sigma uncertainty of (height [m], pitch [rad])."""
-        P = self.kf.H @ self.kf.P @ self.kf.H.T
+        H = self.imm.filters[0].H
+        P = H @ self.imm.P @ H.T
         return float(math.sqrt(P[0, 0])), float(math.sqrt(P[1, 1]))
 
 

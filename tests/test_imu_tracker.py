@@ -16,22 +16,27 @@ def run(truth_pitch, truth_height, gyro, noise_deg=0.3, noise_h=0.04, seed=0):
     rng = np.random.default_rng(seed)
     tr = ImuPoseTracker()
     tr.set_mount(H0, P0)
-    out = []
+    out, noise = [], []
     for phi, h, w in zip(truth_pitch, truth_height, gyro):
         est = Pose(h + rng.normal(0, noise_h), phi + math.radians(rng.normal(0, noise_deg)))
         out.append(tr.update(est, {"pitch_rate": w}, DT))
+        noise.append(np.diag(tr.R))
+    tr.noise_history = np.array(noise)  # the measurement variances in use, frame by frame
     return tr, np.array([[p.pitch_rad, p.height_m] for p in out])
 
 
-def test_the_detectors_noise_is_recovered_from_the_innovations():
+def test_the_detectors_noise_is_recovered_from_its_measurements():
+    """The noise in use, averaged over the drive (one 10 s window's estimate scatters by about
+    10 %), is the detector's within 10 %, at 0.3 and at 0.1 deg; the innovations are then
+    consistent with their chi-square distribution."""
     n = 4000
     tr, _ = run(np.full(n, P0), np.full(n, H0), np.zeros(n), noise_deg=0.3, noise_h=0.04)
-    r_pitch, r_h = np.sqrt(np.diag(tr.kf.R))
+    r_pitch, r_h = np.sqrt(tr.noise_history[200:].mean(0))
     assert np.mean(tr.nis[1000:]) == pytest.approx(2.0, rel=0.15)  # consistent with chi-square, 2 dof
     assert math.degrees(r_pitch) == pytest.approx(0.3, rel=0.1)
     assert r_h == pytest.approx(0.04, rel=0.1)
     tr, _ = run(np.full(n, P0), np.full(n, H0), np.zeros(n), noise_deg=0.1, noise_h=0.01, seed=1)
-    assert math.degrees(math.sqrt(tr.kf.R[0, 0])) == pytest.approx(0.1, rel=0.1)
+    assert math.degrees(math.sqrt(tr.noise_history[200:, 0].mean())) == pytest.approx(0.1, rel=0.1)
 
 
 def test_the_gyro_carries_the_pitch_and_its_bias_is_learnt():

@@ -128,3 +128,42 @@ def test_tracker_report_gives_the_pitch_ratios_the_chi_square_share_and_the_scor
     d.mkdir()
     (d / "results.json").write_text(json.dumps({"episodes": eps}))
     assert main([str(d)]) == 0 and "0.50" in capsys.readouterr().out
+
+
+def test_the_detectors_noise_is_learnt_online_within_ten_percent():
+    """One fit (CLGo's R, 0.34 deg) serves detectors of any accuracy: the noise in use follows the
+    detector's own white noise, 0.1 or 0.4 deg, within 10 %, with the pitch moving under it."""
+    t = np.arange(600) * 0.05
+    truth = 2.0 + 0.5 * np.sin(2 * np.pi * 0.2 * t)
+    for noise in (0.1, 0.4):
+        _, _, tr = run(truth, noise, seed=3)
+        assert math.degrees(math.sqrt(tr.R[1, 1])) == pytest.approx(noise, rel=0.1)
+
+
+def test_a_bump_is_followed_and_a_smooth_road_smoothed():
+    """On a smooth road with a bump (a 0.8 deg pitch transient of 0.3 s, faster than the fitted
+    suspension model), the filter switches to its rough mode in the bump and stays better than the
+    raw 0.1 deg estimate over the whole drive and near the bump; without the modes (the fitted
+    model alone) it lagged such bumps to 2.6 x the raw error on the speed_bumps scenario."""
+    t = np.arange(400) * 0.05
+    truth = np.full(len(t), 2.0)
+    bump = (t >= 10.0) & (t < 10.3)
+    truth[bump] += 0.8 * np.sin(np.pi * (t[bump] - 10.0) / 0.3)
+    est, meas, tr = run(truth, 0.1, seed=4)
+    err, raw = np.abs(est - truth), np.abs(meas - truth)
+    assert np.sqrt(np.mean(err[40:] ** 2)) < 0.7 * np.sqrt(np.mean(raw[40:] ** 2))
+    near = (t >= 9.8) & (t < 10.8)
+    assert np.sqrt(np.mean(err[near] ** 2)) < 1.2 * np.sqrt(np.mean(raw[near] ** 2))
+
+
+def test_a_rough_road_is_not_smoothed_into_a_worse_estimate():
+    """Pitch that decorrelates within a few frames (AR(1), rho 0.66, 0.24 deg: the rough_road
+    scenario's) under 0.1 deg of noise: no filter can do much better than the raw estimate, and
+    this one must not do worse."""
+    rng = np.random.default_rng(5)
+    x = np.zeros(600)
+    for k in range(1, len(x)):
+        x[k] = 0.66 * x[k - 1] + rng.normal(0, 0.24 * math.sqrt(1 - 0.66 ** 2))
+    est, meas, _ = run(2.0 + x, 0.1, seed=6)
+    truth = 2.0 + x
+    assert np.sqrt(np.mean((est[40:] - truth[40:]) ** 2)) <= 1.05 * np.sqrt(np.mean((meas[40:] - truth[40:]) ** 2))

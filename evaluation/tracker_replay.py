@@ -1,0 +1,150 @@
+"""Replay the pose trackers on recorded episodes: a tracker's design tried in seconds, not runs.
+
+    python -m evaluation.tracker_replay RUN [RUN ...] [--pose predicted] [--json out.json]
+
+Every episode's trace holds what the pose trackers are given each frame: the detector's raw pose
+estimate (``pitch_est``, ``height_est``), the acceleration the tyres achieved (``accel``) and the
+IMU's pitch rate (``gyro_pitch_rate``), beside the true pose of the frame. This feeds them, frame
+by frame, to today's ``tracked`` and ``tracked-imu`` filters and reports per scenario the pitch RMS
+error of the raw estimate and of each filter (the seeds' mean) and their ratios. The car's path is
+the recorded one (in closed loop a tracker's pose would move it slightly, and the run's own
+``tracked`` rows measure that); the truth is each frame's, as in the episode's
+``pitch_rms_error_deg``. Episodes recorded before the trace carried these keys are skipped.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from clgo_env.atomic import atomic_write_text
+from perception.cli import check_output_file, input_errors, main_status
+from perception.types import Pose
+
+from .ab import load_episodes
+from .episode import lagged
+
+NEEDS = ("pitch_est", "height_est", "accel", "gyro_pitch_rate", "pitch_true", "t")
+
+
+def _calibration(scenario: str) -> tuple[float, float]:
+    """The (height, pitch) the car believes in ``scenario`` (what the trackers relax to)."""
+    import scenarios
+
+    try:
+        sc = scenarios.load(scenario)
+    except Exception:
+        sc = scenarios.load(f"hard/{scenario}")
+    return sc.faults.calibration(sc.mount_height_m, sc.mount_pitch_rad)
+
+
+def replay(episode: dict, calibration: tuple[float, float], tracker_params=None) -> dict | None:
+    """Pitch RMS errors [deg] of the raw estimate and both trackers on one episode (None: no inputs)."""
+    from perception.imu_tracker import ImuPoseTracker
+    from perception.tracker import PoseTracker, TrackerParams
+
+    tr = episode.get("trace") or {}
+    if any(k not in tr for k in NEEDS):
+        return None
+    t = np.asarray(tr["t"], float)
+    truth = lagged(np.asarray(tr["pitch_true"], float), tr["pitch_true"][0])
+    raw = np.asarray(tr["pitch_est"], float)
+    vision = PoseTracker(tracker_params or TrackerParams.load())
+    imu = ImuPoseTracker()
+    for f in (vision, imu):
+        f.set_mount(*calibration)
+    out_v, out_i = [], []
+    for k in range(len(t)):
+        est = Pose(tr["height_est"][k], tr["pitch_est"][k])
+        est = est if est.is_finite() else None
+        out_v.append(vision.update(est, tr["accel"][k]).pitch_rad)
+        w = tr["gyro_pitch_rate"][k]
+        dt = t[k] - t[k - 1] if k else 0.05
+        out_i.append(imu.update(est, {"pitch_rate": w} if math.isfinite(w) else None, dt).pitch_rad)
+
+    def rms(x):
+        return math.degrees(float(np.sqrt(np.nanmean((np.asarray(x) - truth) ** 2))))
+
+    return {"raw": rms(raw), "tracked": rms(out_v), "tracked-imu": rms(out_i),
+            "nis_tracked": float(np.mean(vision.nis)) if vision.nis else math.nan,
+            "nis_tracked-imu": float(np.mean(imu.nis)) if imu.nis else math.nan}
+
+
+def traced_episodes(run: str, pose: str):
+    """The run's episodes of ``pose`` with their traces (``RUN/episodes/<key>.json``; results.json
+    holds the summaries only)."""
+    root = Path(run)
+    for e in load_episodes(run):
+        if e.get("failed") or e.get("pose") != pose:
+            continue
+        path = root / "episodes" / f"{e['key']}.json"
+        try:
+            yield json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue  # set aside or unreadable: the run's resume deals with it, not a replay
+
+
+def report(episodes, pose: str = "predicted") -> list[dict]:
+    per = defaultdict(list)
+    cal = {}
+    for e in episodes:
+        if e.get("failed") or e.get("pose") != pose:
+            continue
+        sc = e["scenario"]
+        if sc not in cal:
+            cal[sc] = _calibration(sc)
+        r = replay(e, cal[sc])
+        if r is not None:
+            per[sc].append(r)
+    rows = []
+    for sc in sorted(per):
+        m = {k: float(np.mean([r[k] for r in per[sc]])) for k in per[sc][0]}
+        rows.append({"scenario": sc, "episodes": len(per[sc]), **m,
+                     "tracked_ratio": m["tracked"] / m["raw"], "tracked-imu_ratio": m["tracked-imu"] / m["raw"]})
+    return rows
+
+
+def text(name: str, rows: list[dict]) -> str:
+    lines = [name, f"{'scenario':<20}{'n':>3}{'pitch RMS [deg]: raw':>22}{'tracked':>9}{'imu':>8}{'ratio t':>9}"
+                   f"{'ratio i':>9}{'NIS t':>7}{'NIS i':>7}"]
+    for r in rows:
+        lines.append(f"{r['scenario']:<20}{r['episodes']:>3}{r['raw']:>22.3f}{r['tracked']:>9.3f}{r['tracked-imu']:>8.3f}"
+                     f"{r['tracked_ratio']:>9.2f}{r['tracked-imu_ratio']:>9.2f}{r['nis_tracked']:>7.2f}"
+                     f"{r['nis_tracked-imu']:>7.2f}")
+    if rows:
+        t = np.array([r["tracked_ratio"] for r in rows])
+        i = np.array([r["tracked-imu_ratio"] for r in rows])
+        lines.append(f"{'':<20}tracked: max ratio {t.max():.2f}, {int(np.sum(t <= 0.7))}/{len(t)} at <= 0.7;  "
+                     f"tracked-imu: max {i.max():.2f}, {int(np.sum(i <= 0.5))}/{len(i)} at <= 0.5")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    return main_status(_main, argv)
+
+
+def _main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m evaluation.tracker_replay", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run_eval.py --out directories")
+    p.add_argument("--pose", default="predicted", help="replay the episodes of this pose source (default: predicted)")
+    p.add_argument("--json", default=None, help="also write the rows here")
+    a = p.parse_args(argv)
+    with input_errors():
+        check_output_file(a.json)
+        res = {run: report(traced_episodes(run, a.pose), a.pose) for run in a.runs}
+        if not any(res.values()):
+            raise ValueError(f"no {a.pose} episodes with the trackers' inputs in their traces in the runs given "
+                             f"(runs recorded before the trace carried {', '.join(NEEDS[:4])} cannot be replayed)")
+    print("\n\n".join(text(run, rows) for run, rows in res.items()))
+    if a.json:
+        atomic_write_text(a.json, json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,74 @@
+"""A detector's measurement noise, estimated online from its own measurements.
+
+A pose filter needs the variance ``r`` of the detector's white error, and that differs by an order
+of magnitude between detectors (CLGo's pitch error is about 0.34 deg, a good oracle's 0.1). The
+innovations of a filter cannot give it alone where the model is wrong (a bump the model does not
+predict shows up as noise), so the estimate here uses the measurements only. For ``z_t = s_t + n_t``
+with ``n`` white, the structure function ``D(k) = E[(z_{t+k} - z_t)^2] = 2 r + D_s(k)`` grows with
+the lag ``k`` only through the signal; with the signal modelled as AR(1) plus a smooth part,
+``D_s(k) = 2 s (1 - rho^k) + c k^2`` (a slow sinusoid or a ramp grows as ``k^2``), a fit of
+``D(1..5)`` over ``rho`` (a grid) and non-negative ``(r, s, c)`` (NNLS) separates the two. Each ``D(k)`` is taken robustly, ``(median |z_{t+k} - z_t| / 0.6745)^2``, so the bumps
+and steps that occupy a minority of the window are read as signal, not as noise.
+
+``rho`` is kept at 0.5 and above: a signal that decorrelates within a frame or two is, for any
+filter, indistinguishable from noise, and letting the fit call noise "signal" would make the
+filter trust every measurement; with the bound, a rough road's fast pitch (``rho`` ~0.66 at 20 Hz)
+is still read as signal. Noise that is itself correlated over seconds (a detector that reads the
+road's slope as pitch) is mostly read as signal too: no filter can remove it, and the estimate
+then asks for less smoothing rather than more.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from scipy.optimize import nnls
+
+LAGS = np.arange(1, 6)
+RHOS = np.array([0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.995])
+_MAD = 0.6745  # median |x| / sigma of a normal variable
+
+
+def structure_fit(z: np.ndarray) -> float:
+    """The white-noise variance ``r`` of the series ``z`` (1-D, at least ``max(LAGS) + 5`` values)."""
+    d = np.array([(np.median(np.abs(z[k:] - z[:-k])) / _MAD) ** 2 for k in LAGS])
+    best, r = np.inf, 0.0
+    for rho in RHOS:
+        A = np.column_stack([np.full(len(LAGS), 2.0), 2.0 * (1.0 - rho ** LAGS), LAGS ** 2.0])
+        x, res = nnls(A, d)
+        if res < best:
+            best, r = res, float(x[0])
+    return r
+
+
+class MeasurementNoise:
+    """The diagonal measurement covariance of a vector measurement, learnt as frames come.
+
+    ``prior`` is the variance vector used until frames arrive (e.g. a fitted ``R``), weighted as
+    ``prior_frames`` frames; the estimate is refitted every ``every`` frames over the last
+    ``window`` (one window's fit of white noise scatters by about 10 %: averaged over a drive it is
+    within a few per cent), and never falls below ``floor`` (variances)."""
+
+    def __init__(self, prior, floor, window: int = 200, every: int = 10, prior_frames: float = 5.0, min_frames: int = 20):
+        self.prior = np.asarray(prior, float)
+        self.floor = np.asarray(floor, float)
+        self.window, self.every, self.prior_frames, self.min_frames = window, every, prior_frames, min_frames
+        self.reset()
+
+    def reset(self) -> None:
+        self.z: deque = deque(maxlen=self.window)
+        self.since = 0
+        self.r = self.prior.copy()
+
+    def add(self, z) -> np.ndarray:
+        """Record one measurement vector; returns the current variance estimate."""
+        self.z.append(np.asarray(z, float).reshape(-1))
+        self.since += 1
+        n = len(self.z)
+        if n >= self.min_frames and self.since >= self.every:
+            self.since = 0
+            zs = np.array(self.z)
+            fit = np.maximum([structure_fit(zs[:, i]) for i in range(zs.shape[1])], self.floor)
+            w = n / (n + self.prior_frames)
+            self.r = (1 - w) * self.prior + w * fit
+        return self.r
