@@ -9,7 +9,10 @@ by frame, to today's ``tracked`` and ``tracked-imu`` filters and reports per sce
 error of the raw estimate and of each filter (the seeds' mean) and their ratios. The car's path is
 the recorded one (in closed loop a tracker's pose would move it slightly, and the run's own
 ``tracked`` rows measure that); the truth is each frame's, as in the episode's
-``pitch_rms_error_deg``. Episodes recorded before the trace carried these keys are skipped.
+``pitch_rms_error_deg``. The trackers get the measurement noise the pipeline would give them: the
+detector's fitted one where a tracker fit to it exists, else learnt online (the detector is made
+from the episode's configuration to tell). Episodes recorded before the trace carried these keys
+are skipped.
 """
 from __future__ import annotations
 
@@ -42,10 +45,28 @@ def _calibration(scenario: str) -> tuple[float, float]:
     return sc.faults.calibration(sc.mount_height_m, sc.mount_pitch_rad)
 
 
-def replay(episode: dict, calibration: tuple[float, float], tracker_params=None) -> dict | None:
-    """Pitch RMS errors [deg] of the raw estimate and both trackers on one episode (None: no inputs)."""
+def noise_models(episode: dict):
+    """What the pipeline gives the trackers for the episode's detector: the vision tracker's
+    parameters (``perception.tracker.params_for``) and the IMU tracker's fitted noise (None: learnt)."""
+    import warnings
+
+    from perception.imu_tracker import fitted_noise
+    from perception.tracker import params_for
+
+    from .detectors import make_detector
+
+    cfg = episode.get("config") or {}
+    det = make_detector(cfg.get("detector", episode["detector"]), tuple(sorted((cfg.get("detector_args") or {}).items())))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the run warned already; a replay only mirrors it
+        return params_for(det), fitted_noise(det)
+
+
+def replay(episode: dict, calibration: tuple[float, float], models=None) -> dict | None:
+    """Pitch RMS errors [deg] of the raw estimate and both trackers on one episode (None: no inputs).
+    ``models``: :func:`noise_models`'s answer for the episode's detector (made here when None)."""
     from perception.imu_tracker import ImuPoseTracker
-    from perception.tracker import PoseTracker, TrackerParams
+    from perception.tracker import PoseTracker
 
     tr = episode.get("trace") or {}
     if any(k not in tr for k in NEEDS):
@@ -53,8 +74,9 @@ def replay(episode: dict, calibration: tuple[float, float], tracker_params=None)
     t = np.asarray(tr["t"], float)
     truth = lagged(np.asarray(tr["pitch_true"], float), tr["pitch_true"][0])
     raw = np.asarray(tr["pitch_est"], float)
-    vision = PoseTracker(tracker_params or TrackerParams.load())
-    imu = ImuPoseTracker()
+    params, imu_noise = models or noise_models(episode)
+    vision = PoseTracker(params)
+    imu = ImuPoseTracker(fitted_noise=imu_noise)
     for f in (vision, imu):
         f.set_mount(*calibration)
     out_v, out_i = [], []
@@ -90,14 +112,17 @@ def traced_episodes(run: str, pose: str):
 
 def report(episodes, pose: str = "predicted") -> list[dict]:
     per = defaultdict(list)
-    cal = {}
+    cal, models = {}, {}
     for e in episodes:
         if e.get("failed") or e.get("pose") != pose:
             continue
         sc = e["scenario"]
         if sc not in cal:
             cal[sc] = _calibration(sc)
-        r = replay(e, cal[sc])
+        det = json.dumps([e["detector"], (e.get("config") or {}).get("detector_args")], sort_keys=True)
+        if det not in models:
+            models[det] = noise_models(e)
+        r = replay(e, cal[sc], models[det])
         if r is not None:
             per[sc].append(r)
     rows = []

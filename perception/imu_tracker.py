@@ -11,8 +11,8 @@ road plane's under the car, which moves with the road's grade and with one axle 
     h'    = -(h - h_mount) / tau_h + w_h   the camera height [m]: back to the mount's, pushed by load
 
 and each frame's pose estimate ``(phi, h)`` from the detector updates it. The measurement noise is
-the detector's own, learnt online from its measurements (:mod:`perception.noise_estimate`, the
-same estimate as ``tracked``'s), so the filter adapts to whichever detector it serves instead of
+the detector's own: measured by a tracker fit to that detector where there is one, else learnt
+online from its measurements (:mod:`perception.noise_estimate`, as ``tracked`` does), so the filter adapts to whichever detector it serves instead of
 assuming one. How fast the road may pitch under the car is not one number: a smooth road, a rough
 one (bumps: the road plane and the camera's pitch relative to it move within a frame) and a step
 (a load, a mount that shifts) are three modes of an interacting multiple model (filterpy's
@@ -61,16 +61,28 @@ class ImuTrackerParams:
     max_rejects: int = 5
 
 
+def fitted_noise(det) -> tuple[float, float] | None:
+    """The (pitch, height) error variances of detector ``det`` from a tracker fit to it, if any."""
+    from .tracker import matching_params
+
+    p = matching_params(det)
+    return None if p is None else (float(p.R[1][1]), float(p.R[0][0]))
+
+
 P_INIT = (math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2)
 
 
 class ImuPoseTracker:
     """``update(pose_or_None, imu, dt) -> Pose`` once per frame (``imu``: the env's ``info["imu"]``)."""
 
-    def __init__(self, params: ImuTrackerParams = ImuTrackerParams(), gate: float = CHI2_2DOF_999):
+    def __init__(self, params: ImuTrackerParams = ImuTrackerParams(), gate: float = CHI2_2DOF_999,
+                 fitted_noise: tuple[float, float] | None = None):
+        """``fitted_noise``: the detector's (pitch, height) error variances measured by a tracker fit
+        to that detector (``perception.tracker.matching_params``), used as they are; None learns them."""
         from .noise_estimate import MeasurementNoise
 
         self.p, self.gate = params, gate
+        self.fitted_noise = None if fitted_noise is None else np.asarray(fitted_noise, float)
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
         self.noise = MeasurementNoise([params.r_pitch_rad ** 2, params.r_height_m ** 2], np.array(params.r_floor) ** 2)
         self.reset()
@@ -141,7 +153,7 @@ class ImuPoseTracker:
         measured = pose is not None and pose.is_finite()
         if measured:
             z = np.array([[pose.pitch_rad], [pose.height_m]])
-            R = np.diag(self.noise.add(z[:, 0]))
+            R = np.diag(self.noise.add(z[:, 0]) if self.fitted_noise is None else self.fitted_noise)
             for kf in self.imm.filters:
                 kf.R = R
         rate = (imu or {}).get("pitch_rate")

@@ -57,9 +57,9 @@ class PerceptionPipeline:
 
             tracker = PoseTracker(params_for(detector))
         if pose_source == "tracked-imu" and tracker is None:
-            from .imu_tracker import ImuPoseTracker
+            from .imu_tracker import ImuPoseTracker, fitted_noise
 
-            tracker = ImuPoseTracker()
+            tracker = ImuPoseTracker(fitted_noise=fitted_noise(detector))
         self.tracker = tracker
         if latency_frames < 0:
             raise ValueError(f"latency_frames must be >= 0, got {latency_frames}")

@@ -12,9 +12,10 @@ files). :func:`params_for` picks the file that matches the detector at hand and 
 command to fit one, when none does.
 
 The filter mixes three motion modes (smooth road, rough road, a step in the level: :class:`Modes`)
-as an interacting multiple model, and learns the detector's measurement noise online from its
-measurements (:mod:`perception.noise_estimate`; the fitted ``R`` is only its prior), so it
-neither distrusts an accurate detector nor smooths a bump away. A missing measurement (``None``)
+as an interacting multiple model, so it smooths a smooth road without smoothing a bump away. Its
+measurement noise is the detector's fitted ``R`` where the fit is the detector's own; for any
+other detector it is learnt online from the measurements (:mod:`perception.noise_estimate`), so a
+detector far more accurate than CLGo is not distrusted. A missing measurement (``None``)
 only predicts. :meth:`reset` starts a new episode.
 """
 from __future__ import annotations
@@ -51,6 +52,9 @@ class TrackerParams:
     source: str = ""
     detector: str = ""  # the detector it was fitted to (its name) ...
     files_sha256: str = ""  # ... and the hash of its weights and data files (detector_key)
+    #: "fitted": R is the detector's, measured against the truth by the fit; "online": the fit is
+    #: another detector's, so the tracker learns the noise from the measurements (params_for)
+    noise: str = "fitted"
 
     @classmethod
     def load(cls, path: Path = PARAMS_FILE) -> "TrackerParams":
@@ -95,23 +99,35 @@ def params_path(name: str, sha: str) -> Path:
     return PARAMS_DIR / f"{safe_stem(name)}-{sha[:12]}.json"
 
 
-def params_for(det) -> TrackerParams:
-    """The fitted parameters of detector ``det``: its own file when one was fitted, else the
-    shipped CLGo's with a warning that says how to fit one (a tracker fitted to another detector's
-    noise can be worse than the raw estimate)."""
-    import warnings
-
+def matching_params(det) -> TrackerParams | None:
+    """The parameters fitted to detector ``det`` itself (its own file, or the shipped one when it
+    was fitted to ``det``), else None."""
     name, sha = detector_key(det)
     own = params_path(name, sha)
     if own.is_file():
         return TrackerParams.load(own)
     p = TrackerParams.load()
-    if (p.detector, p.files_sha256) != (name, sha):
-        fitted = f"{p.detector} ({p.files_sha256[:12]})" if p.detector else "another detector"
-        warnings.warn(f"the pose tracker's parameters were fitted to {fitted}, not to detector {name} ({sha[:12]}); "
-                      f"fit them with `python -m evaluation.tracker_fit --detector {name}` (tracked-imu needs no fit)",
-                      stacklevel=2)
-    return p
+    return p if (p.detector, p.files_sha256) == (name, sha) else None
+
+
+def params_for(det) -> TrackerParams:
+    """The fitted parameters of detector ``det``: its own when one was fitted; else the shipped
+    CLGo's motion model with the measurement noise learnt online (``noise = "online"``), and a
+    warning that says how to fit one (the error of a detector is measured best against the truth:
+    an online estimate cannot tell a detector's slowly varying error from the pitch itself)."""
+    import dataclasses
+    import warnings
+
+    own = matching_params(det)
+    if own is not None:
+        return own
+    name, sha = detector_key(det)
+    p = TrackerParams.load()
+    fitted = f"{p.detector} ({p.files_sha256[:12]})" if p.detector else "another detector"
+    warnings.warn(f"the pose tracker's parameters were fitted to {fitted}, not to detector {name} ({sha[:12]}): "
+                  f"it learns this detector's noise online; fit them with `python -m evaluation.tracker_fit "
+                  f"--detector {name}`", stacklevel=2)
+    return dataclasses.replace(p, noise="online")
 
 
 @dataclass(frozen=True)
@@ -149,9 +165,10 @@ class PoseTracker:
     """``update(pose_or_None, accel) -> Pose`` once per frame; ``std()`` gives the 1-sigma uncertainty.
 
     An interacting-multiple-model filter (filterpy's ``IMMEstimator``) over the fitted suspension
-    model in three :class:`Modes`; the measurement noise is the detector's own, learnt online from
-    its measurements (:class:`perception.noise_estimate.MeasurementNoise`, the fitted ``R`` as the
-    prior), so one fit serves detectors of any accuracy. A measurement that even the rough mode
+    model in three :class:`Modes`. The measurement noise is the fitted ``R`` (its variances) when
+    the parameters were fitted to the detector at hand (``params.noise == "fitted"``), else learnt
+    online from the measurements (:class:`perception.noise_estimate.MeasurementNoise`, the fitted
+    ``R`` as its prior), so one fit serves detectors of any accuracy. A measurement that even the rough mode
     cannot explain (``gate``, chi-square of 2 dof, times 4) is not fused; after ``max_rejects`` in a
     row the state's uncertainty is widened (not reset)."""
 
@@ -223,7 +240,7 @@ class PoseTracker:
             return self.estimate()
         if measured:
             z = self._z(pose)
-            R = np.diag(self.noise.add(z[:, 0]))
+            R = np.diag(self.noise.add(z[:, 0])) if self.params.noise == "online" else np.diag(self.noise.prior)
             for f in imm.filters:
                 f.R = R
         imm.predict(u=np.array([[float(accel)]]))

@@ -71,3 +71,19 @@ def test_a_crest_is_followed_not_rejected():
     tr, est = run(pitch, np.full(len(t), H0), np.gradient(body, DT), noise_deg=0.1)
     assert len(tr.nis) >= len(t) - 3  # fused: at most the 0.1 % the chi-square gate rejects by chance
     assert np.max(np.abs(np.degrees(est[100:, 0] - pitch[100:]))) < 0.5  # 3 deg of crest, 2.4 deg/s at most
+
+
+def test_a_detector_with_its_own_fit_gives_its_measured_noise_and_others_learn_it():
+    """CLGo's tracker fit measured its errors against the truth: tracked-imu uses those variances
+    (an online estimate reads CLGo's slowly varying error as pitch); oracle-2d has no fit, so its
+    noise is learnt."""
+    from perception.detector import create
+    from perception.imu_tracker import fitted_noise
+    from perception.pipeline import PerceptionPipeline
+    from perception.tracker import TrackerParams
+
+    R = TrackerParams.load().R
+    assert fitted_noise(create("clgo")) == pytest.approx((R[1][1], R[0][0]))
+    assert fitted_noise(create("oracle-2d")) is None
+    pipe = PerceptionPipeline(create("clgo"), "tracked-imu")
+    assert pipe.tracker.fitted_noise is not None

@@ -9,9 +9,12 @@ from perception.tracker import PoseTracker, TrackerParams
 MOUNT_H, MOUNT_P = 1.55, math.radians(2.0)
 
 
-def run(signal_deg, noise_deg, seed=0, outliers=()):
+def run(signal_deg, noise_deg, seed=0, outliers=(), noise="fitted"):
+    """``noise="online"``: the tracker as another detector than the fitted one gets it (params_for)."""
+    import dataclasses
+
     rng = np.random.default_rng(seed)
-    tr = PoseTracker(TrackerParams.load())
+    tr = PoseTracker(dataclasses.replace(TrackerParams.load(), noise=noise))
     tr.set_mount(MOUNT_H, MOUNT_P)
     tr.reset()
     est, meas = [], []
@@ -66,10 +69,11 @@ def test_the_fit_is_keyed_by_the_detector_and_a_mismatch_warns(tmp_path, monkeyp
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         shipped = tracker.params_for(clgo)  # the shipped file was fitted to the shipped weights: no warning
-    assert shipped.detector == "clgo"
+    assert shipped.detector == "clgo" and shipped.noise == "fitted"
     oracle = create("oracle-2d")
-    with pytest.warns(UserWarning, match="fitted to clgo .* not to detector oracle-2d .*tracker_fit --detector oracle-2d"):
-        tracker.params_for(oracle)
+    with pytest.warns(UserWarning, match="fitted to clgo .* not to detector oracle-2d.*online.*tracker_fit --detector oracle-2d"):
+        borrowed = tracker.params_for(oracle)
+    assert borrowed.noise == "online" and tracker.matching_params(oracle) is None  # another's R is not used
     # a file fitted to the detector at hand is found by its key and used, silently
     monkeypatch.setattr(tracker, "PARAMS_DIR", tmp_path)
     own = {**json.loads(tracker.PARAMS_FILE.read_text()), "R": [[1e-4, 0.0], [0.0, 1e-6]]}
@@ -131,12 +135,13 @@ def test_tracker_report_gives_the_pitch_ratios_the_chi_square_share_and_the_scor
 
 
 def test_the_detectors_noise_is_learnt_online_within_ten_percent():
-    """One fit (CLGo's R, 0.34 deg) serves detectors of any accuracy: the noise in use follows the
-    detector's own white noise, 0.1 or 0.4 deg, within 10 %, with the pitch moving under it."""
+    """One fit (CLGo's motion model) serves detectors of any accuracy: for a detector without its
+    own fit, the noise in use follows the detector's white noise, 0.1 or 0.4 deg, within 10 %, with
+    the pitch moving under it (CLGo's fitted 0.34 deg is only the prior)."""
     t = np.arange(600) * 0.05
     truth = 2.0 + 0.5 * np.sin(2 * np.pi * 0.2 * t)
     for noise in (0.1, 0.4):
-        _, _, tr = run(truth, noise, seed=3)
+        _, _, tr = run(truth, noise, seed=3, noise="online")
         assert math.degrees(math.sqrt(tr.R[1, 1])) == pytest.approx(noise, rel=0.1)
 
 
@@ -149,7 +154,7 @@ def test_a_bump_is_followed_and_a_smooth_road_smoothed():
     truth = np.full(len(t), 2.0)
     bump = (t >= 10.0) & (t < 10.3)
     truth[bump] += 0.8 * np.sin(np.pi * (t[bump] - 10.0) / 0.3)
-    est, meas, tr = run(truth, 0.1, seed=4)
+    est, meas, tr = run(truth, 0.1, seed=4, noise="online")
     err, raw = np.abs(est - truth), np.abs(meas - truth)
     assert np.sqrt(np.mean(err[40:] ** 2)) < 0.7 * np.sqrt(np.mean(raw[40:] ** 2))
     near = (t >= 9.8) & (t < 10.8)
@@ -164,6 +169,6 @@ def test_a_rough_road_is_not_smoothed_into_a_worse_estimate():
     x = np.zeros(600)
     for k in range(1, len(x)):
         x[k] = 0.66 * x[k - 1] + rng.normal(0, 0.24 * math.sqrt(1 - 0.66 ** 2))
-    est, meas, _ = run(2.0 + x, 0.1, seed=6)
+    est, meas, _ = run(2.0 + x, 0.1, seed=6, noise="online")
     truth = 2.0 + x
     assert np.sqrt(np.mean((est[40:] - truth[40:]) ** 2)) <= 1.05 * np.sqrt(np.mean((meas[40:] - truth[40:]) ** 2))
