@@ -172,3 +172,15 @@ def test_a_rough_road_is_not_smoothed_into_a_worse_estimate():
     est, meas, _ = run(2.0 + x, 0.1, seed=6, noise="online")
     truth = 2.0 + x
     assert np.sqrt(np.mean((est[40:] - truth[40:]) ** 2)) <= 1.05 * np.sqrt(np.mean((meas[40:] - truth[40:]) ** 2))
+
+
+def test_a_static_load_step_is_absorbed_within_two_seconds():
+    """A load put in at 10 s lifts the nose by 0.8 deg for good: the jump mode takes the new level
+    within 2 s; a level that only random-walked lagged such steps (round 8's runs at 0.1 deg:
+    mount_shift 1.35 x and loaded_car 1.30 x the raw error)."""
+    t = np.arange(400) * 0.05
+    truth = np.where(t < 10, 2.0, 1.2)
+    for noise in ("fitted", "online"):
+        est, _, tr = run(truth, 0.1, seed=7, noise=noise)
+        after = (t >= 12) & (t < 15)
+        assert np.max(np.abs(est[after] - truth[after])) < 0.25, noise
