@@ -6,7 +6,9 @@ Every episode's trace holds what the pose trackers are given each frame: the det
 estimate (``pitch_est``, ``height_est``), the acceleration the tyres achieved (``accel``) and the
 IMU's pitch rate (``gyro_pitch_rate``), beside the true pose of the frame. This feeds them, frame
 by frame, to today's ``tracked`` and ``tracked-imu`` filters and reports per scenario the pitch RMS
-error of the raw estimate and of each filter (the seeds' mean) and their ratios. The car's path is
+error of the raw estimate and of each filter (the seeds' mean) and their ratios, beside the ratio
+of an oracle-model filter (:func:`oracle_model_rms`: what a filter that knew the pitch's own
+statistics would reach; near 1 where no tracker can help). The car's path is
 the recorded one (in closed loop a tracker's pose would move it slightly, and the run's own
 ``tracked`` rows measure that); the truth is each frame's, as in the episode's
 ``pitch_rms_error_deg``. The trackers get the measurement noise the pipeline would give them: the
@@ -62,6 +64,34 @@ def noise_models(episode: dict):
         return params_for(det), fitted_noise(det)
 
 
+def oracle_model_rms(truth: np.ndarray, raw: np.ndarray, order: int = 2) -> float:
+    """The pitch RMS error [deg] of a causal Kalman filter that knows the pitch's own statistics:
+    an AR(``order``) model fitted to this episode's true pitch, and the raw estimate's error
+    variance as white noise. Not a strict bound (the pitch is neither AR nor stationary), but what
+    any causal filter given only these estimates can hope for: where it is near the raw error (a
+    rough road, whose pitch decorrelates within a few frames), no tracker can smooth much."""
+    ok = np.isfinite(raw) & np.isfinite(truth)
+    x, z = truth[ok] - truth[ok].mean(), raw[ok] - truth[ok].mean()
+    if len(x) < 10 * order:
+        return math.nan
+    X = np.column_stack([x[order - 1 - i:len(x) - 1 - i] for i in range(order)])
+    a, *_ = np.linalg.lstsq(X, x[order:], rcond=None)
+    q = max(float(np.var(x[order:] - X @ a)), 1e-16)
+    r = max(float(np.var(z - x)), 1e-16)
+    F = np.vstack([a, np.eye(order)[:-1]])
+    H = np.eye(order)[:1]
+    s, P = np.zeros(order), np.eye(order) * max(float(np.var(x)), 1e-12)
+    out = np.empty(len(x))
+    for k in range(len(x)):
+        s, P = F @ s, F @ P @ F.T
+        P[0, 0] += q
+        K = P @ H.T / ((H @ P @ H.T).item() + r)
+        s = s + (K * (z[k] - s[0])).ravel()
+        P = P - K @ H @ P
+        out[k] = s[0]
+    return math.degrees(float(np.sqrt(np.mean((out - x) ** 2))))
+
+
 def replay(episode: dict, calibration: tuple[float, float], models=None) -> dict | None:
     """Pitch RMS errors [deg] of the raw estimate and both trackers on one episode (None: no inputs).
     ``models``: :func:`noise_models`'s answer for the episode's detector (made here when None)."""
@@ -91,7 +121,7 @@ def replay(episode: dict, calibration: tuple[float, float], models=None) -> dict
     def rms(x):
         return math.degrees(float(np.sqrt(np.nanmean((np.asarray(x) - truth) ** 2))))
 
-    return {"raw": rms(raw), "tracked": rms(out_v), "tracked-imu": rms(out_i),
+    return {"raw": rms(raw), "tracked": rms(out_v), "tracked-imu": rms(out_i), "oracle_model": oracle_model_rms(truth, raw),
             "nis_tracked": float(np.mean(vision.nis)) if vision.nis else math.nan,
             "nis_tracked-imu": float(np.mean(imu.nis)) if imu.nis else math.nan}
 
@@ -129,17 +159,18 @@ def report(episodes, pose: str = "predicted") -> list[dict]:
     for sc in sorted(per):
         m = {k: float(np.mean([r[k] for r in per[sc]])) for k in per[sc][0]}
         rows.append({"scenario": sc, "episodes": len(per[sc]), **m,
-                     "tracked_ratio": m["tracked"] / m["raw"], "tracked-imu_ratio": m["tracked-imu"] / m["raw"]})
+                     "tracked_ratio": m["tracked"] / m["raw"], "tracked-imu_ratio": m["tracked-imu"] / m["raw"],
+                     "oracle_model_ratio": m["oracle_model"] / m["raw"]})
     return rows
 
 
 def text(name: str, rows: list[dict]) -> str:
     lines = [name, f"{'scenario':<20}{'n':>3}{'pitch RMS [deg]: raw':>22}{'tracked':>9}{'imu':>8}{'ratio t':>9}"
-                   f"{'ratio i':>9}{'NIS t':>7}{'NIS i':>7}"]
+                   f"{'ratio i':>9}{'NIS t':>7}{'NIS i':>7}{'oracle-model':>14}"]
     for r in rows:
         lines.append(f"{r['scenario']:<20}{r['episodes']:>3}{r['raw']:>22.3f}{r['tracked']:>9.3f}{r['tracked-imu']:>8.3f}"
                      f"{r['tracked_ratio']:>9.2f}{r['tracked-imu_ratio']:>9.2f}{r['nis_tracked']:>7.2f}"
-                     f"{r['nis_tracked-imu']:>7.2f}")
+                     f"{r['nis_tracked-imu']:>7.2f}{r['oracle_model_ratio']:>14.2f}")
     if rows:
         t = np.array([r["tracked_ratio"] for r in rows])
         i = np.array([r["tracked-imu_ratio"] for r in rows])

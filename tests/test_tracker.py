@@ -184,3 +184,37 @@ def test_a_static_load_step_is_absorbed_within_two_seconds():
         est, _, tr = run(truth, 0.1, seed=7, noise=noise)
         after = (t >= 12) & (t < 15)
         assert np.max(np.abs(est[after] - truth[after])) < 0.25, noise
+
+
+def test_a_recorded_episode_replays_through_both_trackers_like_the_run():
+    """The trace carries the trackers' inputs: replaying a tracked episode's own inputs through a
+    fresh tracker gives the pose the run used, frame by frame."""
+    from evaluation.episode import run_episode
+    from evaluation.jobs import Job
+    from evaluation.tracker_replay import _calibration, noise_models, replay
+
+    res = run_episode(Job("speed_bumps", "oracle-2d", "tracked", 0, 0, detector_args=(("pose_noise_pitch_deg", 0.2),),
+                          max_steps=80), image_size=(48, 64))
+    tr = res["trace"]
+    params, imu_noise = noise_models(res)
+    assert params.noise == "online" and imu_noise is None  # oracle-2d has no fit of its own
+    tracker = PoseTracker(params)
+    tracker.set_mount(*_calibration("speed_bumps"))
+    again = [tracker.update(Pose(h, p), a).pitch_rad for h, p, a in zip(tr["height_est"], tr["pitch_est"], tr["accel"])]
+    assert np.allclose(again, tr["pitch_used"], atol=1e-12)
+    r = replay(res, _calibration("speed_bumps"), (params, imu_noise))
+    assert r["raw"] > 0 and 0 < r["tracked"] < 2 * r["raw"] and r["tracked-imu"] > 0
+
+
+def test_the_oracle_model_filter_matches_the_theory_for_an_ar1_pitch():
+    """AR(1) pitch (rho 0.66, 0.24 deg) under 0.1 deg of white noise: the steady-state Kalman error
+    is 0.088 deg (the rough-road case no tracker can smooth much), 0.88 of the raw error."""
+    from evaluation.tracker_replay import oracle_model_rms
+
+    rng = np.random.default_rng(8)
+    x = np.zeros(20000)
+    for k in range(1, len(x)):
+        x[k] = 0.66 * x[k - 1] + rng.normal(0, 0.24 * math.sqrt(1 - 0.66 ** 2))
+    truth = np.radians(x)
+    raw = truth + np.radians(rng.normal(0, 0.1, len(x)))
+    assert oracle_model_rms(truth, raw, order=1) == pytest.approx(0.088, abs=0.004)
