@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -128,6 +127,14 @@ def table(res: dict, name_a: str, name_b: str) -> str:
 
 
 def main(argv=None) -> int:
+    from perception.cli import main_status
+
+    return main_status(_main, argv)
+
+
+def _main(argv=None) -> int:
+    from perception.cli import check_output_file, input_errors
+
     p = argparse.ArgumentParser(prog="python -m evaluation.ab", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("a", help="run A: a run_eval.py --out directory")
@@ -137,19 +144,12 @@ def main(argv=None) -> int:
     p.add_argument("--pose-a", default=None, help="pair A's episodes of this pose source ...")
     p.add_argument("--pose-b", default=None, help="... with B's of this one (e.g. predicted and tracked of one run)")
     args = p.parse_args(argv)
-    try:
-        from perception.cli import check_output_file
-
+    with input_errors():
         check_output_file(args.json)
         a, b = load_episodes(args.a), load_episodes(args.b)
         results = [ab(a, b, m, args.pose_a, args.pose_b) for m in args.metric]
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if not any(r["rows"] for r in results):
-        print(f"error: {args.a} and {args.b} share no episode (same scenarios, pose sources, agent and seeds?)",
-              file=sys.stderr)
-        return 2
+        if not any(r["rows"] for r in results):
+            raise ValueError(f"{args.a} and {args.b} share no episode (same scenarios, pose sources, agent and seeds?)")
     print("\n\n".join(table(r, args.a, args.b) for r in results))
     if args.json:
         atomic_write_text(args.json, json.dumps({"a": args.a, "b": args.b, "metrics": results}, indent=1))
