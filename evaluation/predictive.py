@@ -5,7 +5,8 @@
 
 Open-loop lane metrics are known to predict closed-loop driving poorly; this measures how well
 each of ours does. A *row* is one scenario x detector x pose source x sweep point of the runs
-given (its episodes' mean over seeds). For each measure, Kendall's tau-b (ties counted, as
+given (its episodes' mean over seeds); a detector with other arguments (another checkpoint:
+``--detector-arg weights=...``) is another detector. For each measure, Kendall's tau-b (ties counted, as
 ``scipy.stats.kendalltau``) between the measure and the row's composite score, signed so that
 +1 means "the better the measure, the better the drive" (an error's tau is negated), with a 95 %
 bootstrap interval over *scenarios* (scenarios drawn with replacement, every row of a drawn
@@ -56,11 +57,13 @@ def rows(episodes: list[dict], no_sweeps: bool = False, drop=()) -> list[dict]:
     for e in episodes:
         if e.get("failed") or e["detector"] in drop or (no_sweeps and e.get("sweep")):
             continue
-        key = (e["scenario"], e["detector"], e["pose"], json.dumps(e.get("sweep")), e.get("agent"))
+        args = json.dumps((e.get("config") or {}).get("detector_args") or {}, sort_keys=True)
+        key = (e["scenario"], e["detector"], args, e["pose"], json.dumps(e.get("sweep")), e.get("agent"))
         groups.setdefault(key, []).append(e)
     out = []
-    for (sc, det, pose, sweep, agent), es in sorted(groups.items()):
-        r = {"scenario": sc, "detector": det, "pose": pose, "sweep": json.loads(sweep), "agent": agent,
+    for (sc, det, args, pose, sweep, agent), es in sorted(groups.items()):
+        r = {"scenario": sc, "detector": det, "detector_args": json.loads(args), "pose": pose,
+             "sweep": json.loads(sweep), "agent": agent,
              "score": float(np.mean([e["composite"] for e in es]))}
         for name, get, _ in MEASURES:
             v = [get(e) for e in es]

@@ -42,3 +42,13 @@ def test_cli_writes_json_and_refuses_too_few_rows(tmp_path, capsys):
     assert "too few to rank" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([str(d), "--boot", "5"])
+
+
+def test_checkpoints_of_one_detector_are_rows_of_their_own():
+    """Two weights files of clgo are two detectors to rank, not one row averaged over both."""
+    eps = _episodes(n_scen=3, seeds=1)
+    other = [{**e, "config": {"detector_args": {"weights": "runs/cand.pt"}}, "composite": e["composite"] - 5}
+             for e in eps]
+    table = rows(eps + other)
+    assert len(table) == 2 * len(rows(eps))
+    assert {json.dumps(r["detector_args"]) for r in table} == {"{}", '{"weights": "runs/cand.pt"}'}
