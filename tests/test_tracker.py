@@ -218,3 +218,15 @@ def test_the_oracle_model_filter_matches_the_theory_for_an_ar1_pitch():
     truth = np.radians(x)
     raw = truth + np.radians(rng.normal(0, 0.1, len(x)))
     assert oracle_model_rms(truth, raw, order=1) == pytest.approx(0.088, abs=0.004)
+
+
+def test_a_crest_is_followed_not_rejected():
+    """Over a crest the camera's pitch relative to the road ahead swings by 1.5 deg within a couple
+    of seconds: pitch the road causes, which the filter must follow, never gate as an outlier
+    and start again from."""
+    t = np.arange(400) * 0.05
+    truth = 2.0 + 1.5 * np.exp(-(((t - 10) / 1.0) ** 2))
+    for noise in ("fitted", "online"):
+        est, _, tr = run(truth, 0.1, seed=9, noise=noise)
+        assert tr.rejected_total == 0, noise
+        assert np.max(np.abs(est[40:] - truth[40:])) < 0.5, noise
