@@ -101,9 +101,9 @@ class ImuPoseTracker:
             kf.x = np.zeros((4, 1))
             kf.P = np.diag(P_INIT)
             filters.append(kf)
-        s = self.p.stay
-        M = np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
-        self.imm = IMMEstimator(filters, [0.9, 0.05, 0.05], M)
+        from .tracker import imm_transitions
+
+        self.imm = IMMEstimator(filters, [0.9, 0.05, 0.05], imm_transitions(self.p.stay))
         self.noise.reset()
         self.initialised = False
         self.rejects = 0

@@ -153,8 +153,14 @@ class Modes:
     stay: tuple = (0.99, 0.8, 0.8)
 
     def transitions(self) -> np.ndarray:
-        s = self.stay
-        return np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
+        return imm_transitions(self.stay)
+
+
+def imm_transitions(stay) -> np.ndarray:
+    """The mode transition matrix of (smooth, rough, step) from each mode's probability to stay:
+    a smooth road leaves to rough twice as often as to a step, and both return to smooth."""
+    s = stay
+    return np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
 
 
 #: the floor of the online noise estimate (height m, pitch rad)
@@ -216,7 +222,6 @@ class PoseTracker:
         self.initialised = False
         self.rejects = 0
         self.rejected_total = 0
-        self.last_distance = 0.0
         self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
 
     @property
@@ -248,7 +253,6 @@ class PoseTracker:
             H = imm.filters[0].H
             y = z - H @ imm.x_prior
             d2 = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, y)).item()
-            self.last_distance = d2
             self.nis.append(d2)
             rough = imm.filters[1]
             y1 = z - H @ rough.x
@@ -264,11 +268,6 @@ class PoseTracker:
                         f.P = f.P + np.diag(P0)
                     self.rejects = 0
         return self.estimate()
-
-    @property
-    def mode_probabilities(self) -> np.ndarray:
-        """The probability of each of the :class:`Modes` (smooth, rough, jump) now."""
-        return self.imm.mu.copy()
 
     def estimate(self) -> Pose:
         x = self.imm.x[:, 0]

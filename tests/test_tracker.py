@@ -147,9 +147,9 @@ def test_the_detectors_noise_is_learnt_online_within_ten_percent():
 
 def test_a_bump_is_followed_and_a_smooth_road_smoothed():
     """On a smooth road with a bump (a 0.8 deg pitch transient of 0.3 s, faster than the fitted
-    suspension model), the filter switches to its rough mode in the bump and stays better than the
-    raw 0.1 deg estimate over the whole drive and near the bump; without the modes (the fitted
-    model alone) it lagged such bumps to 2.6 x the raw error on the speed_bumps scenario."""
+    suspension model), the filter (its rough mode) follows the bump and stays better than the raw
+    0.1 deg estimate over the whole drive and near the bump; without the modes (the fitted model
+    alone) it lagged such bumps to 2.6 x the raw error on the speed_bumps scenario."""
     t = np.arange(400) * 0.05
     truth = np.full(len(t), 2.0)
     bump = (t >= 10.0) & (t < 10.3)
