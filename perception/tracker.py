@@ -148,6 +148,11 @@ class Modes:
     """
     smooth_dev: float = 0.1
     rough_dev: float = 30.0
+    #: the deviation's process noise grows with the acceleration, as ``(accel_noise * b * u)^2`` a
+    #: frame on top of the mode's: the fitted gain ``b`` is one car's at one load, and a loaded car
+    #: or a harder stop pitches otherwise (replays: loaded_car 0.74 -> 0.70 of raw at 0.1 deg,
+    #: CLGo's hard_accel_brake 0.96 -> 0.83; the flat roads unchanged)
+    accel_noise: float = 3.0
     level_step: tuple = (0.0005, math.radians(0.01))
     level_jump: tuple = (0.03, math.radians(0.5))
     stay: tuple = (0.99, 0.8, 0.8)
@@ -218,6 +223,7 @@ class PoseTracker:
             kf.P = np.diag(P0)
             filters.append(kf)
         self.imm = IMMEstimator(filters, [0.9, 0.05, 0.05], m.transitions())
+        self._mode_q = [f.Q.copy() for f in filters]  # each mode's process noise without the acceleration's part
         self.noise.reset()
         self.initialised = False
         self.rejects = 0
@@ -248,6 +254,11 @@ class PoseTracker:
             R = np.diag(self.noise.add(z[:, 0])) if self.params.noise == "online" else np.diag(self.noise.prior)
             for f in imm.filters:
                 f.R = R
+        accel = float(accel) if math.isfinite(accel) else 0.0
+        g = self.modes.accel_noise * np.array(self.params.B, float)[:, 0] * accel
+        excite = np.diag([0.0, g[1] ** 2, 0.0, g[3] ** 2])
+        for f, q in zip(imm.filters, self._mode_q):
+            f.Q = q + excite
         imm.predict(u=np.array([[float(accel)]]))
         if measured:
             H = imm.filters[0].H
