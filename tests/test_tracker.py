@@ -230,3 +230,26 @@ def test_a_crest_is_followed_not_rejected():
         est, _, tr = run(truth, 0.1, seed=9, noise=noise)
         assert tr.rejected_total == 0, noise
         assert np.max(np.abs(est[40:] - truth[40:])) < 0.5, noise
+
+
+def test_replay_of_a_run_without_the_trackers_inputs_is_one_line_and_exit_2(tmp_path, capsys):
+    import json
+
+    from evaluation.tracker_replay import main
+
+    d = tmp_path / "run"
+    (d / "episodes").mkdir(parents=True)
+    ep = {"key": "k", "scenario": "flat_straight", "detector": "oracle-2d", "pose": "predicted",
+          "trace": {"t": [0.05], "pitch_true": [0.0]}}  # an old trace: no accel, gyro, raw height
+    (d / "episodes" / "k.json").write_text(json.dumps(ep))
+    (d / "results.json").write_text(json.dumps({"episodes": [ep]}))
+    assert main([str(d)]) == 2
+    assert "trackers' inputs" in capsys.readouterr().err
+
+
+def test_a_nan_acceleration_does_not_poison_the_filter():
+    tr = PoseTracker(TrackerParams.load())
+    tr.set_mount(MOUNT_H, MOUNT_P)
+    for k in range(30):
+        p = tr.update(Pose(MOUNT_H, MOUNT_P), math.nan if k == 10 else 0.0)
+    assert math.isfinite(p.pitch_rad) and abs(p.pitch_rad - MOUNT_P) < math.radians(0.1)
