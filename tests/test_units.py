@@ -57,6 +57,8 @@ def _info(pose: Pose) -> dict:
 
 
 def test_tracked_means_the_estimate_filtered_over_time():
+    """oracle has no tracker fit of its own, so ``tracked`` learns its noise from its first frames
+    (the first fit after 20 frames); from 2 s on it is well under the raw estimate's error."""
     true = Pose(1.55, math.radians(2.0))
     obs = {"image": np.zeros((360, 480, 3), np.uint8)}
     pipes = {src: PerceptionPipeline(create("oracle", pose_noise_pitch_deg=0.5, seed=1), src)
@@ -64,14 +66,14 @@ def test_tracked_means_the_estimate_filtered_over_time():
     err = {src: [] for src in pipes}
     for src, pipe in pipes.items():
         pipe.reset()
-        for k in range(60):
+        for k in range(120):
             info = dict(_info(true), t=0.05 * k)
             d = pipe(obs, info)
             err[src].append(abs(d.pose.pitch_rad - true.pitch_rad))
             if src == "tracked" and k > 0:  # the detector's own estimate rides along, unfiltered
                 assert d.estimated_pose is not None and d.estimated_pose != d.pose
     assert max(err["gt"]) == 0.0
-    assert np.mean(err["tracked"][20:]) < 0.5 * np.mean(err["predicted"][20:])
+    assert np.mean(err["tracked"][40:]) < 0.5 * np.mean(err["predicted"][40:])
 
 
 def test_pose_dependent_detector_is_refused_for_estimated_pose_sources():
