@@ -123,6 +123,26 @@ def measure(weights: str, frames: int, repeats: int, threads: int) -> list[tuple
     return rows
 
 
+MATMUL_N = 1024
+
+
+def matmul_gflops(threads: int, repeats: int, n: int = MATMUL_N) -> float:
+    """What this machine's float32 matmul reaches on ``threads`` threads [GFLOP/s], median over
+    repeats: the ceiling a convolutional net's FLOP rate is read against."""
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    rates = []
+    for _ in range(repeats):
+        k, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < 0.5:
+            a @ b
+            k += 1
+        rates.append(2 * n ** 3 * k / (time.perf_counter() - t0) / 1e9)
+    return statistics.median(rates)
+
+
 def _weights_exist(weights: str) -> bool:
     try:
         load_model(weights)
@@ -143,7 +163,9 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args()
+    before = matmul_gflops(a.threads, a.repeats)
     rows = measure(a.weights, a.frames, a.repeats, a.threads)
+    gemm = statistics.median([before, matmul_gflops(a.threads, a.repeats)])  # around the rows: the same run
     base = {part: f for part, name, f in rows if name == "fp32"}
     print(f"threads {a.threads}, batch 1, 360x480; cpu capability: "
           f"{getattr(torch.backends.cpu, 'get_cpu_capability', lambda: '?')()}")
@@ -153,6 +175,15 @@ def main() -> None:
     fps = {(part, name): f for part, name, f in rows}
     if ("detector", "onnx") in fps:
         print(f"detector call, onnx / fused-cl: {fps['detector', 'onnx'] / fps['detector', 'fused-cl']:.2f}")
+    from perception.clgo.complexity import complexity
+
+    gflop = 2 * complexity(_load(a.weights).cfg)["macs_G"]  # per frame, both stages and the IPM
+    print(f"FLOP rate against a {MATMUL_N}x{MATMUL_N} float32 matmul on {a.threads} threads ({gemm:.1f} GFLOP/s, "
+          f"measured before and after the rows; CLGo {gflop:.3f} GFLOP a frame):")
+    for mode in ("onnx", "fused-cl", "fp32"):
+        if ("detector", mode) in fps:
+            rate = gflop * fps["detector", mode]
+            print(f"  detector call, {mode:<9}{rate:>7.1f} GFLOP/s  {rate / gemm:.2f} x the matmul (target >= 0.8)")
 
 
 if __name__ == "__main__":
