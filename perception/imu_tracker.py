@@ -91,7 +91,7 @@ class ImuPoseTracker:
         self.mount = (float(height_m), float(pitch_rad))
 
     def reset(self) -> None:
-        from filterpy.kalman import IMMEstimator
+        from .tracker import make_imm
 
         filters = []
         for _ in range(3):
@@ -101,18 +101,11 @@ class ImuPoseTracker:
             kf.x = np.zeros((4, 1))
             kf.P = np.diag(P_INIT)
             filters.append(kf)
-        from .tracker import imm_transitions
-
-        self.imm = IMMEstimator(filters, [0.9, 0.05, 0.05], imm_transitions(self.p.stay))
+        self.imm = make_imm(filters, self.p.stay)
         self.noise.reset()
         self.initialised = False
         self.rejects = 0
         self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
-
-    @property
-    def kf(self):
-        """The smooth mode's filter (its ``R`` is the noise in use)."""
-        return self.imm.filters[0]
 
     @property
     def R(self) -> np.ndarray:
@@ -160,19 +153,16 @@ class ImuPoseTracker:
         omega = float(rate) if rate is not None else 0.0
         self._predict(omega, dt)
         if measured:
-            imm, H = self.imm, self.imm.filters[0].H
-            nu = z - H @ imm.x_prior
-            d2 = float((nu.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, nu)).item())
-            self.nis.append(d2)
-            rough = imm.filters[1]
-            y1 = z - H @ rough.x
-            if (y1.T @ np.linalg.solve(H @ rough.P @ H.T + R, y1)).item() <= 4 * self.gate:
-                imm.update(z)
+            from .tracker import fuse
+
+            nis, fused = fuse(self.imm, z, R, self.gate)
+            self.nis.append(nis)
+            if fused:
                 self.rejects = 0
             else:
                 self.rejects += 1
                 if self.rejects >= self.p.max_rejects:  # lost: widen, do not forget what is known
-                    for kf in imm.filters:
+                    for kf in self.imm.filters:
                         kf.P[0, 0] += math.radians(0.5) ** 2
                         kf.P[2, 2] += 0.05 ** 2
                         kf.P[3, 3] += 0.03 ** 2

@@ -157,15 +157,31 @@ class Modes:
     level_jump: tuple = (0.03, math.radians(0.5))
     stay: tuple = (0.99, 0.8, 0.8)
 
-    def transitions(self) -> np.ndarray:
-        return imm_transitions(self.stay)
 
+def make_imm(filters: list, stay):
+    """filterpy's IMM over the (smooth, rough, step) filters, starting mostly smooth; ``stay`` is
+    each mode's probability to hold for another frame: a smooth road leaves to rough twice as often
+    as to a step, and both return to smooth."""
+    from filterpy.kalman import IMMEstimator
 
-def imm_transitions(stay) -> np.ndarray:
-    """The mode transition matrix of (smooth, rough, step) from each mode's probability to stay:
-    a smooth road leaves to rough twice as often as to a step, and both return to smooth."""
     s = stay
-    return np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
+    M = np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
+    return IMMEstimator(filters, [0.9, 0.05, 0.05], M)
+
+
+def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float) -> tuple[float, bool]:
+    """One measurement ``z`` into a predicted :func:`make_imm` (every mode's ``H`` alike): the
+    normalised innovation squared against the mixed prior, and whether ``z`` was fused; one that
+    even the rough mode (filter 1) cannot explain (beyond ``4 * gate``) is not."""
+    H = imm.filters[0].H
+    y = z - H @ imm.x_prior
+    nis = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, y)).item()
+    rough = imm.filters[1]
+    y1 = z - H @ rough.x
+    if (y1.T @ np.linalg.solve(H @ rough.P @ H.T + R, y1)).item() > 4 * gate:
+        return nis, False
+    imm.update(z)
+    return nis, True
 
 
 #: the floor of the online noise estimate (height m, pitch rad)
@@ -198,8 +214,6 @@ class PoseTracker:
         self.params.mount_height_m, self.params.mount_pitch_rad = float(height_m), float(pitch_rad)
 
     def reset(self) -> None:
-        from filterpy.kalman import IMMEstimator
-
         p, m = self.params, self.modes
         Q = np.array(p.Q, float)
         filters = []
@@ -222,8 +236,9 @@ class PoseTracker:
             kf.x = np.zeros((4, 1))
             kf.P = np.diag(P0)
             filters.append(kf)
-        self.imm = IMMEstimator(filters, [0.9, 0.05, 0.05], m.transitions())
+        self.imm = make_imm(filters, m.stay)
         self._mode_q = [f.Q.copy() for f in filters]  # each mode's process noise without the acceleration's part
+        self._b_dev = np.array(p.B, float)[[1, 3], 0]  # the fitted gains of the deviations (height, pitch)
         self.noise.reset()
         self.initialised = False
         self.rejects = 0
@@ -255,20 +270,15 @@ class PoseTracker:
             for f in imm.filters:
                 f.R = R
         accel = float(accel) if math.isfinite(accel) else 0.0
-        g = self.modes.accel_noise * np.array(self.params.B, float)[:, 0] * accel
-        excite = np.diag([0.0, g[1] ** 2, 0.0, g[3] ** 2])
+        g = self.modes.accel_noise * self._b_dev * accel
+        excite = np.diag([0.0, g[0] ** 2, 0.0, g[1] ** 2])
         for f, q in zip(imm.filters, self._mode_q):
             f.Q = q + excite
-        imm.predict(u=np.array([[float(accel)]]))
+        imm.predict(u=np.array([[accel]]))
         if measured:
-            H = imm.filters[0].H
-            y = z - H @ imm.x_prior
-            d2 = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, y)).item()
-            self.nis.append(d2)
-            rough = imm.filters[1]
-            y1 = z - H @ rough.x
-            if (y1.T @ np.linalg.solve(H @ rough.P @ H.T + R, y1)).item() <= 4 * self.gate:
-                imm.update(z)
+            nis, fused = fuse(imm, z, R, self.gate)
+            self.nis.append(nis)
+            if fused:
                 self.rejects = 0
             else:
                 self.rejects += 1
