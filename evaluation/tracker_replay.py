@@ -26,24 +26,26 @@ from pathlib import Path
 
 import numpy as np
 
-from clgo_env.atomic import atomic_write_text
-from perception.cli import check_output_file, input_errors, main_status
+from perception.cli import main_status
 from perception.types import Pose
 
 from .ab import load_episodes
 from .episode import lagged
+from .tracker_report import per_run
 
 NEEDS = ("pitch_est", "height_est", "accel", "gyro_pitch_rate", "pitch_true", "t")
 
 
-def _calibration(scenario: str) -> tuple[float, float]:
-    """The (height, pitch) the car believes in ``scenario`` (what the trackers relax to)."""
-    import scenarios
+def calibration(episode: dict) -> tuple[float, float]:
+    """The (height, pitch) the car believed in the episode (what the trackers relax to): the
+    scenario file the run loaded (``config.scenario``) at the episode's sweep point, as the env
+    reports it in ``info["calibration_*"]``."""
+    from scenarios import load
+    from scenarios.sweeps import apply_sweep
 
-    try:
-        sc = scenarios.load(scenario)
-    except Exception:
-        sc = scenarios.load(f"hard/{scenario}")
+    sc = load((episode.get("config") or {}).get("scenario", episode["scenario"]))
+    if episode.get("sweep"):
+        sc = apply_sweep(sc, *episode["sweep"])
     return sc.faults.calibration(sc.mount_height_m, sc.mount_pitch_rad)
 
 
@@ -92,9 +94,9 @@ def oracle_model_rms(truth: np.ndarray, raw: np.ndarray, order: int = 2) -> floa
     return math.degrees(float(np.sqrt(np.mean((out - x) ** 2))))
 
 
-def replay(episode: dict, calibration: tuple[float, float], models=None) -> dict | None:
+def replay(episode: dict, mount: tuple[float, float], models=None) -> dict | None:
     """Pitch RMS errors [deg] of the raw estimate and both trackers on one episode (None: no inputs).
-    ``models``: :func:`noise_models`'s answer for the episode's detector (made here when None)."""
+    ``mount``: the calibration the trackers relax to (:func:`calibration`); ``models``: :func:`noise_models`'s answer for the episode's detector (made here when None)."""
     from perception.imu_tracker import ImuPoseTracker
     from perception.tracker import PoseTracker
 
@@ -108,7 +110,7 @@ def replay(episode: dict, calibration: tuple[float, float], models=None) -> dict
     vision = PoseTracker(params)
     imu = ImuPoseTracker(fitted_noise=imu_noise)
     for f in (vision, imu):
-        f.set_mount(*calibration)
+        f.set_mount(*mount)
     out_v, out_i = [], []
     for k in range(len(t)):
         est = Pose(tr["height_est"][k], tr["pitch_est"][k])
@@ -147,12 +149,13 @@ def report(episodes, pose: str = "predicted") -> list[dict]:
         if e.get("failed") or e.get("pose") != pose:
             continue
         sc = e["scenario"]
-        if sc not in cal:
-            cal[sc] = _calibration(sc)
+        where = json.dumps([(e.get("config") or {}).get("scenario", sc), e.get("sweep")])
+        if where not in cal:
+            cal[where] = calibration(e)
         det = json.dumps([e["detector"], (e.get("config") or {}).get("detector_args")], sort_keys=True)
         if det not in models:
             models[det] = noise_models(e)
-        r = replay(e, cal[sc], models[det])
+        r = replay(e, cal[where], models[det])
         if r is not None:
             per[sc].append(r)
     rows = []
@@ -190,16 +193,9 @@ def _main(argv=None) -> int:
     p.add_argument("--pose", default="predicted", help="replay the episodes of this pose source (default: predicted)")
     p.add_argument("--json", default=None, help="also write the rows here")
     a = p.parse_args(argv)
-    with input_errors():
-        check_output_file(a.json)
-        res = {run: report(traced_episodes(run, a.pose), a.pose) for run in a.runs}
-        if not any(res.values()):
-            raise ValueError(f"no {a.pose} episodes with the trackers' inputs in their traces in the runs given "
-                             f"(runs recorded before the trace carried {', '.join(NEEDS[:4])} cannot be replayed)")
-    print("\n\n".join(text(run, rows) for run, rows in res.items()))
-    if a.json:
-        atomic_write_text(a.json, json.dumps(res, indent=1))
-    return 0
+    return per_run(a.runs, lambda run: report(traced_episodes(run, a.pose), a.pose), text, a.json,
+                   f"no {a.pose} episodes with the trackers' inputs in their traces in the runs given (runs "
+                   f"recorded before the trace carried {', '.join(NEEDS[:4])} cannot be replayed)")
 
 
 if __name__ == "__main__":

@@ -79,6 +79,21 @@ def text(name: str, rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def per_run(runs: list[str], compute, text_of, json_path: str | None, empty: str) -> int:
+    """The body of a per-run report CLI: ``compute(run)``'s rows for each run (bad input, or no
+    rows in any run (``empty``), is one line and exit 2), each run's ``text_of(run, rows)``, and
+    all rows written to ``json_path`` when given (checked before any work)."""
+    with input_errors():
+        check_output_file(json_path)
+        res = {run: compute(run) for run in runs}
+        if not any(res.values()):
+            raise ValueError(empty)
+    print("\n\n".join(text_of(run, rows) for run, rows in res.items()))
+    if json_path:
+        atomic_write_text(json_path, json.dumps(res, indent=1))
+    return 0
+
+
 def main(argv=None) -> int:
     return main_status(_main, argv)
 
@@ -89,15 +104,8 @@ def _main(argv=None) -> int:
     p.add_argument("runs", nargs="+", help="run_eval.py --out directories")
     p.add_argument("--json", default=None, help="also write the rows here")
     a = p.parse_args(argv)
-    with input_errors():
-        check_output_file(a.json)
-        res = {run: report(load_episodes(run)) for run in a.runs}
-        if not any(res.values()):
-            raise ValueError("no predicted, tracked or tracked-imu episodes in the runs given")
-    print("\n\n".join(text(run, rows) for run, rows in res.items()))
-    if a.json:
-        atomic_write_text(a.json, json.dumps(res, indent=1))
-    return 0
+    return per_run(a.runs, lambda run: report(load_episodes(run)), text, a.json,
+                   "no predicted, tracked or tracked-imu episodes in the runs given")
 
 
 if __name__ == "__main__":

@@ -191,7 +191,7 @@ def test_a_recorded_episode_replays_through_both_trackers_like_the_run():
     fresh tracker gives the pose the run used, frame by frame."""
     from evaluation.episode import run_episode
     from evaluation.jobs import Job
-    from evaluation.tracker_replay import _calibration, noise_models, replay
+    from evaluation.tracker_replay import calibration, noise_models, replay
 
     res = run_episode(Job("speed_bumps", "oracle-2d", "tracked", 0, 0, detector_args=(("pose_noise_pitch_deg", 0.2),),
                           max_steps=80), image_size=(48, 64))
@@ -199,10 +199,10 @@ def test_a_recorded_episode_replays_through_both_trackers_like_the_run():
     params, imu_noise = noise_models(res)
     assert params.noise == "online" and imu_noise is None  # oracle-2d has no fit of its own
     tracker = PoseTracker(params)
-    tracker.set_mount(*_calibration("speed_bumps"))
+    tracker.set_mount(*calibration(res))
     again = [tracker.update(Pose(h, p), a).pitch_rad for h, p, a in zip(tr["height_est"], tr["pitch_est"], tr["accel"])]
     assert np.allclose(again, tr["pitch_used"], atol=1e-12)
-    r = replay(res, _calibration("speed_bumps"), (params, imu_noise))
+    r = replay(res, calibration(res), (params, imu_noise))
     assert r["raw"] > 0 and 0 < r["tracked"] < 2 * r["raw"] and r["tracked-imu"] > 0
 
 
