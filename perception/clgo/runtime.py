@@ -162,27 +162,48 @@ def default_threads() -> int:
 class OnnxCLGo:
     """Both stages in ONNX Runtime sessions; outputs as NumPy arrays: the ``[B, M, ...]`` lane
     arrays under the names of :data:`LANE_OUTPUTS`, stage 1 also ``height`` [m] and ``pitch``
-    [rad] ``[B]``."""
+    [rad] ``[B]``.
+
+    The graphs' batch axis is symbolic. A batch of one frame (the closed loop's every call) runs on
+    sessions with that axis fixed to 1 (``add_free_dimension_override_by_name``): ONNX Runtime
+    then folds the graphs' shape arithmetic (about 300 small Shape/Gather/Concat/Reshape nodes a
+    frame, mostly the transformer's) into constants, the same outputs for about 1 ms less a stage
+    (``benchmarks/clgo_speed.py``). Other batch sizes run on sessions of the symbolic graphs,
+    made on first use."""
 
     def __init__(self, graphs: tuple[Path, Path], threads: int | None = None):
+        self.graphs = tuple(graphs)
+        self.threads = int(threads or default_threads())
+        self.sessions = self._sessions(batch=1)
+        self._any_batch = None
+
+    def _sessions(self, batch: int | None) -> list:
         import onnxruntime as ort
 
-        self.graphs = tuple(graphs)
         opts = ort.SessionOptions()
-        opts.intra_op_num_threads = int(threads or default_threads())
+        opts.intra_op_num_threads = self.threads
         opts.inter_op_num_threads = 1
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
-        self.threads = opts.intra_op_num_threads
-        self.sessions = [ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"]) for p in self.graphs]
+        if batch is not None:
+            opts.add_free_dimension_override_by_name("batch", batch)
+        return [ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"]) for p in self.graphs]
+
+    def _for(self, n: int) -> list:
+        if n == 1:
+            return self.sessions
+        if self._any_batch is None:
+            self._any_batch = self._sessions(batch=None)
+        return self._any_batch
 
     def stage1(self, images_u8: np.ndarray) -> dict:
         """``[B, H, W, 3]`` uint8 frames -> stage 1's lanes and pose."""
-        return dict(zip((*LANE_OUTPUTS, "height", "pitch"), self.sessions[0].run(None, {"image": images_u8})))
+        out = self._for(len(images_u8))[0].run(None, {"image": images_u8})
+        return dict(zip((*LANE_OUTPUTS, "height", "pitch"), out))
 
     def stage2(self, images_u8: np.ndarray, h, phi) -> dict:
         """Stage 2's lanes on the IPM of pose ``(h [B] m, phi [B] rad)``."""
-        out = self.sessions[1].run(None, {"image": images_u8, "h": np.asarray(h, np.float32).reshape(-1),
-                                          "phi": np.asarray(phi, np.float32).reshape(-1)})
+        out = self._for(len(images_u8))[1].run(None, {"image": images_u8, "h": np.asarray(h, np.float32).reshape(-1),
+                                                      "phi": np.asarray(phi, np.float32).reshape(-1)})
         return dict(zip(LANE_OUTPUTS, out))
