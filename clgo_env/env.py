@@ -16,6 +16,7 @@ from . import geometry
 from .render import Obstacle, RenderConfig, Renderer
 from .road import ROAD_END_MARGIN_M, Road
 from .imu import ACCEL_KEYS, GYRO_KEYS, Imu, ImuSpec
+from .ride_height import RideHeightSensors, RideHeightSpec, levelling_pose
 from .scenario import Scenario
 from .truth import annotate
 from .vehicle import Vehicle, VehicleParams
@@ -77,7 +78,10 @@ class LaneKeepingEnv(gym.Env):
     force over the mass, not speed x yaw rate, which a skid inflates) [m/s^2], ``steering`` (the
     commanded road-wheel angle) and ``road_wheel_angle`` (what the actuator reached) [rad], ``imu``
     (the car's IMU: ``pitch_rate``, ``yaw_rate`` [rad/s], ``accel_x``, ``accel_y``, ``accel_z``
-    [m/s^2, specific force], with a MEMS unit's errors, seeded: :mod:`clgo_env.imu`), ``cam_height`` [m],
+    [m/s^2, specific force], with a MEMS unit's errors, seeded: :mod:`clgo_env.imu`), ``ride_height``
+    (the axles' ride-height sensors: ``front``, ``rear`` suspension travel [m, positive = extended],
+    and the headlamp-levelling computation's camera ``pitch`` [rad] and ``height`` [m] from them at
+    the car's calibration, seeded: :mod:`clgo_env.ride_height`), ``cam_height`` [m],
     ``cam_pitch`` [rad, positive = down], ``lane_lines``/``lane_visibility`` and
     ``centre_lines``/``centre_visibility`` (ego ground frame, Apollo style), ``ego_centre``
     (the ego lane's centre line in the ego frame, ``[130, 3]``; ``ego_centre_points`` rows are
@@ -86,7 +90,8 @@ class LaneKeepingEnv(gym.Env):
     ``calibration_height``, ``calibration_pitch`` (what the car believes: the ``fixed`` pose), ``termination``.
     The sign convention: ``lateral_offset`` and every X are positive to the right.
 
-    ``imu`` (an :class:`ImuSpec`) sets the IMU's errors (``ImuSpec.exact()``: none).
+    ``imu`` (an :class:`ImuSpec`) sets the IMU's errors (``ImuSpec.exact()``: none);
+    ``ride_height`` (a :class:`RideHeightSpec`) the ride-height sensors' (``RideHeightSpec.exact()``: none).
 
     ``ground_truth=False`` skips the ground truth of the view (``lane_lines``, ``lane_visibility``,
     ``centre_lines``, ``centre_visibility``, ``ego_centre``, ``ego_centre_points`` are absent), which
@@ -108,7 +113,8 @@ class LaneKeepingEnv(gym.Env):
 
     def __init__(self, scenario: str | Scenario = "flat_straight", render_mode: str | None = None,
                  control: str = "steering+accel", image_size: tuple[int, int] = geometry.DEFAULT_SIZE,
-                 vehicle: VehicleParams | None = None, ground_truth: bool = True, imu: ImuSpec | None = None):
+                 vehicle: VehicleParams | None = None, ground_truth: bool = True, imu: ImuSpec | None = None,
+                 ride_height: RideHeightSpec | None = None):
         if isinstance(scenario, Scenario):
             self.scenario = scenario
         elif isinstance(scenario, (str, os.PathLike)):
@@ -132,6 +138,7 @@ class LaneKeepingEnv(gym.Env):
         self.vehicle = Vehicle(self.road, self.params, sc.faults.boot_kg, sc.faults.roof_kg)
         self.imu = Imu(imu or ImuSpec())
         self._imu: dict = {}
+        self.ride_height = RideHeightSensors(ride_height or RideHeightSpec())
         self.calibration = sc.faults.calibration(self.params.mount_height_m, self.params.mount_pitch_rad)
         self.dt = 1.0 / sc.policy_hz
         self.n_sub = max(1, int(round(SIM_HZ / sc.policy_hz)))
@@ -161,6 +168,8 @@ class LaneKeepingEnv(gym.Env):
         self.imu.reset(np.random.default_rng([0x494D55, seed]) if seed is not None
                        else np.random.default_rng(int(self.np_random.integers(2 ** 62))))
         self._imu = self.imu.read(self.vehicle.inertial(), self.dt)
+        self.ride_height.reset(np.random.default_rng([0x524854, seed]) if seed is not None
+                               else np.random.default_rng(int(self.np_random.integers(2 ** 62))))
         obs = self._observe()
         return obs, dict(self._info)
 
@@ -233,6 +242,12 @@ class LaneKeepingEnv(gym.Env):
                 return "struck" if from_behind and own_lane else "collision"
         return ""
 
+    def _ride_height(self) -> dict:
+        """The ride-height sensors' travels and the levelling's camera pose from them."""
+        out = self.ride_height.read(self.vehicle.travels())
+        h, phi = levelling_pose(out["front"], out["rear"], self.params, self.calibration)
+        return {**out, "height": h, "pitch": phi}
+
     @staticmethod
     def _pose_in_range(st) -> bool:
         try:
@@ -260,7 +275,7 @@ class LaneKeepingEnv(gym.Env):
             "target_speed": self.scenario.target_speed(self.t), "lane_width": self.road.lane_width,
             "mount_height": self.params.mount_height_m, "mount_pitch": self.params.mount_pitch_rad,
             "calibration_height": self.calibration[0], "calibration_pitch": self.calibration[1],
-            "steering": self._steer, "road_wheel_angle": st.steer, "imu": dict(self._imu), "termination": "",
+            "steering": self._steer, "road_wheel_angle": st.steer, "imu": dict(self._imu), "ride_height": self._ride_height(), "termination": "",
         }
         if self.ground_truth:  # the lines of the view: what perception is scored against
             gt = annotate(self.road, st.frame, s_ref, h, phi, self.K, out.image, None)

@@ -294,6 +294,14 @@ class PitchModel:
             out.append(max(0.0, tyre.stiffness * (tyre.rest_length - length) - tyre.damping * rate))
         return out[0], out[1]
 
+    def travels(self) -> tuple[float, float]:
+        """Each axle's suspension travel [m, positive = extended]: the chassis-to-wheel-centre
+        distance (along the chassis' vertical, the suspension's groove) minus its design length
+        (the unloaded car at rest), what a ride-height sensor reads (:mod:`clgo_env.ride_height`)."""
+        design = self.p.cg_height_m - self.p.wheel_radius_m
+        out = [-self.chassis.world_to_local(w.position).y - design for w in self.wheels]
+        return out[0], out[1]
+
     def place_road(self, z_front: float, z_rear: float) -> None:
         """Move the car (at rest) onto road heights (z_front, z_rear); settle it with :meth:`step`."""
         dz = 0.5 * (z_front + z_rear) - 0.5 * (self.contacts[0].position.y + self.contacts[1].position.y)
@@ -424,6 +432,10 @@ class Vehicle:
         bike = self.bike
         bike.fz = fz = self.pitch.axle_loads()
         bike.grip = (bike.mu_axle(fz[0]) * fz[0], bike.mu_axle(fz[1]) * fz[1])
+
+    def travels(self) -> tuple[float, float]:
+        """The front and rear suspension travels [m] (:meth:`PitchModel.travels`)."""
+        return self.pitch.travels()
 
     def inertial(self) -> dict:
         """What an ideal IMU at the centre of gravity on the chassis reads now (body axes x

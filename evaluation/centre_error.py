@@ -20,6 +20,8 @@ import json
 import sys
 
 import numpy as np
+
+from perception.pipeline import POSE_SOURCES
 from tqdm import tqdm
 
 Y_EVAL = 8.0  # [m]
@@ -87,7 +89,7 @@ def main(argv=None) -> int:
     p.add_argument("--every", type=int, default=2, help="evaluate every N-th camera frame")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--y", type=float, default=Y_EVAL, help="the distance ahead [m] at which the centre is compared")
-    p.add_argument("--pose", default="gt", choices=("gt", "fixed", "predicted", "tracked", "tracked-imu"),
+    p.add_argument("--pose", default="gt", choices=POSE_SOURCES,
                    help="the pose the detector is given (the car is driven by the oracle whatever it is)")
     p.add_argument("--json", help="write the per-scenario figures here")
     a = p.parse_args(argv)

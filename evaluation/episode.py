@@ -63,11 +63,12 @@ class Recording:
     tracker_nis: list  # the pose tracker's normalised innovations squared, one per measured frame
 
 
-#: per frame; ``accel`` (the achieved acceleration), ``gyro_pitch_rate`` (the IMU's) and the raw
-#: estimate (``pitch_est``, ``height_est``) are what the pose trackers were given, so a tracker can be
+#: per frame; ``accel`` (the achieved acceleration), ``gyro_pitch_rate`` (the IMU's), the levelling's
+#: pose from the ride-height sensors (``rh_pitch``, ``rh_height``) and the raw estimate
+#: (``pitch_est``, ``height_est``) are what the pose trackers were given, so a tracker can be
 #: replayed on a recorded episode (evaluation.tracker_replay)
 TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used",
-              "height_est", "accel", "gyro_pitch_rate", "lat_accel", "speed", "frame_f")
+              "height_est", "accel", "gyro_pitch_rate", "rh_pitch", "rh_height", "lat_accel", "speed", "frame_f")
 
 
 def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, agent) -> Recording:
@@ -96,6 +97,9 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
         tr["height_est"].append(d.estimated_pose.height_m if d.estimated_pose else math.nan)
         tr["accel"].append(float(info.get("accel", 0.0)))
         tr["gyro_pitch_rate"].append(float(info["imu"]["pitch_rate"]) if info.get("imu") else math.nan)
+        rh = info.get("ride_height") or {}
+        tr["rh_pitch"].append(float(rh.get("pitch", math.nan)))
+        tr["rh_height"].append(float(rh.get("height", math.nan)))
         if job.video:
             frames.append(_overlay(obs["image"], info, lanes, base.K))
         action = agent.act(d, obs, info)

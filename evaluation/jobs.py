@@ -19,7 +19,7 @@ from perception.plugins import parse_kwargs
 
 from .provenance import file_sha256  # noqa: F401 (re-exported: run_eval and plug-ins use it here)
 
-POSES = ("gt", "fixed", "predicted", "tracked", "tracked-imu")
+POSES = ("gt", "fixed", "predicted", "tracked", "tracked-imu", "tracked-rh")
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from perception.pipeline import POSE_SOURCES
+
 from .centre_error import MIN_PROB, Y_EVAL, true_centre_x
 
 
@@ -88,7 +90,7 @@ def main(argv=None) -> int:
     p.add_argument("--offsets", nargs=3, type=float, default=[-0.6, 0.6, 0.1], metavar=("START", "STOP", "STEP"))
     p.add_argument("--frames", type=int, default=5)
     p.add_argument("--y", type=float, default=Y_EVAL)
-    p.add_argument("--pose", default="gt", choices=("gt", "fixed", "predicted", "tracked", "tracked-imu"))
+    p.add_argument("--pose", default="gt", choices=POSE_SOURCES)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)

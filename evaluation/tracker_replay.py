@@ -4,8 +4,10 @@
 
 Every episode's trace holds what the pose trackers are given each frame: the detector's raw pose
 estimate (``pitch_est``, ``height_est``), the acceleration the tyres achieved (``accel``) and the
-IMU's pitch rate (``gyro_pitch_rate``), beside the true pose of the frame. This feeds them, frame
-by frame, to today's ``tracked`` and ``tracked-imu`` filters and reports per scenario the pitch RMS
+IMU's pitch rate (``gyro_pitch_rate``) and the levelling's pose from the ride-height sensors
+(``rh_pitch``, ``rh_height``), beside the true pose of the frame. This feeds them, frame by frame,
+to today's ``tracked``, ``tracked-imu`` and ``tracked-rh`` filters (the last where the trace has the
+ride heights: runs from before the sensors give NaN there) and reports per scenario the pitch RMS
 error of the raw estimate and of each filter (the seeds' mean) and their ratios, beside the ratio
 of an oracle-model filter (:func:`oracle_model_rms`: what a filter that knew the pitch's own
 statistics would reach; near 1 where no tracker can help). The car's path is
@@ -98,6 +100,7 @@ def replay(episode: dict, mount: tuple[float, float], models=None) -> dict | Non
     """Pitch RMS errors [deg] of the raw estimate and both trackers on one episode (None: no inputs).
     ``mount``: the calibration the trackers relax to (:func:`calibration`); ``models``: :func:`noise_models`'s answer for the episode's detector (made here when None)."""
     from perception.imu_tracker import ImuPoseTracker
+    from perception.ride_height_tracker import RideHeightPoseTracker
     from perception.tracker import PoseTracker
 
     tr = episode.get("trace") or {}
@@ -109,9 +112,11 @@ def replay(episode: dict, mount: tuple[float, float], models=None) -> dict | Non
     params, imu_noise = models or noise_models(episode)
     vision = PoseTracker(params)
     imu = ImuPoseTracker(fitted_noise=imu_noise)
-    for f in (vision, imu):
-        f.set_mount(*mount)
-    out_v, out_i = [], []
+    rh = RideHeightPoseTracker(fitted_noise=imu_noise) if "rh_pitch" in tr and "rh_height" in tr else None
+    for f in (vision, imu, rh):
+        if f is not None:
+            f.set_mount(*mount)
+    out_v, out_i, out_r = [], [], []
     for k in range(len(t)):
         est = Pose(tr["height_est"][k], tr["pitch_est"][k])
         est = est if est.is_finite() else None
@@ -119,13 +124,18 @@ def replay(episode: dict, mount: tuple[float, float], models=None) -> dict | Non
         w = tr["gyro_pitch_rate"][k]
         dt = t[k] - t[k - 1] if k else 0.05
         out_i.append(imu.update(est, {"pitch_rate": w} if math.isfinite(w) else None, dt).pitch_rad)
+        if rh is not None:
+            level = {"pitch": tr["rh_pitch"][k], "height": tr["rh_height"][k]}
+            out_r.append(rh.update(est, level, dt).pitch_rad)
 
     def rms(x):
         return math.degrees(float(np.sqrt(np.nanmean((np.asarray(x) - truth) ** 2))))
 
-    return {"raw": rms(raw), "tracked": rms(out_v), "tracked-imu": rms(out_i), "oracle_model": oracle_model_rms(truth, raw),
+    return {"raw": rms(raw), "tracked": rms(out_v), "tracked-imu": rms(out_i),
+            "tracked-rh": rms(out_r) if rh is not None else math.nan, "oracle_model": oracle_model_rms(truth, raw),
             "nis_tracked": float(np.mean(vision.nis)) if vision.nis else math.nan,
-            "nis_tracked-imu": float(np.mean(imu.nis)) if imu.nis else math.nan}
+            "nis_tracked-imu": float(np.mean(imu.nis)) if imu.nis else math.nan,
+            "nis_tracked-rh": float(np.mean(rh.nis)) if rh is not None and rh.nis else math.nan}
 
 
 def traced_episodes(run: str, pose: str):
@@ -163,22 +173,28 @@ def report(episodes, pose: str = "predicted") -> list[dict]:
         m = {k: float(np.mean([r[k] for r in per[sc]])) for k in per[sc][0]}
         rows.append({"scenario": sc, "episodes": len(per[sc]), **m,
                      "tracked_ratio": m["tracked"] / m["raw"], "tracked-imu_ratio": m["tracked-imu"] / m["raw"],
+                     "tracked-rh_ratio": m["tracked-rh"] / m["raw"],
                      "oracle_model_ratio": m["oracle_model"] / m["raw"]})
     return rows
 
 
 def text(name: str, rows: list[dict]) -> str:
-    lines = [name, f"{'scenario':<20}{'n':>3}{'pitch RMS [deg]: raw':>22}{'tracked':>9}{'imu':>8}{'ratio t':>9}"
-                   f"{'ratio i':>9}{'NIS t':>7}{'NIS i':>7}{'oracle-model':>14}"]
+    lines = [name, f"{'scenario':<20}{'n':>3}{'pitch RMS [deg]: raw':>22}{'tracked':>9}{'imu':>8}{'rh':>8}{'ratio t':>9}"
+                   f"{'ratio i':>9}{'ratio r':>9}{'NIS t':>7}{'NIS i':>7}{'NIS r':>7}{'oracle-model':>14}"]
     for r in rows:
         lines.append(f"{r['scenario']:<20}{r['episodes']:>3}{r['raw']:>22.3f}{r['tracked']:>9.3f}{r['tracked-imu']:>8.3f}"
-                     f"{r['tracked_ratio']:>9.2f}{r['tracked-imu_ratio']:>9.2f}{r['nis_tracked']:>7.2f}"
-                     f"{r['nis_tracked-imu']:>7.2f}{r['oracle_model_ratio']:>14.2f}")
+                     f"{r['tracked-rh']:>8.3f}{r['tracked_ratio']:>9.2f}{r['tracked-imu_ratio']:>9.2f}"
+                     f"{r['tracked-rh_ratio']:>9.2f}{r['nis_tracked']:>7.2f}{r['nis_tracked-imu']:>7.2f}"
+                     f"{r['nis_tracked-rh']:>7.2f}{r['oracle_model_ratio']:>14.2f}")
     if rows:
         t = np.array([r["tracked_ratio"] for r in rows])
         i = np.array([r["tracked-imu_ratio"] for r in rows])
-        lines.append(f"{'':<20}tracked: max ratio {t.max():.2f}, {int(np.sum(t <= 0.7))}/{len(t)} at <= 0.7;  "
-                     f"tracked-imu: max {i.max():.2f}, {int(np.sum(i <= 0.5))}/{len(i)} at <= 0.5")
+        line = (f"{'':<20}tracked: max ratio {t.max():.2f}, {int(np.sum(t <= 0.7))}/{len(t)} at <= 0.7;  "
+                f"tracked-imu: max {i.max():.2f}, {int(np.sum(i <= 0.5))}/{len(i)} at <= 0.5")
+        rr = np.array([r["tracked-rh_ratio"] for r in rows])
+        if np.isfinite(rr).any():
+            line += f";  tracked-rh: max {np.nanmax(rr):.2f}, {int(np.sum(rr <= 0.5))}/{len(rr)} at <= 0.5"
+        lines.append(line)
     return "\n".join(lines)
 
 

@@ -31,7 +31,7 @@ BUILTIN = {
 }
 
 #: the pose sources that need the detector's own estimate
-ESTIMATED_SOURCES = ("predicted", "tracked", "tracked-imu")
+ESTIMATED_SOURCES = ("predicted", "tracked", "tracked-imu", "tracked-rh")
 
 
 # ---------------------------------------------------------------------------------------------

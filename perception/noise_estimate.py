@@ -29,16 +29,24 @@ RHOS = np.array([0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.995])
 _MAD = 0.6745  # median |x| / sigma of a normal variable
 
 
-def structure_fit(z: np.ndarray) -> float:
-    """The white-noise variance ``r`` of the series ``z`` (1-D, at least ``max(LAGS) + 5`` values)."""
-    d = np.array([(np.median(np.abs(z[k:] - z[:-k])) / _MAD) ** 2 for k in LAGS])
-    best, r = np.inf, 0.0
+def structure_model(z: np.ndarray, lags: np.ndarray = LAGS) -> tuple[float, float, float]:
+    """``(r, s, rho)`` of the series ``z`` (1-D, at least ``max(lags) + 5`` values): the white
+    noise's variance, and the AR(1) part's variance and coefficient, of the best fit of the robust
+    structure function at ``lags`` (the smooth ``k^2`` part is fitted and left out)."""
+    lags = np.asarray([k for k in lags if k + 5 <= len(z)], float)  # each lag over 5 differences at least
+    d = np.array([(np.median(np.abs(z[int(k):] - z[:-int(k)])) / _MAD) ** 2 for k in lags])
+    best, out = np.inf, (0.0, 0.0, float(RHOS[0]))
     for rho in RHOS:
-        A = np.column_stack([np.full(len(LAGS), 2.0), 2.0 * (1.0 - rho ** LAGS), LAGS ** 2.0])
+        A = np.column_stack([np.full(len(lags), 2.0), 2.0 * (1.0 - rho ** lags), lags ** 2.0])
         x, res = nnls(A, d)
         if res < best:
-            best, r = res, float(x[0])
-    return r
+            best, out = res, (float(x[0]), float(x[1]), float(rho))
+    return out
+
+
+def structure_fit(z: np.ndarray) -> float:
+    """The white-noise variance ``r`` of the series ``z`` (1-D, at least ``max(LAGS) + 5`` values)."""
+    return structure_model(z)[0]
 
 
 class MeasurementNoise:
@@ -72,3 +80,42 @@ class MeasurementNoise:
             w = n / (n + self.prior_frames)
             self.r = (1 - w) * self.prior + w * fit
         return self.r
+
+
+#: lags long enough to tell a detector's error correlated over a second (CLGo's on hills: 0.96 from
+#: frame to frame at 20 Hz) from a random walk, where the series holds no road signal
+LONG_LAGS = np.array([1, 2, 3, 5, 8, 13, 20, 30, 40])
+
+
+class CorrelatedNoise:
+    """A detector's error as white noise plus an AR(1) part, learnt per component from a series in
+    which nothing else moves but slowly (the ``tracked-rh`` filter's ``z``: the detector's pose
+    minus the ride-height levelling's). :meth:`add` returns the variance arrays ``(r, s)`` and the
+    coefficients ``rho``; ``prior`` is ``(r, s, rho)`` until frames arrive, weighted as
+    ``prior_frames`` frames, refitted every ``every`` frames over the last ``window``."""
+
+    def __init__(self, prior, floor, window: int = 200, every: int = 10, prior_frames: float = 20.0,
+                 min_frames: int = 50, lags: np.ndarray = LONG_LAGS):
+        self.prior = tuple(np.asarray(p, float) for p in prior)
+        self.floor = np.asarray(floor, float)
+        self.window, self.every, self.prior_frames, self.lags = window, every, prior_frames, lags
+        self.min_frames = max(min_frames, int(max(lags)) + 5)
+        self.reset()
+
+    def reset(self) -> None:
+        self.z: deque = deque(maxlen=self.window)
+        self.since = 0
+        self.model = tuple(p.copy() for p in self.prior)
+
+    def add(self, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self.z.append(np.asarray(z, float).reshape(-1))
+        self.since += 1
+        n = len(self.z)
+        if n >= self.min_frames and self.since >= self.every:
+            self.since = 0
+            zs = np.array(self.z)
+            fits = np.array([structure_model(zs[:, i], self.lags) for i in range(zs.shape[1])])
+            fit = (np.maximum(fits[:, 0], self.floor), fits[:, 1], fits[:, 2])
+            w = n / (n + self.prior_frames)
+            self.model = tuple((1 - w) * p + w * f for p, f in zip(self.prior, fit))
+        return self.model

@@ -11,7 +11,11 @@ Pose sources:
   (a vision-only Kalman filter driven by the achieved acceleration, gating outliers);
 * ``tracked-imu`` — that estimate fused with the car's gyro by
   :class:`perception.imu_tracker.ImuPoseTracker` (the body pitch from the gyro, the road's pitch
-  under the car and the gyro's bias as states of their own, the detector's noise estimated online).
+  under the car and the gyro's bias as states of their own, the detector's noise estimated online);
+* ``tracked-rh`` — that estimate fused with the car's ride-height sensors (headlamp levelling) by
+  :class:`perception.ride_height_tracker.RideHeightPoseTracker`: the levelling's pose frame by
+  frame, plus the camera's offset from it (a shifted mount, a wrong calibration) learnt from the
+  detector's estimates.
 
 ``lanes``: ``"raw"`` hands the detector's lanes on as they are; ``"tracked"`` passes them through
 :class:`perception.lane_tracker.LaneTracker` (lines tracked over frames on one filtered road
@@ -27,7 +31,7 @@ from collections import deque
 from .detector import check_pose, check_pose_source, run_detector, traits
 from .types import LANE_MODES, Detection, Detector, FrameInput, GroundTruth, Pose
 
-POSE_SOURCES = ("gt", "fixed", "predicted", "tracked", "tracked-imu")
+POSE_SOURCES = ("gt", "fixed", "predicted", "tracked", "tracked-imu", "tracked-rh")
 
 
 def truth_from_info(info: dict) -> GroundTruth:
@@ -60,6 +64,11 @@ class PerceptionPipeline:
             from .imu_tracker import ImuPoseTracker, fitted_noise
 
             tracker = ImuPoseTracker(fitted_noise=fitted_noise(detector))
+        if pose_source == "tracked-rh" and tracker is None:
+            from .imu_tracker import fitted_noise
+            from .ride_height_tracker import RideHeightPoseTracker
+
+            tracker = RideHeightPoseTracker(fitted_noise=fitted_noise(detector))
         self.tracker = tracker
         if latency_frames < 0:
             raise ValueError(f"latency_frames must be >= 0, got {latency_frames}")
@@ -118,11 +127,11 @@ class PerceptionPipeline:
             return run_detector(self.detector, frame, None)
         # tracked: estimate, filter, then detect with the filtered pose (a failed estimate: it coasts)
         est, err = self._estimate(frame)
-        if src == "tracked-imu":
+        if src in ("tracked-imu", "tracked-rh"):
             t = info.get("t", 0.0)
             dt = t - self._t if self._t is not None and t > self._t else 0.05
             self._t = t
-            pose = self.tracker.update(est if err is None else None, info.get("imu"), dt)
+            pose = self.tracker.update(est if err is None else None, info.get("imu" if src == "tracked-imu" else "ride_height"), dt)
         else:
             pose = self.tracker.update(est if err is None else None, info.get("accel", 0.0), info.get("t"))
         det = run_detector(self.detector, frame, self._late(pose))

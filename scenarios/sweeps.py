@@ -52,8 +52,8 @@ DETECTOR_SWEEPS = ("pose-noise", "pose-noise-corr", "pose-bias")
 #: the calibration is what ``fixed`` reads (and ``tracked`` starts from); latency delays a pose
 #: that moves; the pose-error families act on the detector's own estimate
 AFFECTS = {"calibration-pitch": {"fixed", "tracked"}, "calibration-height": {"fixed", "tracked"},
-           "pose-latency": {"gt", "predicted", "tracked", "tracked-imu"},
-           **{f: {"predicted", "tracked", "tracked-imu"} for f in DETECTOR_SWEEPS}}
+           "pose-latency": {"gt", "predicted", "tracked", "tracked-imu", "tracked-rh"},
+           **{f: {"predicted", "tracked", "tracked-imu", "tracked-rh"} for f in DETECTOR_SWEEPS}}
 #: the families that act through the pose given to the detector (refused for a pose-blind one)
 POSE_GIVEN = ("calibration-pitch", "calibration-height", "pose-latency", *DETECTOR_SWEEPS)
 UNITS = {"bump-height": "bump height [m]", "roughness": "roughness Gd(n0) [m^3]", "brake-decel": "braking [m/s^2]",
