@@ -3,11 +3,13 @@
     python -m evaluation.tracker_report RUN [RUN ...] [--json out.json]
 
 For each run (a ``run_eval.py --out`` directory with ``predicted`` and the tracked sources) and
-each scenario: the pitch RMS error [deg] of ``predicted``, ``tracked`` and ``tracked-imu`` (the
+each scenario: the pitch RMS error [deg] of ``predicted``, ``tracked``, ``tracked-imu`` and
+``tracked-rh`` (the
 seeds' mean), the trackers' ratios to ``predicted``, the share of episodes whose normalised
 innovations pass the chi-square check (``tracker_nis``: the mean within its 95 % band) with the
 NIS mean and lag-1 autocorrelation, and the paired score difference of each tracker against the
-source it must not fall below (``tracked`` vs ``predicted``, ``tracked-imu`` vs ``tracked``) with
+source it must not fall below (``tracked`` vs ``predicted``, ``tracked-imu`` vs ``tracked``,
+``tracked-rh`` vs ``tracked-imu``: each adds sensors to the one before) with
 Holm's correction over the run's scenarios (``evaluation.ab``).
 """
 from __future__ import annotations
@@ -23,8 +25,8 @@ from perception.cli import check_output_file, input_errors, main_status
 
 from .ab import ab, load_episodes
 
-SOURCES = ("predicted", "tracked", "tracked-imu")
-TESTS = (("predicted", "tracked"), ("tracked", "tracked-imu"))
+SOURCES = ("predicted", "tracked", "tracked-imu", "tracked-rh")
+TESTS = (("predicted", "tracked"), ("tracked", "tracked-imu"), ("tracked-imu", "tracked-rh"))
 
 
 def report(episodes: list[dict]) -> list[dict]:
@@ -69,13 +71,16 @@ def text(name: str, rows: list[dict]) -> str:
         n = r.get(f"{pose}_nis")
         return "-" if not n else f"{n['mean']:.2f}/{n['autocorr1']:+.2f}/{100 * n['consistent']:.0f}%"
 
-    lines = [name, f"{'scenario':<20}{'pitch RMS [deg]: pred':>22}{'tracked':>9}{'imu':>8}{'ratio t':>9}{'ratio i':>9}"
-                   f"  {'NIS t mean/ac1/ok':>19}{'NIS i':>19}  {'score t-p':>22}  {'score i-t':>22}"]
+    lines = [name, f"{'scenario':<20}{'pitch RMS [deg]: pred':>22}{'tracked':>9}{'imu':>8}{'rh':>8}{'ratio t':>9}"
+                   f"{'ratio i':>9}{'ratio r':>9}  {'NIS t mean/ac1/ok':>19}{'NIS i':>19}{'NIS r':>19}"
+                   f"  {'score t-p':>22}  {'score i-t':>22}  {'score r-i':>22}"]
     for r in rows:
         lines.append(f"{r['scenario']:<20}{f(r['predicted']):>22}{f(r['tracked']):>9}{f(r['tracked-imu']):>8}"
-                     f"{f(r['tracked_ratio'], '.2f'):>9}{f(r['tracked-imu_ratio'], '.2f'):>9}"
-                     f"  {nis(r, 'tracked'):>19}{nis(r, 'tracked-imu'):>19}"
-                     f"  {test(r, 'tracked_vs_predicted'):>22}  {test(r, 'tracked-imu_vs_tracked'):>22}")
+                     f"{f(r['tracked-rh']):>8}{f(r['tracked_ratio'], '.2f'):>9}{f(r['tracked-imu_ratio'], '.2f'):>9}"
+                     f"{f(r['tracked-rh_ratio'], '.2f'):>9}"
+                     f"  {nis(r, 'tracked'):>19}{nis(r, 'tracked-imu'):>19}{nis(r, 'tracked-rh'):>19}"
+                     f"  {test(r, 'tracked_vs_predicted'):>22}  {test(r, 'tracked-imu_vs_tracked'):>22}"
+                     f"  {test(r, 'tracked-rh_vs_tracked-imu'):>22}")
     return "\n".join(lines)
 
 
@@ -105,7 +110,7 @@ def _main(argv=None) -> int:
     p.add_argument("--json", default=None, help="also write the rows here")
     a = p.parse_args(argv)
     return per_run(a.runs, lambda run: report(load_episodes(run)), text, a.json,
-                   "no predicted, tracked or tracked-imu episodes in the runs given")
+                   "no predicted, tracked, tracked-imu or tracked-rh episodes in the runs given")
 
 
 if __name__ == "__main__":
