@@ -145,6 +145,7 @@ def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
         "lat_accel_exceed_s": lat_accel_exceed_s(tr, base.dt), "faults": sc.faults.describe(),
         "detector_errors": len(rec.errors), "detector_error_examples": rec.errors[:5], "gallery": rec.gallery,
         "perception": rec.perception, "tracker_nis": nis_consistency(rec.tracker_nis),
+        "reset_pose": {"pitch": rec.pitch0, "height": rec.height0},  # the truth of the frame at reset (the trace's start after a step)
         "trace": {k: [None if isinstance(v, float) and math.isnan(v) else v for v in vals] if k == "frame_f" else vals
                   for k, vals in tr.items()},
     }

@@ -107,7 +107,8 @@ def replay(episode: dict, mount: tuple[float, float], models=None) -> dict | Non
     if any(k not in tr for k in NEEDS):
         return None
     t = np.asarray(tr["t"], float)
-    truth = lagged(np.asarray(tr["pitch_true"], float), tr["pitch_true"][0])
+    first = (episode.get("reset_pose") or {}).get("pitch", tr["pitch_true"][0])  # older runs: the frame after
+    truth = lagged(np.asarray(tr["pitch_true"], float), first)
     raw = np.asarray(tr["pitch_est"], float)
     params, imu_noise = models or noise_models(episode)
     vision = PoseTracker(params)

@@ -143,9 +143,8 @@ def test_tracked_rh_in_closed_loop_beats_the_detectors_pose():
     poses = [again.update(Pose(h, p), {"pitch": lp, "height": lh}, DT).pitch_rad
              for h, p, lp, lh in zip(tr["height_est"], tr["pitch_est"], tr["rh_pitch"], tr["rh_height"])]
     assert np.allclose(poses, tr["pitch_used"], rtol=0, atol=1e-12)
-    # the replay's figure (its truth for the first frame is the one after it: a frame's lag)
-    r = replay(ep, calibration(ep), noise_models(ep))
-    assert r["tracked-rh"] == pytest.approx(ep["pitch_rms_error_deg"], rel=0.02)
+    r = replay(ep, calibration(ep), noise_models(ep))  # and the replay's figure is the run's
+    assert r["tracked-rh"] == pytest.approx(ep["pitch_rms_error_deg"], rel=1e-9)
 
 
 def test_a_detector_error_lasting_seconds_is_learnt_as_such_not_as_an_offset():
