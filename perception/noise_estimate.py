@@ -49,7 +49,37 @@ def structure_fit(z: np.ndarray) -> float:
     return structure_model(z)[0]
 
 
-class MeasurementNoise:
+class _Refitted:
+    """A model of a vector series refitted every ``every`` frames over the last ``window`` (from
+    ``min_frames`` on) and blended with its ``prior`` (a tuple of arrays) as if the prior were
+    ``prior_frames`` frames; :meth:`_fit` gives the fit of the window, shaped like the prior."""
+
+    def __init__(self, prior: tuple, floor, window: int, every: int, prior_frames: float, min_frames: int):
+        self.prior = tuple(np.asarray(p, float) for p in prior)
+        self.floor = np.asarray(floor, float)
+        self.window, self.every, self.prior_frames, self.min_frames = window, every, prior_frames, min_frames
+        self.reset()
+
+    def reset(self) -> None:
+        self.z: deque = deque(maxlen=self.window)
+        self.since = 0
+        self.model = tuple(p.copy() for p in self.prior)
+
+    def _fit(self, zs: np.ndarray) -> tuple:
+        raise NotImplementedError
+
+    def _add(self, z) -> tuple:
+        self.z.append(np.asarray(z, float).reshape(-1))
+        self.since += 1
+        n = len(self.z)
+        if n >= self.min_frames and self.since >= self.every:
+            self.since = 0
+            w = n / (n + self.prior_frames)
+            self.model = tuple((1 - w) * p + w * f for p, f in zip(self.prior, self._fit(np.array(self.z))))
+        return self.model
+
+
+class MeasurementNoise(_Refitted):
     """The diagonal measurement covariance of a vector measurement, learnt as frames come.
 
     ``prior`` is the variance vector used until frames arrive (e.g. a fitted ``R``), weighted as
@@ -58,28 +88,18 @@ class MeasurementNoise:
     within a few per cent), and never falls below ``floor`` (variances)."""
 
     def __init__(self, prior, floor, window: int = 200, every: int = 10, prior_frames: float = 5.0, min_frames: int = 20):
-        self.prior = np.asarray(prior, float)
-        self.floor = np.asarray(floor, float)
-        self.window, self.every, self.prior_frames, self.min_frames = window, every, prior_frames, min_frames
-        self.reset()
+        super().__init__((prior,), floor, window, every, prior_frames, min_frames)
 
-    def reset(self) -> None:
-        self.z: deque = deque(maxlen=self.window)
-        self.since = 0
-        self.r = self.prior.copy()
+    def _fit(self, zs: np.ndarray) -> tuple:
+        return (np.maximum([structure_fit(zs[:, i]) for i in range(zs.shape[1])], self.floor),)
+
+    @property
+    def r(self) -> np.ndarray:
+        return self.model[0]
 
     def add(self, z) -> np.ndarray:
         """Record one measurement vector; returns the current variance estimate."""
-        self.z.append(np.asarray(z, float).reshape(-1))
-        self.since += 1
-        n = len(self.z)
-        if n >= self.min_frames and self.since >= self.every:
-            self.since = 0
-            zs = np.array(self.z)
-            fit = np.maximum([structure_fit(zs[:, i]) for i in range(zs.shape[1])], self.floor)
-            w = n / (n + self.prior_frames)
-            self.r = (1 - w) * self.prior + w * fit
-        return self.r
+        return self._add(z)[0]
 
 
 #: lags long enough to tell a detector's error correlated over a second (CLGo's on hills: 0.96 from
@@ -87,7 +107,7 @@ class MeasurementNoise:
 LONG_LAGS = np.array([1, 2, 3, 5, 8, 13, 20, 30, 40])
 
 
-class CorrelatedNoise:
+class CorrelatedNoise(_Refitted):
     """A detector's error as white noise plus an AR(1) part, learnt per component from a series in
     which nothing else moves but slowly (the ``tracked-rh`` filter's ``z``: the detector's pose
     minus the ride-height levelling's). :meth:`add` returns the variance arrays ``(r, s)`` and the
@@ -96,26 +116,12 @@ class CorrelatedNoise:
 
     def __init__(self, prior, floor, window: int = 200, every: int = 10, prior_frames: float = 20.0,
                  min_frames: int = 50, lags: np.ndarray = LONG_LAGS):
-        self.prior = tuple(np.asarray(p, float) for p in prior)
-        self.floor = np.asarray(floor, float)
-        self.window, self.every, self.prior_frames, self.lags = window, every, prior_frames, lags
-        self.min_frames = max(min_frames, int(max(lags)) + 5)
-        self.reset()
+        self.lags = lags
+        super().__init__(prior, floor, window, every, prior_frames, max(min_frames, int(max(lags)) + 5))
 
-    def reset(self) -> None:
-        self.z: deque = deque(maxlen=self.window)
-        self.since = 0
-        self.model = tuple(p.copy() for p in self.prior)
+    def _fit(self, zs: np.ndarray) -> tuple:
+        fits = np.array([structure_model(zs[:, i], self.lags) for i in range(zs.shape[1])])
+        return np.maximum(fits[:, 0], self.floor), fits[:, 1], fits[:, 2]
 
     def add(self, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self.z.append(np.asarray(z, float).reshape(-1))
-        self.since += 1
-        n = len(self.z)
-        if n >= self.min_frames and self.since >= self.every:
-            self.since = 0
-            zs = np.array(self.z)
-            fits = np.array([structure_model(zs[:, i], self.lags) for i in range(zs.shape[1])])
-            fit = (np.maximum(fits[:, 0], self.floor), fits[:, 1], fits[:, 2])
-            w = n / (n + self.prior_frames)
-            self.model = tuple((1 - w) * p + w * f for p, f in zip(self.prior, fit))
-        return self.model
+        return self._add(z)

@@ -266,7 +266,7 @@ class PoseTracker:
             return self.estimate()
         if measured:
             z = self._z(pose)
-            R = np.diag(self.noise.add(z[:, 0])) if self.params.noise == "online" else np.diag(self.noise.prior)
+            R = np.diag(self.noise.add(z[:, 0])) if self.params.noise == "online" else np.diag(self.noise.prior[0])
             for f in imm.filters:
                 f.R = R
         accel = float(accel) if math.isfinite(accel) else 0.0
