@@ -137,7 +137,10 @@ class RideHeightPoseTracker:
                 kf.R = R
             from .tracker import fuse
 
-            nis, fused = fuse(self.imm, z, R, self.gate)
+            # gated on the step mode: a mount that shifts by more than the creeping mode explains
+            # is what this filter is for (gated on that mode, a 1.5 deg shift seen with 0.1 deg of
+            # noise was refused for frames, then taken up slowly)
+            nis, fused = fuse(self.imm, z, R, self.gate, widest=2)
             self.nis.append(nis)
             self.rejects = 0 if fused else self.rejects + 1
             if self.rejects >= self.p.max_rejects:  # lost: widen, do not forget what is known

@@ -169,14 +169,15 @@ def make_imm(filters: list, stay):
     return IMMEstimator(filters, [0.9, 0.05, 0.05], M)
 
 
-def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float) -> tuple[float, bool]:
+def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float, widest: int = 1) -> tuple[float, bool]:
     """One measurement ``z`` into a predicted :func:`make_imm` (every mode's ``H`` alike): the
     normalised innovation squared against the mixed prior, and whether ``z`` was fused; one that
-    even the rough mode (filter 1) cannot explain (beyond ``4 * gate``) is not."""
+    even the widest mode (filter ``widest``: the rough one of the pose trackers) cannot explain
+    (beyond ``4 * gate``) is not."""
     H = imm.filters[0].H
     y = z - H @ imm.x_prior
     nis = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, y)).item()
-    rough = imm.filters[1]
+    rough = imm.filters[widest]
     y1 = z - H @ rough.x
     if (y1.T @ np.linalg.solve(H @ rough.P @ H.T + R, y1)).item() > 4 * gate:
         return nis, False
