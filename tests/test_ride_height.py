@@ -115,6 +115,20 @@ def test_a_mount_shift_the_levelling_cannot_see_is_taken_from_the_detector_withi
     assert tr.offset[1] == pytest.approx(truth[-1] - level[-1], abs=math.radians(0.05))
 
 
+def test_a_large_shift_seen_by_a_precise_detector_is_fused_not_refused():
+    """A 1.5 deg tilt of the mount under 0.1 deg of detector noise: 15 sigma of the still and
+    creeping modes, within the step mode's reach. Gated on the step mode it is taken from the
+    first frames (gated on the creeping mode, the first five frames were refused, the full 1.5 deg
+    used, before the state was widened: most of the episode's pitch error on mount_shift)."""
+    t = np.arange(0, 16, DT)
+    level = np.full(len(t), math.radians(2.0))
+    truth = np.where(t < 6 - 1e-9, math.radians(2.0), math.radians(0.5))
+    _, est = run(level, truth, noise_deg=0.1, seed=3)
+    err = np.degrees(np.abs(est - truth))
+    assert err[(t >= 6.1) & (t < 6.3)].max() < 0.75
+    assert err[(t >= 8) & (t < 16)].max() < 0.15
+
+
 def test_without_a_ride_height_reading_the_detectors_estimate_is_passed_on():
     truth = np.full(50, math.radians(2.0))
     _, est = run(truth, truth, level=False, seed=4)
