@@ -29,16 +29,14 @@ from backends import run_eval_timed  # noqa: E402
 
 def frames(scenario: str, steps: int) -> list[tuple[dict, dict]]:
     """``steps`` (observation, info) pairs of the scenario at seed 0."""
-    from clgo_env.env import LaneKeepingEnv, speed_control
+    from clgo_env.env import LaneKeepingEnv, hold_lane
 
     env = LaneKeepingEnv(scenario)
     obs, info = env.reset(seed=0)
     out = []
     for _ in range(steps):
         out.append((obs, info))
-        accel = speed_control(info["speed"], env.scenario.target_speed(info["t"] + env.dt), env.params)
-        steer = 0.05 * info["lateral_offset"] - 0.5 * info["heading_error"]
-        obs, _, term, trunc, info = env.step(env.params.action(steer, accel))
+        obs, _, term, trunc, info = env.step(hold_lane(env, info))
         if term or trunc:
             break
     return out

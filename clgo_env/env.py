@@ -165,11 +165,9 @@ class LaneKeepingEnv(gym.Env):
         self._prev_yaw_rate = 0.0
         self._steer = 0.0
         # the IMU's errors come from a stream of their own (the renderer's draws stay as they were)
-        self.imu.reset(np.random.default_rng([0x494D55, seed]) if seed is not None
-                       else np.random.default_rng(int(self.np_random.integers(2 ** 62))))
+        self.imu.reset(self._sensor_stream(0x494D55, seed))
         self._imu = self.imu.read(self.vehicle.inertial(), self.dt)
-        self.ride_height.reset(np.random.default_rng([0x524854, seed]) if seed is not None
-                               else np.random.default_rng(int(self.np_random.integers(2 ** 62))))
+        self.ride_height.reset(self._sensor_stream(0x524854, seed))
         obs = self._observe()
         return obs, dict(self._info)
 
@@ -242,6 +240,11 @@ class LaneKeepingEnv(gym.Env):
                 return "struck" if from_behind and own_lane else "collision"
         return ""
 
+    def _sensor_stream(self, tag: int, seed: int | None) -> np.random.Generator:
+        """A sensor's error stream of its own (``tag``), from the episode's seed (or, without one,
+        from the env's generator), so that the renderer's draws stay as they were."""
+        return np.random.default_rng([tag, seed] if seed is not None else int(self.np_random.integers(2 ** 62)))
+
     def _ride_height(self) -> dict:
         """The ride-height sensors' travels and the levelling's camera pose from them."""
         out = self.ride_height.read(self.vehicle.travels())
@@ -290,3 +293,12 @@ class LaneKeepingEnv(gym.Env):
 def speed_control(speed: float, target: float, p: VehicleParams, gain: float = 1.5) -> float:
     """Proportional speed keeping [m/s^2], within the vehicle's limits."""
     return float(np.clip(gain * (target - speed), -p.max_decel_mps2, p.max_accel_mps2))
+
+
+def hold_lane(env: "LaneKeepingEnv", info: dict) -> np.ndarray:
+    """A driver from the truth, for tools that need a drive without perception (tracker fits,
+    benchmarks, tests): the scenario's speed profile and a proportional steer back to the lane's
+    centre; the env's action."""
+    accel = speed_control(info["speed"], env.scenario.target_speed(info["t"] + env.dt), env.params)
+    steer = 0.05 * info["lateral_offset"] - 0.5 * info["heading_error"]
+    return env.params.action(steer, accel)

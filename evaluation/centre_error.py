@@ -20,9 +20,9 @@ import json
 import sys
 
 import numpy as np
+from tqdm import tqdm
 
 from perception.pipeline import POSE_SOURCES
-from tqdm import tqdm
 
 Y_EVAL = 8.0  # [m]
 MIN_PROB = 0.5  # the agents steer by the lanes of at least this probability (agents.base.LaneAgent)

@@ -28,7 +28,7 @@ from .loop import drive
 
 
 def simulate(names, detector, every: int):
-    from clgo_env.env import LaneKeepingEnv, speed_control
+    from clgo_env.env import LaneKeepingEnv, hold_lane
     from perception.detector import FrameInput
 
     traces, errors = [], []
@@ -41,12 +41,10 @@ def simulate(names, detector, every: int):
             if detector is not None and k % every == 0:
                 est = detector.estimate_pose(FrameInput(obs["image"]))
                 errors.append((est.height_m - info["cam_height"], est.pitch_rad - info["cam_pitch"]))
-            accel = speed_control(info["speed"], env.scenario.target_speed(info["t"] + env.dt), env.params)
-            steer = 0.05 * info["lateral_offset"] - 0.5 * info["heading_error"]
             rows.append((info["cam_height"] - info["mount_height"], info["cam_pitch"] - info["mount_pitch"],
                          info["accel"]))
             k += 1
-            return env.params.action(steer, accel)
+            return hold_lane(env, info)
 
         drive(env, 0, act)
         traces.append((np.array(rows), env.dt))

@@ -31,9 +31,8 @@ from filterpy.kalman import KalmanFilter
 
 from clgo_env import geometry
 
+from .tracker import CHI2_2DOF_999
 from .types import Pose
-
-CHI2_2DOF_999 = 13.82
 
 
 @dataclass(frozen=True)

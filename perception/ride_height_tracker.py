@@ -29,9 +29,8 @@ from filterpy.kalman import KalmanFilter
 
 from clgo_env import geometry
 
+from .tracker import CHI2_2DOF_999
 from .types import Pose
-
-CHI2_2DOF_999 = 13.82
 
 
 @dataclass(frozen=True)
@@ -72,7 +71,6 @@ class RideHeightPoseTracker:
 
         self.p, self.gate = params, gate
         total = np.asarray(fitted_noise if fitted_noise is not None else (params.r_pitch_rad ** 2, params.r_height_m ** 2), float)
-        self.fitted_noise = None if fitted_noise is None else total
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
         self.noise = CorrelatedNoise((0.5 * total, 0.5 * total, np.full(2, 0.9)), np.array(params.r_floor) ** 2)
         self.reset()

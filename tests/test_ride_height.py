@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from clgo_env.env import LaneKeepingEnv, speed_control
+from clgo_env.env import LaneKeepingEnv, hold_lane
 from clgo_env.ride_height import RideHeightSensors, RideHeightSpec, levelling_pose
 from perception.ride_height_tracker import RideHeightPoseTracker
 from perception.types import Pose
@@ -25,9 +25,7 @@ def drive(scenario: str, frames: int, spec=RideHeightSpec.exact(), seed: int = 0
         rh = info["ride_height"]
         out.append((levelling_pose(rh["front"], rh["rear"], env.params, mount), (info["cam_height"], info["cam_pitch"]),
                     env.vehicle.mount_offset, rh))
-        accel = speed_control(info["speed"], env.scenario.target_speed(info["t"] + env.dt), env.params)
-        steer = 0.05 * info["lateral_offset"] - 0.5 * info["heading_error"]
-        _, _, term, trunc, info = env.step(env.params.action(steer, accel))
+        _, _, term, trunc, info = env.step(hold_lane(env, info))
         if term or trunc:
             break
     return out
