@@ -12,8 +12,12 @@ road plane's under the car, which moves with the road's grade and with one axle 
 
 and each frame's pose estimate ``(phi, h)`` from the detector updates it. The measurement noise is
 the detector's own: measured by a tracker fit to that detector where there is one, else learnt
-online from its measurements (:mod:`perception.noise_estimate`, as ``tracked`` does), so the filter adapts to whichever detector it serves instead of
-assuming one. How fast the road may pitch under the car is not one number: a smooth road, a rough
+online from its measurements (:mod:`perception.noise_estimate`, as ``tracked`` does), so the filter
+adapts to whichever detector it serves instead of assuming one. The pitch's noise is learnt from
+the estimates with the body's pitch as the gyro integrates it added back (``phi + integral of
+omega``): what is left moves only with the road plane and the gyro's bias, slowly, so the
+structure fit is not asked to tell the detector's noise from the car's pitching (replays of both
+suites at 0.25 deg: the smooth scenarios 0.47-0.62 of the raw error -> 0.42-0.59). How fast the road may pitch under the car is not one number: a smooth road, a rough
 one (bumps: the road plane and the camera's pitch relative to it move within a frame) and a step
 (a load, a mount that shifts) are three modes of an interacting multiple model (filterpy's
 ``IMMEstimator``), chosen frame by frame by the innovations. A measurement that even the rough
@@ -102,6 +106,7 @@ class ImuPoseTracker:
             filters.append(kf)
         self.imm = make_imm(filters, self.p.stay)
         self.noise.reset()
+        self.body = 0.0  # the body's pitch as the gyro integrates it [rad, nose up] since the first frame
         self.initialised = False
         self.rejects = 0
         self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
@@ -142,14 +147,17 @@ class ImuPoseTracker:
             self.noise.add([pose.pitch_rad, pose.height_m])
             self._init(pose)
             return self.estimate()
+        rate = (imu or {}).get("pitch_rate")
+        omega = float(rate) if rate is not None else 0.0
+        self.body += omega * dt
         measured = pose is not None and pose.is_finite()
         if measured:
             z = np.array([[pose.pitch_rad], [pose.height_m]])
-            R = np.diag(self.noise.add(z[:, 0]) if self.fitted_noise is None else self.fitted_noise)
+            # the noise from the estimate with the body's pitching taken out (module docstring)
+            R = np.diag(self.noise.add([pose.pitch_rad + self.body, pose.height_m]) if self.fitted_noise is None
+                        else self.fitted_noise)
             for kf in self.imm.filters:
                 kf.R = R
-        rate = (imu or {}).get("pitch_rate")
-        omega = float(rate) if rate is not None else 0.0
         self._predict(omega, dt)
         if measured:
             from .tracker import fuse

@@ -87,3 +87,21 @@ def test_a_detector_with_its_own_fit_gives_its_measured_noise_and_others_learn_i
     assert fitted_noise(create("oracle-2d")) is None
     pipe = PerceptionPipeline(create("clgo"), "tracked-imu")
     assert pipe.tracker.fitted_noise is not None
+
+
+def test_the_noise_is_learnt_with_the_bodys_pitching_the_gyro_sees_taken_out():
+    """A body pitching fast (a rough road: AR(1) of 0.7 a frame, 0.3 deg) under a 0.1 deg detector:
+    the estimates alone cannot tell the pitching from the noise; with the gyro's integral added
+    back only the noise is left, so it is learnt within 10 % and the pitch is estimated to about
+    half the detector's noise (learnt from the raw estimates: 0.057-0.066 deg over five seeds)."""
+    t = np.arange(0, 200, DT)
+    rng = np.random.default_rng(0)
+    body = np.zeros(len(t))
+    kick = rng.normal(0, math.radians(0.3) * math.sqrt(1 - 0.7 ** 2), len(t))
+    for k in range(1, len(t)):
+        body[k] = 0.7 * body[k - 1] + kick[k]
+    pitch = P0 - body
+    rate = np.r_[0.0, np.diff(body) / DT]  # the gyro's rate over each frame
+    tr, est = run(pitch, np.full(len(t), H0), rate, noise_deg=0.1)
+    assert math.degrees(math.sqrt(tr.noise_history[200:, 0].mean())) == pytest.approx(0.1, rel=0.1)
+    assert np.degrees(np.sqrt(np.mean((est[200:, 0] - pitch[200:]) ** 2))) < 0.55 * 0.1
