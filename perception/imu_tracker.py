@@ -23,8 +23,8 @@ scenarios without bumps or rough surface 0.48-0.62 of the raw error -> 0.47-0.59
 How fast the road may pitch under the car is not one number: a smooth road, a rough one (bumps: the
 road plane and the camera's pitch relative to it move within a frame) and a step (a load, a mount
 that shifts) are three modes of an interacting multiple model (filterpy's ``IMMEstimator``), chosen
-frame by frame by the innovations. A measurement that even the rough mode cannot explain (the chi-
-square gate, 2 dof, times 4) is not fused; after ``max_rejects`` in a row the state's uncertainty
+frame by frame by the innovations. A measurement that even the rough mode cannot explain (the
+chi-square gate, 2 dof, times 4) is not fused; after ``max_rejects`` in a row the state's uncertainty
 is widened (not reset): pitch the road itself causes is a state here, not an outlier, so a crest is
 followed, not fought.
 """
