@@ -177,9 +177,9 @@ def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float, widest: int = 1) -> tup
     H = imm.filters[0].H
     y = z - H @ imm.x_prior
     nis = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, y)).item()
-    rough = imm.filters[widest]
-    y1 = z - H @ rough.x
-    if (y1.T @ np.linalg.solve(H @ rough.P @ H.T + R, y1)).item() > 4 * gate:
+    wide = imm.filters[widest]
+    y1 = z - H @ wide.x
+    if (y1.T @ np.linalg.solve(H @ wide.P @ H.T + R, y1)).item() > 4 * gate:
         return nis, False
     imm.update(z)
     return nis, True
