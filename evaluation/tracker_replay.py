@@ -124,7 +124,7 @@ def replay(episode: dict, mount: tuple[float, float], models=None) -> dict | Non
         out_v.append(vision.update(est, tr["accel"][k]).pitch_rad)
         w = tr["gyro_pitch_rate"][k]
         dt = t[k] - t[k - 1] if k else 0.05
-        out_i.append(imu.update(est, {"pitch_rate": w} if math.isfinite(w) else None, dt).pitch_rad)
+        out_i.append(imu.update(est, {"pitch_rate": w} if math.isfinite(w) else None, dt, tr["accel"][k]).pitch_rad)
         if rh is not None:
             level = {"pitch": tr["rh_pitch"][k], "height": tr["rh_height"][k]}
             out_r.append(rh.update(est, level, dt).pitch_rad)

@@ -9,16 +9,29 @@ road plane's under the car, which moves with the road's grade and with one axle 
     b'    = w_b                       the gyro's bias (a turn-on offset of up to 1 deg/s, then slow)
     rho'  = -rho / tau_rho + w_rho    the road plane's pitch rate under the car [rad/s]
     h'    = -(h - h_mount) / tau_h + w_h   the camera height [m]: back to the mount's, pushed by load
+    L'    = w_L                       the pitch's level: where the suspension comes to rest, relative
+                                      to the mount (a load, a mount that shifted)
 
-and each frame's pose estimate ``(phi, h)`` from the detector updates it. The measurement noise is
-the detector's own: measured by a tracker fit to that detector where there is one, else learnt
-online from its measurements (:mod:`perception.noise_estimate`, as ``tracked`` does), so the filter
-adapts to whichever detector it serves instead of assuming one. The pitch's noise is learnt from
-the estimates with the body's pitch as the gyro integrates it added back (``phi + integral of
-omega``): what is left moves only with the road plane and the gyro's bias, slowly, so the
-structure fit is not asked to tell the detector's noise from the car's pitching (round 10's runs
-at 0.25 deg replayed, ``python -m evaluation.tracker_replay results/r10b_o2d_0.25_*``: the
-scenarios without bumps or rough surface 0.48-0.62 of the raw error -> 0.47-0.59).
+and each frame's pose estimate ``(phi, h)`` from the detector updates it. The suspension tells the
+filter how the pitch relative to the road moves when nothing but the tyres' force acts: the fitted
+model of the vision-only ``tracked`` (:mod:`perception.tracker`, ``dev' = alpha dev + beta u`` with
+``dev = phi - phi_mount - L`` and ``u`` the acceleration the tyres achieved, which the grade enters).
+Put together with the kinematics above it is one more measurement each frame, the gyro's rate:
+
+    omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L   (+ the model's error)
+
+so on a smooth road the gyro pins the road plane's rate ``rho`` (a hill's grade change is seen as
+it happens, not learnt from noisy estimates) and the pitch between frames. The model knows the
+tyres' force, not the road's bumps: its error's variance grows with the acceleration, its rate of
+change and the gyro's own rate changes from frame to frame (a bump shows there first; quadratically
+above a knee, so a rough road switches the model off while a hill's single rate step does not).
+The measurement noise is the detector's own: measured by a tracker fit to that detector where
+there is one, else learnt online from its measurements (:mod:`perception.noise_estimate`, as
+``tracked`` does), so the filter adapts to whichever detector it serves instead of assuming one.
+The pitch's noise is learnt from the estimates with the body's pitch as the gyro integrates it
+added back (``phi + integral of omega``): what is left moves only with the road plane and the
+gyro's bias, slowly, so the structure fit is not asked to tell the detector's noise from the car's
+pitching.
 
 How fast the road may pitch under the car is not one number: a smooth road, a rough one (bumps: the
 road plane and the camera's pitch relative to it move within a frame) and a step (a load, a mount
@@ -49,17 +62,32 @@ class ImuTrackerParams:
     # interacting multiple model: a smooth road (q_road_rate), a rough one where the road plane
     # under the car pitches fast and the camera's pitch relative to it moves directly
     # (rough_road_rate, rough_pitch per sqrt(s)), and a step (a load put in, a mount that shifts:
-    # jump_pitch, jump_height per frame). Chosen on replays of recorded episodes of both suites
-    # (evaluation.tracker_replay) with oracle-2d at 0.1-0.4 deg of white pitch noise
+    # jump_pitch, jump_height per frame, the level moving with the pitch). Chosen on replays of
+    # recorded episodes of both suites (evaluation.tracker_replay) with oracle-2d at 0.1-0.4 deg
+    # of white pitch noise
     q_road_rate: float = 0.01  # [rad/s per sqrt(s)], on a smooth road
     tau_road_s: float = 0.5
     rough_road_rate: float = 0.2  # [rad/s per sqrt(s)]
-    rough_pitch: float = math.radians(1.0)  # [rad per sqrt(s)]
+    rough_pitch: float = math.radians(2.0)  # [rad per sqrt(s)]
     jump_pitch: float = math.radians(0.5)  # [rad per frame]
     jump_height: float = 0.03  # [m per frame]
     stay: tuple = (0.99, 0.8, 0.8)  # each mode's probability of holding for another frame
     q_height_m: float = 0.01  # [m per sqrt(s)]
     tau_height_s: float = 5.0
+    q_level_rad: float = math.radians(0.01)  # the level's random walk [rad per frame]
+    # the suspension model's pitch rate, how far it is trusted: its error's variance is the fitted
+    # deviation's process noise times smooth_dev (smooth and step modes) or rough_dev (rough mode),
+    # per frame, plus (accel_noise * beta * a)^2, (jerk_noise_s * beta * a')^2 and
+    # bump_gain * m * (1 + m / bump_knee), m the mean square of the gyro rate's change from frame to
+    # frame (over excite_tau_s): the model knows the tyres' force, not the road's bumps, and a bump
+    # shows first in the gyro. Chosen on replays of tuning drives (seed 100, not the seeds reported)
+    smooth_dev: float = 0.1
+    rough_dev: float = 30.0
+    accel_noise: float = 3.0
+    jerk_noise_s: float = 3.0
+    bump_gain: float = 10.0
+    excite_tau_s: float = 0.5
+    bump_knee: float = 1e-4  # [(rad/s)^2]
     gyro_noise_rad_s: float = math.radians(0.05)  # the gyro's white noise at the frame rate (inflated for the model)
     r_pitch_rad: float = math.radians(0.3)  # the detector's pitch noise before any frame is seen
     r_height_m: float = 0.05
@@ -75,21 +103,33 @@ def fitted_noise(det) -> tuple[float, float] | None:
     return None if p is None else (float(p.R[1][1]), float(p.R[0][0]))
 
 
-P_INIT = (math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2)
+#: the initial covariance of (pitch, bias, road rate, height, level)
+P_INIT = (math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2, math.radians(1.0) ** 2)
+PHI, BIAS, ROAD, HEIGHT, LEVEL = range(5)
 
 
 class ImuPoseTracker:
-    """``update(pose_or_None, imu, dt) -> Pose`` once per frame (``imu``: the env's ``info["imu"]``)."""
+    """``update(pose_or_None, imu, dt, accel) -> Pose`` once per frame (``imu``: the env's
+    ``info["imu"]``; ``accel``: the acceleration the tyres achieved, ``info["accel"]``, what
+    ``tracked`` gets)."""
 
     def __init__(self, params: ImuTrackerParams = ImuTrackerParams(), gate: float = CHI2_2DOF_999,
-                 fitted_noise: tuple[float, float] | None = None):
+                 fitted_noise: tuple[float, float] | None = None, suspension=None):
         """``fitted_noise``: the detector's (pitch, height) error variances measured by a tracker fit
-        to that detector (``perception.tracker.matching_params``), used as they are; None learns them."""
+        to that detector (``perception.tracker.matching_params``), used as they are; None learns them.
+        ``suspension``: the fitted :class:`perception.tracker.TrackerParams` whose pitch deviation
+        model (``dev' = alpha dev + beta u``) is the car's; None loads the shipped fit."""
         from .noise_estimate import MeasurementNoise
+        from .tracker import TrackerParams
 
         self.p, self.gate = params, gate
         self.fitted_noise = None if fitted_noise is None else np.asarray(fitted_noise, float)
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
+        s = suspension or TrackerParams.load()
+        F, B, Q = np.asarray(s.F, float), np.asarray(s.B, float), np.asarray(s.Q, float)
+        self.alpha = (F[3, 3] - 1.0) / s.dt  # [1/s]: the deviation's relaxation (negative)
+        self.beta = B[3, 0] / s.dt  # [rad/s per m/s^2]: nose down under braking
+        self.dev_rate_var = Q[3, 3] / s.dt ** 2  # the fitted deviation's process noise as a rate variance
         self.noise = MeasurementNoise([params.r_pitch_rad ** 2, params.r_height_m ** 2], np.array(params.r_floor) ** 2)
         self.reset()
 
@@ -101,49 +141,74 @@ class ImuPoseTracker:
 
         filters = []
         for _ in range(3):
-            kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=2)
-            kf.H = np.array([[1.0, 0, 0, 0], [0, 0, 0, 1.0]])
-            kf.R = np.diag([self.p.r_pitch_rad ** 2, self.p.r_height_m ** 2])
-            kf.x = np.zeros((4, 1))
+            kf = KalmanFilter(dim_x=5, dim_z=3, dim_u=2)
+            kf.x = np.zeros((5, 1))
             kf.P = np.diag(P_INIT)
             filters.append(kf)
         self.imm = make_imm(filters, self.p.stay)
         self.noise.reset()
         self.body = 0.0  # the body's pitch as the gyro integrates it [rad, nose up] since the first frame
+        self._last = None  # the previous frame's (gyro rate, acceleration)
+        self._rate_change = 0.0  # mean square of the gyro rate's change a frame [(rad/s)^2]
+        self._jerk = 0.0  # mean square of the acceleration's rate of change [(m/s^3)^2]
+        self.R_pose = np.diag([self.p.r_pitch_rad ** 2, self.p.r_height_m ** 2])
         self.initialised = False
         self.rejects = 0
         self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
 
     @property
     def R(self) -> np.ndarray:
-        """The measurement covariance in use (pitch rad^2, height m^2)."""
-        return self.imm.filters[0].R
+        """The measurement covariance of the detector's pose in use (pitch rad^2, height m^2)."""
+        return self.R_pose
 
     def _init(self, pose: Pose) -> None:
+        x = np.zeros((5, 1))
+        x[PHI, 0], x[HEIGHT, 0], x[LEVEL, 0] = pose.pitch_rad, pose.height_m, pose.pitch_rad - self.mount[1]
         for kf in self.imm.filters:
-            kf.x = np.array([[pose.pitch_rad], [0.0], [0.0], [pose.height_m]])
+            kf.x = x.copy()
             kf.P = np.diag(P_INIT)
-        self.imm.x = self.imm.filters[0].x.copy()
+        self.imm.x = x.copy()
         self.initialised = True
+
+    def _excitation(self, rate: float | None, accel: float, dt: float) -> float:
+        """The suspension model's extra rate variance this frame: what the acceleration, its rate
+        of change and the gyro's recent rate changes (a bump) say the model misses."""
+        p = self.p
+        if self._last is not None:
+            k = math.exp(-dt / p.excite_tau_s)
+            last_rate, last_accel = self._last
+            if rate is not None and last_rate is not None:
+                self._rate_change = k * self._rate_change + (1 - k) * (rate - last_rate) ** 2
+            self._jerk = k * self._jerk + (1 - k) * ((accel - last_accel) / dt) ** 2
+        self._last = (rate, accel)
+        return ((p.accel_noise * self.beta * accel) ** 2 + p.jerk_noise_s ** 2 * self.beta ** 2 * self._jerk
+                + p.bump_gain * self._rate_change * (1.0 + self._rate_change / p.bump_knee))
 
     def _predict(self, omega: float, dt: float) -> None:
         p = self.p
         a_r, a_h = math.exp(-dt / p.tau_road_s), math.exp(-dt / p.tau_height_s)
-        F = np.array([[1.0, dt, dt, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, a_r, 0.0], [0.0, 0.0, 0.0, a_h]])
-        B = np.array([[-dt, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, (1 - a_h) * self.mount[0]]])  # the height relaxes to the mount's
-        base = [(p.gyro_noise_rad_s * dt) ** 2, p.q_bias_rad_s ** 2 * dt, p.q_road_rate ** 2 * dt, p.q_height_m ** 2 * dt]
+        F = np.eye(5)
+        F[PHI, BIAS] = F[PHI, ROAD] = dt
+        F[ROAD, ROAD], F[HEIGHT, HEIGHT] = a_r, a_h
+        B = np.zeros((5, 2))
+        B[PHI, 0] = -dt
+        B[HEIGHT, 1] = (1 - a_h) * self.mount[0]  # the height relaxes to the mount's
+        base = np.diag([(p.gyro_noise_rad_s * dt) ** 2, p.q_bias_rad_s ** 2 * dt, p.q_road_rate ** 2 * dt,
+                        p.q_height_m ** 2 * dt, p.q_level_rad ** 2])
         for mode, kf in enumerate(self.imm.filters):
-            q = list(base)
+            q = base.copy()
             if mode == 1:
-                q[0] += p.rough_pitch ** 2 * dt
-                q[2] = p.rough_road_rate ** 2 * dt
-            elif mode == 2:
-                q[0] += p.jump_pitch ** 2
-                q[3] += p.jump_height ** 2
-            kf.F, kf.B, kf.Q = F, B, np.diag(q)
+                q[PHI, PHI] += p.rough_pitch ** 2 * dt
+                q[ROAD, ROAD] = p.rough_road_rate ** 2 * dt
+            elif mode == 2:  # a step moves the pitch and its level together
+                v = np.zeros((5, 1))
+                v[PHI, 0] = v[LEVEL, 0] = 1.0
+                q += p.jump_pitch ** 2 * (v @ v.T)
+                q[HEIGHT, HEIGHT] += p.jump_height ** 2
+            kf.F, kf.B, kf.Q = F, B, q
         self.imm.predict(u=np.array([[omega], [1.0]]))
 
-    def update(self, pose: Pose | None, imu: dict | None, dt: float) -> Pose:
+    def update(self, pose: Pose | None, imu: dict | None, dt: float, accel: float = 0.0) -> Pose:
         if not self.initialised:
             if pose is None:
                 return Pose(*self.mount)
@@ -151,42 +216,59 @@ class ImuPoseTracker:
             self._init(pose)
             return self.estimate()
         rate = (imu or {}).get("pitch_rate")
-        omega = float(rate) if rate is not None else 0.0
+        rate = float(rate) if rate is not None and math.isfinite(rate) else None
+        accel = float(accel) if accel is not None and math.isfinite(accel) else 0.0
+        omega = rate if rate is not None else 0.0
         self.body += omega * dt
+        excite = self._excitation(rate, accel, dt)
         measured = pose is not None and pose.is_finite()
         if measured:
-            z = np.array([[pose.pitch_rad], [pose.height_m]])
             # the noise from the estimate with the body's pitching taken out (module docstring)
-            R = np.diag(self.noise.add([pose.pitch_rad + self.body, pose.height_m]) if self.fitted_noise is None
-                        else self.fitted_noise)
-            for kf in self.imm.filters:
-                kf.R = R
+            self.R_pose = np.diag(self.noise.add([pose.pitch_rad + self.body, pose.height_m])
+                                  if self.fitted_noise is None else self.fitted_noise)
         self._predict(omega, dt)
-        if measured:
-            from .tracker import fuse
+        if not measured and rate is None:
+            return self.estimate()
+        # rows: the detector's pitch and height; the gyro and the suspension model together,
+        # omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L (module docstring)
+        H = np.array([[1.0, 0, 0, 0, 0], [0, 0, 0, 1.0, 0], [-self.alpha, 1.0, 1.0, 0, self.alpha]])
+        z = np.array([[pose.pitch_rad if measured else 0.0], [pose.height_m if measured else 0.0],
+                      [omega + self.beta * accel - self.alpha * self.mount[1]]])
+        rows = ([0, 1] if measured else []) + ([2] if rate is not None else [])
+        H, z = H[rows], z[rows]
+        for mode, kf in enumerate(self.imm.filters):
+            dev = self.p.rough_dev if mode == 1 else self.p.smooth_dev
+            R = np.zeros((3, 3))
+            R[:2, :2] = self.R_pose
+            R[2, 2] = dev * self.dev_rate_var + excite
+            kf.H, kf.R = H, R[np.ix_(rows, rows)]
+        if not measured:
+            self.imm.update(z)
+            return self.estimate()
+        from .tracker import fuse
 
-            nis, fused = fuse(self.imm, z, R, self.gate)
-            self.nis.append(nis)
-            if fused:
+        nis, fused = fuse(self.imm, z, self.imm.filters[0].R, self.gate, gated=2)
+        self.nis.append(nis)
+        if fused:
+            self.rejects = 0
+        else:
+            self.rejects += 1
+            if self.rejects >= self.p.max_rejects:  # lost: widen, do not forget what is known
+                for kf in self.imm.filters:
+                    kf.P[PHI, PHI] += math.radians(0.5) ** 2
+                    kf.P[ROAD, ROAD] += 0.05 ** 2
+                    kf.P[HEIGHT, HEIGHT] += 0.03 ** 2
                 self.rejects = 0
-            else:
-                self.rejects += 1
-                if self.rejects >= self.p.max_rejects:  # lost: widen, do not forget what is known
-                    for kf in self.imm.filters:
-                        kf.P[0, 0] += math.radians(0.5) ** 2
-                        kf.P[2, 2] += 0.05 ** 2
-                        kf.P[3, 3] += 0.03 ** 2
-                    self.rejects = 0
         return self.estimate()
 
     def estimate(self) -> Pose:
         x = self.imm.x[:, 0]
-        return Pose(float(x[3]), float(x[0]))
+        return Pose(float(x[HEIGHT]), float(x[PHI]))
 
     @property
     def gyro_bias(self) -> float:
-        return float(self.imm.x[1, 0])
+        return float(self.imm.x[BIAS, 0])
 
     def std(self) -> tuple[float, float]:
         P = self.imm.P
-        return float(math.sqrt(P[3, 3])), float(math.sqrt(P[0, 0]))
+        return float(math.sqrt(P[HEIGHT, HEIGHT])), float(math.sqrt(P[PHI, PHI]))

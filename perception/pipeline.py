@@ -131,7 +131,10 @@ class PerceptionPipeline:
             t = info.get("t", 0.0)
             dt = t - self._t if self._t is not None and t > self._t else 0.05
             self._t = t
-            pose = self.tracker.update(est if err is None else None, info.get("imu" if src == "tracked-imu" else "ride_height"), dt)
+            if src == "tracked-imu":
+                pose = self.tracker.update(est if err is None else None, info.get("imu"), dt, info.get("accel", 0.0))
+            else:
+                pose = self.tracker.update(est if err is None else None, info.get("ride_height"), dt)
         else:
             pose = self.tracker.update(est if err is None else None, info.get("accel", 0.0), info.get("t"))
         det = run_detector(self.detector, frame, self._late(pose))

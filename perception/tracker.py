@@ -169,17 +169,19 @@ def make_imm(filters: list, stay):
     return IMMEstimator(filters, [0.9, 0.05, 0.05], M)
 
 
-def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float, widest: int = 1) -> tuple[float, bool]:
+def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float, widest: int = 1, gated: int | None = None) -> tuple[float, bool]:
     """One measurement ``z`` into a predicted :func:`make_imm` (every mode's ``H`` alike): the
     normalised innovation squared against the mixed prior, and whether ``z`` was fused; one that
     even the widest mode (filter ``widest``: the rough one of the pose trackers) cannot explain
-    (beyond ``4 * gate``) is not."""
-    H = imm.filters[0].H
-    y = z - H @ imm.x_prior
-    nis = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + R, y)).item()
+    (beyond ``4 * gate``) is not. ``gated``: only the first rows of ``z`` are the detector's (the
+    NIS and the gate are theirs; the rest, an inertial sensor's, is fused with them)."""
+    g = len(z) if gated is None else gated
+    H, Rg = imm.filters[0].H[:g], R[:g, :g]
+    y = z[:g] - H @ imm.x_prior
+    nis = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + Rg, y)).item()
     wide = imm.filters[widest]
-    y1 = z - H @ wide.x
-    if (y1.T @ np.linalg.solve(H @ wide.P @ H.T + R, y1)).item() > 4 * gate:
+    y1 = z[:g] - H @ wide.x
+    if (y1.T @ np.linalg.solve(H @ wide.P @ H.T + Rg, y1)).item() > 4 * gate:
         return nis, False
     imm.update(z)
     return nis, True

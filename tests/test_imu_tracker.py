@@ -12,14 +12,15 @@ DT = 0.05
 H0, P0 = 1.5, math.radians(3.0)
 
 
-def run(truth_pitch, truth_height, gyro, noise_deg=0.3, noise_h=0.04, seed=0):
+def run(truth_pitch, truth_height, gyro, noise_deg=0.3, noise_h=0.04, seed=0, accel=None):
     rng = np.random.default_rng(seed)
     tr = ImuPoseTracker()
     tr.set_mount(H0, P0)
     out, noise = [], []
-    for phi, h, w in zip(truth_pitch, truth_height, gyro):
+    accel = np.zeros(len(gyro)) if accel is None else accel
+    for phi, h, w, a in zip(truth_pitch, truth_height, gyro, accel):
         est = Pose(h + rng.normal(0, noise_h), phi + math.radians(rng.normal(0, noise_deg)))
-        out.append(tr.update(est, {"pitch_rate": w}, DT))
+        out.append(tr.update(est, {"pitch_rate": w}, DT, a))
         noise.append(np.diag(tr.R))
     tr.noise_history = np.array(noise)  # the measurement variances in use, frame by frame
     return tr, np.array([[p.pitch_rad, p.height_m] for p in out])
@@ -39,16 +40,48 @@ def test_the_detectors_noise_is_recovered_from_its_measurements():
     assert math.degrees(math.sqrt(tr.noise_history[200:, 0].mean())) == pytest.approx(0.1, rel=0.1)
 
 
+def braking_and_accelerating(seconds=60.0):
+    """The car's own suspension (the env's pymunk side view) under 0.5 Hz of braking and
+    accelerating (+-3 m/s^2) on a flat road: the camera's true pitch, the body's pitch rate, the
+    acceleration."""
+    from clgo_env.vehicle import PitchModel, VehicleParams
+
+    car = PitchModel(VehicleParams())
+    car.place_road(0.0, 0.0)
+    for _ in range(40):
+        car.step(DT, 0.0, 0.0, 0.0, 0.0, 0.0)
+    rest = car.chassis.angle
+    t = np.arange(0, seconds, DT)
+    accel = 3.0 * np.sin(2 * math.pi * 0.5 * t)
+    pitch, rate = [], []
+    for a in accel:
+        car.step(DT, float(a), 0.0, 0.0, 0.0, 0.0)
+        pitch.append(P0 - (car.chassis.angle - rest))
+        rate.append(car.chassis.angular_velocity)
+    return np.array(pitch), np.array(rate), accel
+
+
 def test_the_gyro_carries_the_pitch_and_its_bias_is_learnt():
-    t = np.arange(0, 60, DT)
-    body = math.radians(1.0) * np.sin(2 * math.pi * 0.5 * t)  # the body pitching at 0.5 Hz, nose up
-    pitch = P0 - body  # a flat road: the camera's pitch is the mount's minus the body's
-    rate = np.gradient(body, DT)
+    """The body pitching as the car brakes and accelerates: the gyro and the suspension model carry
+    it, the detector's noise is halved, and the gyro's turn-on bias is learnt."""
+    pitch, rate, accel = braking_and_accelerating()
+    assert np.ptp(np.degrees(pitch)) > 1.0  # the swing is several times the noise
     bias = math.radians(0.8)
-    tr, est = run(pitch, np.full(len(t), H0), rate + bias, noise_deg=0.25)
+    tr, est = run(pitch, np.full(len(pitch), H0), rate + bias, noise_deg=0.25, accel=accel)
     err = np.degrees(est[-400:, 0] - pitch[-400:])
-    assert np.sqrt(np.mean(err ** 2)) < 0.5 * 0.25  # half the detector's noise with the swing followed
+    assert np.sqrt(np.mean(err ** 2)) < 0.5 * 0.25
     assert tr.gyro_bias == pytest.approx(bias, abs=math.radians(0.1))
+
+
+def test_a_swing_no_force_explains_is_still_followed():
+    """The body pitching at 0.5 Hz with no acceleration to explain it (what the suspension model
+    cannot know, as over an undulating road): the gyro still carries it, below the raw noise."""
+    t = np.arange(0, 60, DT)
+    body = math.radians(1.0) * np.sin(2 * math.pi * 0.5 * t)  # the body pitching, nose up
+    pitch = P0 - body  # a flat road: the camera's pitch is the mount's minus the body's
+    tr, est = run(pitch, np.full(len(t), H0), np.gradient(body, DT) + math.radians(0.8), noise_deg=0.25)
+    err = np.degrees(est[-400:, 0] - pitch[-400:])
+    assert np.sqrt(np.mean(err ** 2)) < 0.8 * 0.25
 
 
 def test_a_static_load_step_is_absorbed_within_two_seconds():
