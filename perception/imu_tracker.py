@@ -65,7 +65,7 @@ class ImuTrackerParams:
     # jump_pitch, jump_height per frame, the level moving with the pitch). Chosen on replays of
     # recorded episodes of both suites (evaluation.tracker_replay) with oracle-2d at 0.1-0.4 deg
     # of white pitch noise
-    q_road_rate: float = 0.01  # [rad/s per sqrt(s)], on a smooth road
+    q_road_rate: float = 0.015  # [rad/s per sqrt(s)], on a smooth road
     tau_road_s: float = 0.5
     rough_road_rate: float = 0.2  # [rad/s per sqrt(s)]
     rough_pitch: float = math.radians(2.0)  # [rad per sqrt(s)]
