@@ -179,6 +179,28 @@ def test_training_resumes_exactly(tmp_path, stage):
     assert (tmp_path / "a" / "log.csv").exists()
 
 
+def test_a_resume_takes_the_runs_own_arguments_and_refuses_others(tmp_path):
+    """``--out DIR --resume`` alone continues a run started with non-default options exactly (the
+    saved arguments, not the defaults); an option given with another value than the run's is
+    refused in one line naming it."""
+    from perception.clgo.train import parse_args, train
+
+    control = ["--workers", "0", "--val-frames", "2", "--val-every", "1000", "--ckpt-every", "2"]
+    recipe = ["--batch", "2", "--views", "2", "--steps", "3", "--lr", "0.002", "--heading-std-deg", "2.5",
+              "--lane-jitter-m", "1.0"]
+    train(parse_args(control + recipe + ["--out", str(tmp_path / "a")]))
+    train(parse_args(control + recipe + ["--out", str(tmp_path / "b"), "--stop-at", "2"]))
+    resumed = parse_args(["--out", str(tmp_path / "b"), "--resume", "--workers", "0", "--ckpt-every", "2"])
+    assert (resumed.recipe.lr, resumed.heading_std_deg, resumed.steps) == (0.002, 2.5, 3)
+    train(resumed)
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    with pytest.raises(SystemExit):
+        parse_args(["--out", str(tmp_path / "b"), "--resume", "--lr", "0.01"])
+
+
 def test_stage_runs_train_only_their_stage_and_merge_on_export(tmp_path):
     from perception.clgo.train import main, parse_args, train
 

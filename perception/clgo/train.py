@@ -2,7 +2,7 @@
 
     python -m perception.clgo.train --out runs/s2 --stage 2 --init perception/clgo/weights/clgo.pt
     python -m perception.clgo.train --out runs/s1 --stage 1 --init perception/clgo/weights/clgo.pt
-    python -m perception.clgo.train --out runs/s2 --resume                  # continue a run exactly
+    python -m perception.clgo.train --out runs/s2 --resume                  # continue a run exactly (its saved arguments)
     python -m perception.clgo.train --export perception/clgo/weights/clgo.pt --out runs/s1 --stage2-from runs/s2
 
 The paper's multi-step strategy, each stage at its own speed:
@@ -209,6 +209,43 @@ class Args:
         return dataclasses.replace(cfg, **over)
 
 
+#: what a resumed run may change: how and how long it runs, not what it trains on or how
+RUN_CONTROL = frozenset({"out", "resume", "threads", "workers", "device", "max_minutes", "stop_at",
+                         "ckpt_minutes", "ckpt_every", "export", "stage2_from"})
+
+
+def resumed_args(args: Args) -> Args:
+    """``args`` of a ``--resume`` with the run's own saved arguments (its checkpoint's) in place of
+    every option not given, so that ``--out DIR --resume`` alone continues the run exactly. An
+    option given with a value other than the run's is an error (it would change the data stream or
+    the recipe under the checkpoint); :data:`RUN_CONTROL` options may change. No checkpoint yet:
+    ``args`` as they are (the run starts)."""
+    ck = Path(args.out) / "checkpoint.pt"
+    if not ck.exists():
+        return args
+    saved = torch.load(ck, map_location="cpu", weights_only=True).get("args") or {}
+    given, default = dataclasses.asdict(args), dataclasses.asdict(Args())
+    merged, clashes = dict(given), []
+    for key, value in saved.items():
+        if key not in given or key in RUN_CONTROL:
+            continue
+        if key == "recipe":
+            value = {**default["recipe"], **value}
+            for k, v in value.items():
+                if given["recipe"][k] != default["recipe"][k] and given["recipe"][k] != v:
+                    clashes.append(f"--{k.replace('_', '-')} {given['recipe'][k]} (the run's: {v})")
+            merged["recipe"] = value
+            continue
+        if given[key] != default[key] and given[key] != value:
+            clashes.append(f"--{key.replace('_', '-')} {given[key]} (the run's: {value})")
+        merged[key] = value
+    if clashes:
+        raise ValueError(f"{ck}: --resume continues the run with its own arguments; these differ: "
+                         f"{', '.join(clashes)} (start a new --out to change them)")
+    merged["recipe"] = Recipe(**merged["recipe"])
+    return Args(**merged)
+
+
 def parse_args(argv=None) -> Args:
     p = argparse.ArgumentParser(prog="python -m perception.clgo.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -238,6 +275,11 @@ def parse_args(argv=None) -> Args:
         p.error(f"--heading-std-deg must be >= 0 (degrees), got {args.heading_std_deg}")
     if not args.shift_m >= 0:
         p.error(f"--shift-m must be >= 0 (metres), got {args.shift_m}")
+    if args.resume:
+        try:
+            args = resumed_args(args)
+        except ValueError as e:
+            p.error(str(e))
     if not 0 <= args.states_p <= 1:
         p.error(f"--states-p must be in [0, 1], got {args.states_p}")
     if args.states:
