@@ -138,3 +138,15 @@ def test_the_noise_is_learnt_with_the_bodys_pitching_the_gyro_sees_taken_out():
     tr, est = run(pitch, np.full(len(t), H0), rate, noise_deg=0.1)
     assert math.degrees(math.sqrt(tr.noise_history[200:, 0].mean())) == pytest.approx(0.1, rel=0.1)
     assert np.degrees(np.sqrt(np.mean((est[200:, 0] - pitch[200:]) ** 2))) < 0.55 * 0.1
+
+
+def test_a_frame_without_a_gyro_rate_or_with_a_nan_acceleration_keeps_the_filter_finite():
+    tr = ImuPoseTracker()
+    tr.set_mount(H0, P0)
+    pose = Pose(H0, P0)
+    for k in range(40):
+        imu = None if k % 7 == 3 else {"pitch_rate": math.nan if k % 5 == 2 else 0.0}
+        out = tr.update(pose, imu, DT, math.nan if k % 3 == 1 else 0.0)
+        assert out.is_finite()
+    assert out.pitch_rad == pytest.approx(P0, abs=math.radians(0.05))
+    assert tr.update(None, {"pitch_rate": 0.0}, DT, 0.0).is_finite()  # the gyro alone carries a frame
