@@ -241,7 +241,7 @@ class ImuPoseTracker:
             R = np.zeros((3, 3))
             R[:2, :2] = self.R_pose
             R[2, 2] = dev * self.dev_rate_var + excite
-            kf.H, kf.R = H, R[np.ix_(rows, rows)]
+            kf.H, kf.R, kf.dim_z = H, R[np.ix_(rows, rows)], len(rows)  # the rows this frame has
         if not measured:
             self.imm.update(z)
             return self.estimate()
