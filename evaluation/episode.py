@@ -66,9 +66,11 @@ class Recording:
 #: per frame; ``accel`` (the achieved acceleration), ``gyro_pitch_rate`` (the IMU's), the levelling's
 #: pose from the ride-height sensors (``rh_pitch``, ``rh_height``) and the raw estimate
 #: (``pitch_est``, ``height_est``) are what the pose trackers were given, so a tracker can be
-#: replayed on a recorded episode (evaluation.tracker_replay)
+#: replayed on a recorded episode (evaluation.tracker_replay); the accelerometer's longitudinal and
+#: vertical specific force (``imu_accel_x``, ``imu_accel_z``) are recorded beside them for filters to come
 TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used",
-              "height_est", "accel", "gyro_pitch_rate", "rh_pitch", "rh_height", "lat_accel", "speed", "frame_f")
+              "height_est", "accel", "gyro_pitch_rate", "imu_accel_x", "imu_accel_z", "rh_pitch", "rh_height",
+              "lat_accel", "speed", "frame_f")
 
 
 def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, agent) -> Recording:
@@ -96,7 +98,10 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
         tr["pitch_est"].append(d.estimated_pose.pitch_rad if d.estimated_pose else math.nan)
         tr["height_est"].append(d.estimated_pose.height_m if d.estimated_pose else math.nan)
         tr["accel"].append(float(info.get("accel", 0.0)))
-        tr["gyro_pitch_rate"].append(float(info["imu"]["pitch_rate"]) if info.get("imu") else math.nan)
+        imu = info.get("imu") or {}
+        tr["gyro_pitch_rate"].append(float(imu.get("pitch_rate", math.nan)))
+        tr["imu_accel_x"].append(float(imu.get("accel_x", math.nan)))
+        tr["imu_accel_z"].append(float(imu.get("accel_z", math.nan)))
         rh = info.get("ride_height") or {}
         tr["rh_pitch"].append(float(rh.get("pitch", math.nan)))
         tr["rh_height"].append(float(rh.get("height", math.nan)))

@@ -206,6 +206,28 @@ def test_a_recorded_episode_replays_through_both_trackers_like_the_run():
     assert r["raw"] > 0 and 0 < r["tracked"] < 2 * r["raw"] and r["tracked-imu"] > 0
 
 
+def test_a_recorded_tracked_imu_episode_replays_like_the_run():
+    """The same for ``tracked-imu``: the gyro's rate and the achieved acceleration in the trace, fed
+    to a fresh filter, give the pose the run used; the accelerometer is recorded beside them
+    (specific force: about g upwards on a level road)."""
+    from evaluation.episode import run_episode
+    from evaluation.jobs import Job
+    from evaluation.tracker_replay import calibration
+    from perception.imu_tracker import ImuPoseTracker
+
+    res = run_episode(Job("speed_bumps", "oracle-2d", "tracked-imu", 0, 0,
+                          detector_args=(("pose_noise_pitch_deg", 0.2),), max_steps=80), image_size=(48, 64))
+    tr = res["trace"]
+    f = ImuPoseTracker()
+    f.set_mount(*calibration(res))
+    t = tr["t"]
+    again = [f.update(Pose(h, p), {"pitch_rate": w}, t[k] - t[k - 1] if k and t[k] > t[k - 1] else 0.05, a).pitch_rad
+             for k, (h, p, w, a) in enumerate(zip(tr["height_est"], tr["pitch_est"], tr["gyro_pitch_rate"], tr["accel"]))]
+    assert np.allclose(again, tr["pitch_used"], atol=1e-9)
+    assert np.median(tr["imu_accel_z"]) == pytest.approx(9.81, abs=0.3)
+    assert np.all(np.isfinite(tr["imu_accel_x"]))
+
+
 def test_the_oracle_model_filter_matches_the_theory_for_an_ar1_pitch():
     """AR(1) pitch (rho 0.66, 0.24 deg) under 0.1 deg of white noise: the steady-state Kalman error
     is 0.088 deg (the rough-road case no tracker can smooth much), 0.88 of the raw error."""
