@@ -275,3 +275,18 @@ def test_a_nan_acceleration_does_not_poison_the_filter():
     for k in range(30):
         p = tr.update(Pose(MOUNT_H, MOUNT_P), math.nan if k == 10 else 0.0)
     assert math.isfinite(p.pitch_rad) and abs(p.pitch_rad - MOUNT_P) < math.radians(0.1)
+
+
+def test_a_replay_takes_the_imu_filters_parameters_from_the_command_line(capsys):
+    """``--imu-param NAME=VALUE`` replays ``tracked-imu`` with that field changed; an unknown field,
+    a non-number or a tuple of the wrong length is refused in one line, exit 2."""
+    from evaluation.tracker_replay import imu_params_from, main
+
+    p = imu_params_from(["q_road_rate=0.03", "stay=0.98,0.8,0.8", "max_rejects=7"])
+    assert (p.q_road_rate, p.stay, p.max_rejects) == (0.03, (0.98, 0.8, 0.8), 7)
+    assert imu_params_from([]) is None
+    for bad, says in (("nope=1", "NAME one of"), ("q_road_rate=fast", "must be a number"),
+                      ("stay=0.9", "tuple of 3"), ("q_road_rate=nan", "finite")):
+        with pytest.raises(SystemExit) as e:
+            main(["results/none", "--imu-param", bad])
+        assert e.value.code == 2 and says in capsys.readouterr().err
