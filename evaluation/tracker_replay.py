@@ -101,7 +101,7 @@ def replay(episode: dict, mount: tuple[float, float], models=None, imu_params=No
     """Pitch RMS errors [deg] of the raw estimate and both trackers on one episode (None: no inputs).
     ``mount``: the calibration the trackers relax to (:func:`calibration`); ``models``: :func:`noise_models`'s answer for the episode's detector (made here when None);
     ``imu_params``: the ``tracked-imu`` filter's :class:`perception.imu_tracker.ImuTrackerParams` (None: its defaults)."""
-    from perception.imu_tracker import ImuPoseTracker
+    from perception.imu_tracker import ImuPoseTracker, ImuTrackerParams
     from perception.ride_height_tracker import RideHeightPoseTracker
     from perception.tracker import PoseTracker
 
@@ -114,7 +114,7 @@ def replay(episode: dict, mount: tuple[float, float], models=None, imu_params=No
     raw = np.asarray(tr["pitch_est"], float)
     params, imu_noise = models or noise_models(episode)
     vision = PoseTracker(params)
-    imu = ImuPoseTracker(imu_params, fitted_noise=imu_noise) if imu_params else ImuPoseTracker(fitted_noise=imu_noise)
+    imu = ImuPoseTracker(imu_params or ImuTrackerParams(), fitted_noise=imu_noise)
     rh = RideHeightPoseTracker(fitted_noise=imu_noise) if "rh_pitch" in tr and "rh_height" in tr else None
     for f in (vision, imu, rh):
         if f is not None:

@@ -130,6 +130,9 @@ class ImuPoseTracker:
         self.alpha = (F[3, 3] - 1.0) / s.dt  # [1/s]: the deviation's relaxation (negative)
         self.beta = B[3, 0] / s.dt  # [rad/s per m/s^2]: nose down under braking
         self.dev_rate_var = Q[3, 3] / s.dt ** 2  # the fitted deviation's process noise as a rate variance
+        # the rows a frame may have: the detector's pitch and height; the gyro and the suspension
+        # model together, omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L (module docstring)
+        self._H = np.array([[1.0, 0, 0, 0, 0], [0, 0, 0, 1.0, 0], [-self.alpha, 1.0, 1.0, 0, self.alpha]])
         self.noise = MeasurementNoise([params.r_pitch_rad ** 2, params.r_height_m ** 2], np.array(params.r_floor) ** 2)
         self.reset()
 
@@ -229,13 +232,10 @@ class ImuPoseTracker:
         self._predict(omega, dt)
         if not measured and rate is None:
             return self.estimate()
-        # rows: the detector's pitch and height; the gyro and the suspension model together,
-        # omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L (module docstring)
-        H = np.array([[1.0, 0, 0, 0, 0], [0, 0, 0, 1.0, 0], [-self.alpha, 1.0, 1.0, 0, self.alpha]])
         z = np.array([[pose.pitch_rad if measured else 0.0], [pose.height_m if measured else 0.0],
                       [omega + self.beta * accel - self.alpha * self.mount[1]]])
         rows = ([0, 1] if measured else []) + ([2] if rate is not None else [])
-        H, z = H[rows], z[rows]
+        H, z = self._H[rows], z[rows]
         for mode, kf in enumerate(self.imm.filters):
             dev = self.p.rough_dev if mode == 1 else self.p.smooth_dev
             R = np.zeros((3, 3))

@@ -226,19 +226,21 @@ def resumed_args(args: Args) -> Args:
     saved = torch.load(ck, map_location="cpu", weights_only=True).get("args") or {}
     given, default = dataclasses.asdict(args), dataclasses.asdict(Args())
     merged, clashes = dict(given), []
+
+    def take(key, value, given, default, into):  # the run's value, unless one given differs
+        if given[key] != default[key] and given[key] != value:
+            clashes.append(f"--{key.replace('_', '-')} {given[key]} (the run's: {value})")
+        into[key] = value
+
     for key, value in saved.items():
         if key not in given or key in RUN_CONTROL:
             continue
         if key == "recipe":
-            value = {**default["recipe"], **value}
-            for k, v in value.items():
-                if given["recipe"][k] != default["recipe"][k] and given["recipe"][k] != v:
-                    clashes.append(f"--{k.replace('_', '-')} {given['recipe'][k]} (the run's: {v})")
-            merged["recipe"] = value
-            continue
-        if given[key] != default[key] and given[key] != value:
-            clashes.append(f"--{key.replace('_', '-')} {given[key]} (the run's: {value})")
-        merged[key] = value
+            merged["recipe"] = {}
+            for k, v in {**default["recipe"], **value}.items():
+                take(k, v, given["recipe"], default["recipe"], merged["recipe"])
+        else:
+            take(key, value, given, default, merged)
     if clashes:
         raise ValueError(f"{ck}: --resume continues the run with its own arguments; these differ: "
                          f"{', '.join(clashes)} (start a new --out to change them)")
