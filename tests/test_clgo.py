@@ -484,6 +484,35 @@ def test_ghost_cost_falls_on_a_confident_false_line_in_the_ego_corridor_only(bat
     assert ghost_cost(3.0 if x0 < 0 else -3.0, 10.0) < 1e-3
 
 
+def test_near_field_cost_counts_the_ego_lines_near_samples_only(batch):
+    """``--weights near=W``: a perfect output costs nothing; moving a line near the car by 0.2 m
+    costs 0.2 m over the matched lines; moving a line far to the side costs nothing (the points term
+    sees both)."""
+    from perception.clgo.losses import EGO_LINE_M, NEAR_Y_MAX_M
+    from perception.clgo.model import X_SCALE
+
+    crit = SetCriterion(CLGoConfig().intrinsics)
+    out = perfect_output(batch)
+    assert float(crit.stage2(out, batch)["near"]) < 1e-5
+    n_lanes = int(batch["lane_mask"].sum())
+    x10 = batch["xz"][..., list(batch["y"]).index(10.0), 0]
+    real = batch["lane_mask"] & batch["valid"][..., :5].any(-1)
+    ego = [(int(b), int(i)) for b, i in zip(*torch.nonzero(real & (x10.abs() < EGO_LINE_M), as_tuple=True))]
+    side = [(int(b), int(i)) for b, i in zip(*torch.nonzero(real & (x10.abs() > EGO_LINE_M + 0.5), as_tuple=True))]
+    assert ego and side, "the test frames should hold lines near the car and far to its side"
+
+    def moved(b: int, i: int, dx: float) -> dict:
+        o = perfect_output(batch)
+        o.x_coef[b, i, 0] += dx / X_SCALE  # the whole line moved sideways
+        return crit.stage2(o, batch)
+
+    near = moved(*ego[0], 0.2)
+    assert float(near["near"]) == pytest.approx(0.2 / n_lanes, rel=1e-3)
+    assert float(moved(*side[0], 0.2)["near"]) < 1e-5
+    assert float(moved(*side[0], 0.2)["pts"]) > 1e-3
+    assert (batch["y"] <= NEAR_Y_MAX_M).sum() >= 3
+
+
 def test_recorded_states_place_training_views_where_the_car_was(tmp_path):
     """perception.clgo.states: rows from episode traces (frames past the lane's edge left out), a
     file round trip, and a training view rendered at a drawn state (mirrored or not)."""

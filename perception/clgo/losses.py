@@ -22,13 +22,18 @@ A_CLS, A_PTS, A_BND = 1.0, 5.0, 5.0
 #: round's 5 and 10 left the pose far behind the lanes; 20 per m kept the height near a constant
 #: guess (both A/Bs in docs/training.md)
 WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 100.0, "cam_phi": 60.0, "grd": 1.0, "img": A_PTS,
-           "ghost": 0.0}
+           "ghost": 0.0, "near": 0.0}
 #: the ghost cost (``--weights ghost=W``, off by default): a false line near the ego steers the car
 #: where a false line far off does not, so an unmatched query whose near field (Y 5-30 m) lies
 #: inside the ego corridor (|X| < GHOST_CORRIDOR_M) with no true line within GHOST_CLEAR_M pays
 #: -log(1 - p) on top of the classification term
 GHOST_CORRIDOR_M, GHOST_CLEAR_M = 1.3, 0.5
 GHOST_NEAR = slice(1, 6)  # Y_STEPS 5, 10, 15, 20, 30 m
+#: the near-field cost (``--weights near=W``, off by default): the agents steer by the ego lane's
+#: centre 5-20 m ahead, where the points term weighs a sample no more than one 80 m away; this one
+#: adds |dX| over the samples at Y <= NEAR_Y_MAX_M of the true lines bounding the ego lane's
+#: neighbourhood (|X| < EGO_LINE_M at Y = 10 m: the ego lane's own lines with the car up to 1.5 m off)
+NEAR_Y_MAX_M, EGO_LINE_M = 20.0, 3.0
 NO_LANE_WEIGHT = 0.4
 MIN_RAY_DEPTH = 0.5  # [m] points closer than this below the camera height are left out of L_grd
 
@@ -76,7 +81,19 @@ class SetCriterion(nn.Module):
         ghost = self.ghost_mask(X, targets, cls_t > 0)
         nolane = -F.log_softmax(out.logits.float(), -1)[..., 0]
         loss_ghost = (nolane * ghost).sum() / out.logits.shape[0]
-        return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd, "ghost": loss_ghost}
+        near = valid * self.near_mask(targets, g, b)
+        dx = (X[b, q] - targets["xz"][b, g, :, 0]).abs()
+        loss_near = ((dx * near).sum(-1) / near.sum(-1).clamp(min=1)).sum() / n_lanes
+        return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd, "ghost": loss_ghost, "near": loss_near}
+
+    @staticmethod
+    def near_mask(targets: dict, g: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """``[L, K]``: the samples the near-field cost counts for the matched true lines ``(b, g)``:
+        Y <= :data:`NEAR_Y_MAX_M` on lines within :data:`EGO_LINE_M` of the car at Y = 10 m."""
+        y = targets["y"].reshape(-1)
+        i10 = int(torch.argmin((y - 10.0).abs()))
+        ego = targets["xz"][b, g, i10, 0].abs() < EGO_LINE_M  # [L]
+        return (ego[:, None] & (y <= NEAR_Y_MAX_M)[None]).float()
 
     @staticmethod
     def ghost_mask(X: torch.Tensor, targets: dict, matched: torch.Tensor) -> torch.Tensor:
