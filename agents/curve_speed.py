@@ -16,6 +16,18 @@ With ``filtered=False`` it comes from local quadratic fits x(y) of the frame's c
 is where a pose error bites: a pitch or height error scales far distances, and with them the
 curvature the planner reads, by large factors, while pure pursuit's steering a few metres ahead
 barely changes. When the far field is not seen, the last cap is held for ``hold_s``, then released.
+
+A second cap comes from the turn the car is making now, as the yaw-rate term of production curve
+speed control does: the curvature of the road-wheel angle the commands reached (the actuator's and
+the steady-state bicycle's model, :meth:`LaneAgent.move_road`; no sensor and no truth) taken at
+``turn_margin`` of the steering's lateral-acceleration limit:
+
+    v_turn = sqrt(turn_margin * max_lat_accel / |kappa_wheels|)
+
+Inside a bend the preview's cap may rise (the far field reads the bend straighter than it is, or
+the bend's exit ahead): the car must not speed up while its steering is at the limit the lane
+keeper allows (3 m/s^2), or it runs wide. At the planned 2.5 m/s^2 this cap stays above the speed
+(``turn_margin`` 0.9 of 3 m/s^2 is 2.7) and changes nothing.
 """
 from __future__ import annotations
 
@@ -44,7 +56,8 @@ class CurveSpeedAgent(PurePursuitAgent):
 
     def __init__(self, scenario=None, dt: float = 0.05, a_lat_max: float = 2.5, preview_min_m: float = 20.0,
                  preview_max_m: float = 80.0, decel_mps2: float = 2.5, min_speed_mps: float = 5.0,
-                 hold_s: float = 2.0, window_m: float = 24.0, offset_integral_gain: float = 0.03, **kw):
+                 hold_s: float = 2.0, window_m: float = 24.0, offset_integral_gain: float = 0.03,
+                 turn_margin: float = 0.9, **kw):
         if not 0 < a_lat_max <= 10 or not 0 < decel_mps2 <= 8:
             raise ValueError(f"curve-speed: a_lat_max must be in (0, 10] and decel_mps2 in (0, 8], "
                              f"got {a_lat_max}, {decel_mps2}")
@@ -54,7 +67,9 @@ class CurveSpeedAgent(PurePursuitAgent):
         self.a_lat, self.decel = a_lat_max, decel_mps2
         self.preview = (preview_min_m, preview_max_m)
         self.min_speed, self.cap_hold_s, self.half_window = min_speed_mps, hold_s, window_m / 2
-        self.k_int = offset_integral_gain
+        if not (math.isfinite(turn_margin) and 0 < turn_margin <= 1.5):
+            raise ValueError(f"curve-speed: turn_margin must be in (0, 1.5], got {turn_margin}")
+        self.k_int, self.turn_margin = offset_integral_gain, turn_margin
         super().__init__(scenario, dt, **kw)
 
     def reset(self) -> None:
@@ -63,6 +78,7 @@ class CurveSpeedAgent(PurePursuitAgent):
         self.cap_age_s = 0.0
         self.curvature = 0.0  # the largest |curvature| read in the preview window [1/m]
         self.offset_integral = 0.0  # [m s] of the centreline's offset beside the centre of gravity
+        self.speed = 0.0  # [m/s] the wheel speed of the last frame
 
     def cap_from(self, y: np.ndarray, kappa: np.ndarray) -> float | None:
         """The speed [m/s] that takes curvatures ``kappa`` [1/m] at distances ``y`` [m] at
@@ -101,7 +117,16 @@ class CurveSpeedAgent(PurePursuitAgent):
         a, b, _ = np.polyfit(c.y[sel] - y, c.x[sel], 2)
         return abs(2 * a) / (1 + b * b) ** 1.5
 
+    def turn_cap(self) -> float:
+        """The speed [m/s] at which the turn the road wheels are making now takes ``turn_margin`` of
+        the steering's lateral-acceleration limit, at least ``min_speed_mps`` (inf when they point
+        straight ahead)."""
+        v = max(self.speed, 1.0)
+        kappa = abs(math.tan(self.wheel_angle)) / (self.wheelbase_m + self.understeer_rad_per_mps2 * v * v)
+        return max(self.min_speed, math.sqrt(self.turn_margin * self.max_lat_accel / kappa)) if kappa > 1e-6 else math.inf
+
     def act(self, detection, obs: dict, info: dict | None = None) -> np.ndarray:
+        self.speed = float(obs["speed"][0])
         self._lanes = [l.points for l in detection.lanes if l.prob >= self.min_prob] if detection is not None else []
         return super().act(detection, obs, info)
 
@@ -124,7 +149,7 @@ class CurveSpeedAgent(PurePursuitAgent):
         return delta - self.k_int * self.speed_schedule(speed) * self.offset_integral
 
     def target_speed(self) -> float:
-        return min(super().target_speed(), self.cap)
+        return min(super().target_speed(), self.cap, self.turn_cap())
 
     def speed_command(self, target: float, speed: float) -> float:
         # brake for a curve no harder than planned (with a margin for late detections)
