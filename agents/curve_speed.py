@@ -18,16 +18,17 @@ curvature the planner reads, by large factors, while pure pursuit's steering a f
 barely changes. When the far field is not seen, the last cap is held for ``hold_s``, then released.
 
 A second cap comes from the turn the car is making now, as the yaw-rate term of production curve
-speed control does: the curvature of the road-wheel angle the commands reached (the actuator's and
-the steady-state bicycle's model, :meth:`LaneAgent.move_road`; no sensor and no truth) taken at
-``turn_margin`` of the steering's lateral-acceleration limit:
+speed control does: the path's curvature from the IMU's yaw-rate gyro (``info["imu"]["yaw_rate"]``
+over the wheel speed; a sensor, not the env's truth) taken at ``turn_margin`` of the steering's
+lateral-acceleration limit:
 
-    v_turn = sqrt(turn_margin * max_lat_accel / |kappa_wheels|)
+    v_turn = sqrt(turn_margin * max_lat_accel * v / |yaw_rate|)
 
 Inside a bend the preview's cap may rise (the far field reads the bend straighter than it is, or
 the bend's exit ahead): the car must not speed up while its steering is at the limit the lane
 keeper allows (3 m/s^2), or it runs wide. At the planned 2.5 m/s^2 this cap stays above the speed
-(``turn_margin`` 0.9 of 3 m/s^2 is 2.7) and changes nothing.
+(``turn_margin`` 0.9 of 3 m/s^2 is 2.7) and changes nothing. Without an IMU reading there is no
+turn cap.
 """
 from __future__ import annotations
 
@@ -79,6 +80,7 @@ class CurveSpeedAgent(PurePursuitAgent):
         self.curvature = 0.0  # the largest |curvature| read in the preview window [1/m]
         self.offset_integral = 0.0  # [m s] of the centreline's offset beside the centre of gravity
         self.speed = 0.0  # [m/s] the wheel speed of the last frame
+        self.yaw_rate = 0.0  # [rad/s] the IMU's yaw rate of the last frame (0 without one)
 
     def cap_from(self, y: np.ndarray, kappa: np.ndarray) -> float | None:
         """The speed [m/s] that takes curvatures ``kappa`` [1/m] at distances ``y`` [m] at
@@ -118,15 +120,18 @@ class CurveSpeedAgent(PurePursuitAgent):
         return abs(2 * a) / (1 + b * b) ** 1.5
 
     def turn_cap(self) -> float:
-        """The speed [m/s] at which the turn the road wheels are making now takes ``turn_margin`` of
-        the steering's lateral-acceleration limit, at least ``min_speed_mps`` (inf when they point
-        straight ahead)."""
+        """The speed [m/s] at which the turn the car is making now (its yaw rate over its speed)
+        takes ``turn_margin`` of the steering's lateral-acceleration limit, at least
+        ``min_speed_mps`` (inf when it drives straight or has no yaw rate)."""
         v = max(self.speed, 1.0)
-        kappa = abs(math.tan(self.wheel_angle)) / (self.wheelbase_m + self.understeer_rad_per_mps2 * v * v)
+        kappa = abs(self.yaw_rate) / v
         return max(self.min_speed, math.sqrt(self.turn_margin * self.max_lat_accel / kappa)) if kappa > 1e-6 else math.inf
 
     def act(self, detection, obs: dict, info: dict | None = None) -> np.ndarray:
         self.speed = float(obs["speed"][0])
+        imu = (info or {}).get("imu") or {}
+        rate = imu.get("yaw_rate", 0.0)
+        self.yaw_rate = float(rate) if rate is not None and math.isfinite(rate) else 0.0
         self._lanes = [l.points for l in detection.lanes if l.prob >= self.min_prob] if detection is not None else []
         return super().act(detection, obs, info)
 

@@ -102,12 +102,58 @@ def test_the_curve_speed_agent_slows_for_a_bend_that_pure_pursuit_takes_flat_out
     r = run_eval.run_episode(job, image_size=SMALL)
     v = np.array(r["trace"]["speed"])
     assert v[:40].min() > 27.5  # the straight at the set speed
-    assert v.min() == pytest.approx(math.sqrt(2.5 * 150), abs=1.0)  # the bend at 2.5 m/s^2
+    # the bend at 2.5 m/s^2; pure pursuit turns in at up to 2.8 m/s^2 at its entry, where the turn
+    # cap (0.9 of 3 m/s^2) brakes a little more
+    assert math.sqrt(2.5 * 150) - 2.0 < v.min() < math.sqrt(2.5 * 150) + 1.0
     assert r["departures"] == 0 and r["max_lat_accel_mps2"] < 3.5
     # pure pursuit keeps 28 m/s; the bend asks 5.2 m/s^2, more than lane keeping may steer for
     # (3 m/s^2): it runs wide and leaves the lane
     pp = run_eval.run_episode(dataclasses.replace(job, agent="pure-pursuit"), image_size=SMALL)
     assert min(pp["trace"]["speed"]) > 27.0 and pp["departures"] > 0 and pp["max_lat_accel_mps2"] < 3.5
+
+
+def test_curve_speed_caps_the_speed_by_the_turn_its_wheels_are_making():
+    """The turn cap: turning at the steering's limit the agent asks for less than its speed, at
+    the planned 2.5 m/s^2 for more, straight ahead or without a yaw rate for nothing."""
+    import agents
+
+    a = agents.create("curve-speed", scenario=scenarios.load("hard/tight_curves"), dt=0.05)
+    a.speed = 17.0
+    assert a.turn_cap() == math.inf
+    a.yaw_rate = 3.0 / 17.0  # a steady turn at 3 m/s^2
+    assert a.turn_cap() == pytest.approx(17.0 * math.sqrt(0.9), rel=1e-6)
+    assert a.target_speed() == pytest.approx(a.turn_cap())
+    a.yaw_rate = -2.5 / 17.0
+    assert a.turn_cap() == pytest.approx(17.0 * math.sqrt(2.7 / 2.5), rel=1e-6)
+    with pytest.raises(ValueError, match="turn_margin"):
+        agents.create("curve-speed", turn_margin=0.0)
+
+
+def test_curve_speed_does_not_speed_up_in_a_bend_its_preview_cannot_read(monkeypatch, tmp_path):
+    """Inside a 100 m bend, with the far field unread (the preview's cap released) and a set speed
+    of 22 m/s that the bend cannot take within the steering's 3 m/s^2, the agent holds the speed
+    the turn allows and keeps its lane; without the turn cap it speeds up and runs wide."""
+    from agents.curve_speed import CurveSpeedAgent
+
+    monkeypatch.setattr(CurveSpeedAgent, "model_cap", lambda self: None)
+    path = tmp_path / "in_the_bend.toml"
+    path.write_text('''name = "in_the_bend"
+seed = 1
+duration_s = 12.0
+[road]
+n_lanes = 2
+lane_width_m = 3.5
+pieces = [{ length_m = 30.0 }, { length_m = 600.0, radius_m = 100.0 }]
+[ego]
+lane = 0
+start_s_m = 40.0
+speed_profile = [[0.0, 16.0], [2.0, 22.0]]
+''')
+    job = run_eval.Job(str(path), "oracle", "gt", 0, 0, "curve-speed")
+    r = run_eval.run_episode(job, image_size=SMALL)
+    assert r["departures"] == 0 and max(r["trace"]["speed"][-40:]) < 17.5
+    off = run_eval.run_episode(dataclasses.replace(job, agent_args=(("turn_margin", 1.5),)), image_size=SMALL)
+    assert off["departures"] > 0 and max(off["trace"]["speed"]) > 19.0
 
 
 def test_seeds_vary_the_drive_and_the_same_seed_repeats_it():
