@@ -2,7 +2,7 @@
 
 Built-ins: ``pure-pursuit``, ``stanley`` (on the detected ego-lane centreline), ``curve-speed``
 (pure pursuit plus a target speed planned from the curvature of the detected road 20-80 m ahead)
-and ``oracle`` (pure pursuit on the true centre line). Third-party agents register in the entry-point group
+``oracle`` (pure pursuit on the true centre line) and ``oracle-curve-speed`` (curve-speed on it). Third-party agents register in the entry-point group
 ``clgo_env.agents``; a ``package.module:Class`` path also works. Every agent takes
 ``(scenario, dt, **kwargs)`` and implements ``reset()`` and ``act(detection, obs, info) -> action``.
 """
@@ -15,7 +15,8 @@ ENTRY_POINT_GROUP = "clgo_env.agents"
 #: model, and with it highway-env: checking an agent's name needs none of that)
 BUILTIN = LazyRegistry("agent", {"pure-pursuit": "agents.pure_pursuit:PurePursuitAgent",
                                  "stanley": "agents.stanley:StanleyAgent", "oracle": "agents.oracle:OracleAgent",
-                                 "curve-speed": "agents.curve_speed:CurveSpeedAgent"})
+                                 "curve-speed": "agents.curve_speed:CurveSpeedAgent",
+                                 "oracle-curve-speed": "agents.oracle:OracleCurveSpeedAgent"})
 
 
 def available() -> list[str]:

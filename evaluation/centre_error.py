@@ -2,8 +2,10 @@
 
     python -m evaluation.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8] [--pose gt]
 
-The car is driven by the oracle agent (steering on ground truth), so that every detector sees the
-same frames: the scenario's curves, hills, bumps and braking. On every ``--every``-th camera frame
+The car is driven by an oracle agent (its suite's agent steering on ground truth: ``oracle-curve-speed``
+on the hard suite's scenarios, ``oracle``, pure pursuit, elsewhere; ``--agent`` to choose), so that
+every detector sees the same frames: the scenario's curves, hills, bumps and braking. A drive the
+oracle did not finish (it left the road) is flagged in its row. On every ``--every``-th camera frame
 the detector runs with the true camera pose (``--pose``: another source; the frames stay the same,
 so two sources' rows differ by the pose alone), and the ego-lane centreline that the agents steer by
 (:func:`perception.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
@@ -35,7 +37,17 @@ def true_centre_x(info: dict, y: float = Y_EVAL) -> float:
     return float(np.interp(y, c[:, 1], c[:, 0], left=np.nan, right=np.nan))
 
 
-def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL, pose: str = "gt") -> dict:
+def oracle_for(name: str) -> str:
+    """The oracle that drives scenario ``name``: the truth fed to its suite's agent, i.e.
+    ``oracle-curve-speed`` for the hard suite's scenarios (pure pursuit at their set speeds leaves
+    the road in their bends) and ``oracle`` (pure pursuit) for the others."""
+    from scenarios import suite_scenarios
+
+    return "oracle-curve-speed" if name in suite_scenarios("hard") else "oracle"
+
+
+def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL, pose: str = "gt",
+                    agent: str | None = None) -> dict:
     import agents
     from perception.centreline import ego_centreline
     from clgo_env.env import LaneKeepingEnv
@@ -47,7 +59,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
     sc = load(name)
     env = LaneKeepingEnv(sc)
     pipe = PerceptionPipeline(detector, pose)
-    agent = agents.create("oracle", scenario=sc, dt=1.0 / sc.policy_hz)
+    agent = agents.create(agent or oracle_for(name), scenario=sc, dt=1.0 / sc.policy_hz)
     pipe.reset()
     agent.reset()
     errors, missing, k = [], 0, 0
@@ -67,9 +79,9 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
         k += 1
         return agent.act(None, obs, info)
 
-    drive(env, seed, act)
+    ended = drive(env, seed, act).terminated
     e = np.abs(np.array(errors))
-    return {"scenario": sc.name, "frames": len(errors) + missing, "missing": missing,
+    return {"scenario": sc.name, "frames": len(errors) + missing, "missing": missing, "oracle_left_road": bool(ended),
             "mean_abs_m": float(e.mean()) if e.size else float("nan"),
             "p95_abs_m": float(np.percentile(e, 95)) if e.size else float("nan"),
             "mean_signed_m": float(np.mean(errors)) if errors else float("nan"),
@@ -91,6 +103,8 @@ def main(argv=None) -> int:
     p.add_argument("--y", type=float, default=Y_EVAL, help="the distance ahead [m] at which the centre is compared")
     p.add_argument("--pose", default="gt", choices=POSE_SOURCES,
                    help="the pose the detector is given (the car is driven by the oracle whatever it is)")
+    p.add_argument("--agent", choices=("oracle", "oracle-curve-speed"),
+                   help="the oracle that drives (default: oracle-curve-speed on the hard suite's scenarios, else oracle)")
     p.add_argument("--json", help="write the per-scenario figures here")
     a = p.parse_args(argv)
     try:
@@ -98,12 +112,13 @@ def main(argv=None) -> int:
     except (ValueError, KeyError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose) for s in tqdm(a.scenarios, desc="scenarios")]
+    rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose, a.agent) for s in tqdm(a.scenarios, desc="scenarios")]
     print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] |\n"
           "|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['scenario']} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
+        left = " (the oracle left the road: a shorter drive)" if r["oracle_left_road"] else ""
+        print(f"| {r['scenario']}{left} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
               f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} |")
     allerr = np.concatenate([r["abs_errors"] for r in rows]) if rows else np.zeros(0)
     print(f"\nall frames: mean |error| {allerr.mean():.3f} m over {allerr.size} frames "

@@ -156,6 +156,20 @@ speed_profile = [[0.0, 16.0], [2.0, 22.0]]
     assert off["departures"] > 0 and max(off["trace"]["speed"]) > 19.0
 
 
+def test_the_hard_suites_oracle_plans_its_speed_and_keeps_the_lane():
+    """evaluation.centre_error drives the hard suite's scenarios with ``oracle-curve-speed``: on
+    tight_curves' 100-120 m bends it keeps its lane through the whole drive, where ``oracle`` (pure
+    pursuit at the set 22 m/s) leaves the road in the first bend."""
+    from evaluation.centre_error import oracle_for
+
+    assert oracle_for("hard/tight_curves") == "oracle-curve-speed" and oracle_for("flat_straight") == "oracle"
+    job = run_eval.Job("hard/tight_curves", "oracle", "gt", 0, 0, "oracle-curve-speed")
+    r = run_eval.run_episode(job, image_size=SMALL)
+    assert r["departures"] == 0 and not r["terminated"] and r["route_completion"] > 0.95
+    pp = run_eval.run_episode(dataclasses.replace(job, agent="oracle"), image_size=SMALL)
+    assert pp["departures"] > 0 and pp["terminated"]
+
+
 def test_seeds_vary_the_drive_and_the_same_seed_repeats_it():
     sc = scenarios.load("highway_curves")
     a, b, a2 = realise(sc, 0), realise(sc, 1), realise(sc, 0)
