@@ -19,12 +19,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 import numpy as np
 from tqdm import tqdm
 
 from perception.pipeline import POSE_SOURCES
+from perception.types import LANE_MODES
 
 Y_EVAL = 8.0  # [m]
 MIN_PROB = 0.5  # the agents steer by the lanes of at least this probability (agents.base.LaneAgent)
@@ -47,7 +49,7 @@ def oracle_for(name: str) -> str:
 
 
 def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL, pose: str = "gt",
-                    agent: str | None = None) -> dict:
+                    agent: str | None = None, lanes: str = "raw") -> dict:
     import agents
     from perception.centreline import ego_centreline
     from clgo_env.env import LaneKeepingEnv
@@ -58,20 +60,22 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
 
     sc = load(name)
     env = LaneKeepingEnv(sc)
-    pipe = PerceptionPipeline(detector, pose)
+    pipe = PerceptionPipeline(detector, pose, lanes=lanes)
     agent = agents.create(agent or oracle_for(name), scenario=sc, dt=1.0 / sc.policy_hz)
     pipe.reset()
     agent.reset()
     errors, missing, k = [], 0, 0
+    tracked = lanes == "tracked"
 
     def act(obs, info):
         nonlocal missing, k
-        if k % every == 0:
-            truth = true_centre_x(info, y_eval)
+        compare = k % every == 0
+        truth = true_centre_x(info, y_eval) if compare else math.nan
+        if np.isfinite(truth) or tracked:
+            det = pipe(obs, info)  # a lane tracker must see every frame
             if np.isfinite(truth):
-                det = pipe(obs, info)
-                lanes = [lane.points for lane in det.lanes if lane.prob >= MIN_PROB]
-                c = ego_centreline(lanes) if not det.error else None
+                lines = [lane.points for lane in det.lanes if lane.prob >= MIN_PROB]
+                c = ego_centreline(lines) if not det.error else None
                 if c is None:
                     missing += 1
                 else:
@@ -105,6 +109,9 @@ def main(argv=None) -> int:
                    help="the pose the detector is given (the car is driven by the oracle whatever it is)")
     p.add_argument("--agent", choices=("oracle", "oracle-curve-speed"),
                    help="the oracle that drives (default: oracle-curve-speed on the hard suite's scenarios, else oracle)")
+    p.add_argument("--lanes", choices=LANE_MODES, default="raw",
+                   help="the detector's lanes as they are, or tracked over frames (perception.lane_tracker); "
+                        "with tracked lanes the detector runs on every frame and --every only thins the comparison")
     p.add_argument("--json", help="write the per-scenario figures here")
     a = p.parse_args(argv)
     try:
@@ -112,8 +119,9 @@ def main(argv=None) -> int:
     except (ValueError, KeyError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose, a.agent) for s in tqdm(a.scenarios, desc="scenarios")]
-    print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}\n")
+    rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose, a.agent, a.lanes)
+            for s in tqdm(a.scenarios, desc="scenarios")]
+    print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}, lanes {a.lanes}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] |\n"
           "|---|---|---|---|---|---|---|")
     for r in rows:

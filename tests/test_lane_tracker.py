@@ -204,3 +204,22 @@ def test_the_road_is_updated_from_the_ego_lines_in_the_frame_another_track_is_dr
         assert tr.road.accepted > 0, f"frame {k}: the ego lines were not used"
     assert len(tr.tracks) == n - 1  # the outer line's track ended in the last frame
     assert abs(tr.road.x_at(8.0)) < 0.05
+
+
+def test_centre_error_measures_tracked_lanes_on_every_frame(tmp_path):
+    """``evaluation.centre_error --lanes tracked``: the lane tracker sees every frame (``--every``
+    only thins the comparison) and, fed perfect lanes, gives the true centre to within centimetres
+    with no frame missing."""
+    import json
+
+    import scenarios
+    from evaluation import centre_error
+
+    out = tmp_path / "rows.json"
+    assert centre_error.main(["--detector", "oracle", "--scenarios", "flat_straight", "--every", "5",
+                              "--lanes", "tracked", "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())
+    sc = scenarios.load("flat_straight")
+    assert row["frames"] == round(sc.duration_s * sc.policy_hz / 5) and row["missing"] == 0
+    assert row["oracle_left_road"] is False
+    assert row["mean_abs_m"] < 0.03
