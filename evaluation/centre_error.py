@@ -1,6 +1,7 @@
 """Ego-lane centre error at 8 m along the built-in scenarios, with the true pose (or another).
 
-    python -m evaluation.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8] [--pose gt] [--lanes raw|tracked] [--agent oracle|oracle-curve-speed]
+    python -m evaluation.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8] [--pose gt]
+                                      [--lanes raw|tracked] [--agent oracle|oracle-curve-speed]
 
 The car is driven by an oracle agent (its suite's agent steering on ground truth: ``oracle-curve-speed``
 on the hard suite's scenarios, ``oracle``, pure pursuit, elsewhere; ``--agent`` to choose), so that
