@@ -539,3 +539,22 @@ def test_recorded_states_place_training_views_where_the_car_was(tmp_path):
     (ep / "a.json").write_text(json.dumps({"trace": {"offset": [0.1]}}))
     with pytest.raises(ValueError, match="no episode with a heading trace"):
         states.collect([tmp_path / "run"])
+
+
+def test_a_shipped_checkpoint_is_named_by_its_file_name(tmp_path, monkeypatch):
+    """``--detector-arg weights=clgo_bends.pt`` finds the checkpoint shipped beside the default
+    from any working directory; a path that exists is taken as given, an unknown name is left for
+    the loader to name in its error."""
+    from pathlib import Path
+
+    from perception.clgo.lanes import DEFAULT_WEIGHTS, weights_path
+
+    monkeypatch.chdir(tmp_path)
+    assert weights_path(None) == DEFAULT_WEIGHTS and weights_path("") == DEFAULT_WEIGHTS
+    assert weights_path("clgo_bends.pt") == DEFAULT_WEIGHTS.parent / "clgo_bends.pt"
+    assert weights_path("clgo_bends.pt").is_file()
+    (tmp_path / "clgo_bends.pt").write_bytes(b"mine")
+    assert weights_path("clgo_bends.pt") == Path("clgo_bends.pt")  # the file here, not the shipped one
+    assert weights_path("nothing.pt") == Path("nothing.pt")
+    with pytest.raises(FileNotFoundError, match="nothing.pt"):
+        checkpoint.load_model(weights_path("nothing.pt"))

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from ..types import DetectorBase, FrameInput, Lane3D, Pose
-from .lanes import DEFAULT_WEIGHTS, lanes_from_arrays
+from .lanes import lanes_from_arrays, weights_path
 from .runtime import LANE_OUTPUTS, OnnxCLGo, check_runtime, onnx_available, prepare
 
 DITHER_SEED = 20221  # the IPM dither's offsets: a function of this and the frame index
@@ -103,7 +103,7 @@ class CLGoDetector(DetectorBase):
             raise ValueError(f"ipm_dither_pitch_deg and ipm_dither_height_m must be >= 0, got "
                              f"{ipm_dither_pitch_deg}, {ipm_dither_height_m}")
         self.dither = (math.radians(ipm_dither_pitch_deg), float(ipm_dither_height_m))
-        self.weights = str(weights or DEFAULT_WEIGHTS)
+        self.weights = str(weights_path(weights))
         self.stages = None
         if runtime != "torch" and onnx_available():
             prepared = prepare(self.weights)

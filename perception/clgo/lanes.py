@@ -17,6 +17,18 @@ SAMPLE_STEP_M = 1.0  # [m] the detector's lanes are sampled every metre between 
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "clgo.pt"
 
 
+def weights_path(weights: str | Path | None) -> Path:
+    """The weights file ``weights`` names: None gives the default; a path that exists is taken as
+    it is; else the bare name of a file shipped beside the default (``clgo_bends.pt``), so that an
+    installed package's checkpoints need no site-packages path. Anything else is returned as given
+    (the loader then names it in its error)."""
+    if weights is None or str(weights) == "":
+        return DEFAULT_WEIGHTS
+    p = Path(weights)
+    shipped = DEFAULT_WEIGHTS.parent / p.name
+    return shipped if not p.exists() and p.name == str(weights) and shipped.is_file() else p
+
+
 def lane_probabilities(logits: np.ndarray) -> np.ndarray:
     """softmax(logits)[..., 1], the lane probability of each query."""
     z = logits - logits.max(-1, keepdims=True)
