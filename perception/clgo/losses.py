@@ -75,14 +75,14 @@ class SetCriterion(nn.Module):
         X, Z = lane_points(out, targets["y"])
         valid = targets["valid"][b, g].float()
         nv = valid.sum(-1).clamp(min=1)
-        d = (X[b, q] - targets["xz"][b, g, :, 0]).abs() + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
+        dx = (X[b, q] - targets["xz"][b, g, :, 0]).abs()
+        d = dx + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
         loss_pts = ((d * valid).sum(-1) / nv).sum() / n_lanes
         loss_bnd = self._bound_loss(out, targets, b, q, g) / n_lanes
         ghost = self.ghost_mask(X, targets, cls_t > 0)
         nolane = -F.log_softmax(out.logits.float(), -1)[..., 0]
         loss_ghost = (nolane * ghost).sum() / out.logits.shape[0]
         near = valid * self.near_mask(targets, g, b)
-        dx = (X[b, q] - targets["xz"][b, g, :, 0]).abs()
         loss_near = ((dx * near).sum(-1) / near.sum(-1).clamp(min=1)).sum() / n_lanes
         return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd, "ghost": loss_ghost, "near": loss_near}
 
