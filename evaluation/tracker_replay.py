@@ -120,13 +120,19 @@ def replay(episode: dict, mount: tuple[float, float], models=None, imu_params=No
         if f is not None:
             f.set_mount(*mount)
     out_v, out_i, out_r = [], [], []
+    # the accelerometer and the wheel speed of each frame (runs from before the trace had them: NaN,
+    # and tracked-imu goes without its accelerometer row); speed is recorded after each step
+    nan = [math.nan] * len(t)
+    f_x, f_z = tr.get("imu_accel_x", nan), tr.get("imu_accel_z", nan)
+    speed = lagged(np.asarray(tr.get("speed", nan), float), math.nan)
     for k in range(len(t)):
         est = Pose(tr["height_est"][k], tr["pitch_est"][k])
         est = est if est.is_finite() else None
         out_v.append(vision.update(est, tr["accel"][k]).pitch_rad)
         w = tr["gyro_pitch_rate"][k]
         dt = t[k] - t[k - 1] if k else 0.05
-        out_i.append(imu.update(est, {"pitch_rate": w} if math.isfinite(w) else None, dt, tr["accel"][k]).pitch_rad)
+        reading = {"pitch_rate": w if math.isfinite(w) else None, "accel_x": f_x[k], "accel_z": f_z[k]}
+        out_i.append(imu.update(est, reading, dt, tr["accel"][k], speed[k]).pitch_rad)
         if rh is not None:
             level = {"pitch": tr["rh_pitch"][k], "height": tr["rh_height"][k]}
             out_r.append(rh.update(est, level, dt).pitch_rad)

@@ -21,7 +21,22 @@ Put together with the kinematics above it is one more measurement each frame, th
     omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L   (+ the model's error)
 
 so on a smooth road the gyro pins the road plane's rate ``rho`` (a hill's grade change is seen as
-it happens, not learnt from noisy estimates) and the pitch between frames. The model knows the
+it happens, not learnt from noisy estimates) and the pitch between frames. The accelerometer says
+how fast the road plane pitches directly: a car following the road's vertical curve (a crest, a
+dip, a grade change) accelerates vertically at ``v^2 kappa``, and the road under it pitches at ``v
+kappa``, so
+
+    a_z / v = rho + c / v        a_z = f_x sin(theta) + f_z cos(theta) - g, the world-vertical
+                                 acceleration from the specific force (theta, the body's absolute
+                                 pitch, from sin(theta) = (f_x - v') / g with v' the wheel speed's
+                                 rate of change); c the accelerometer's bias (a state: up to 20 mg
+                                 at turn-on, 0.2 m/s^2, as much as a crest's whole signal)
+
+is one more row, without it the onset of a crest or dip is a pitch the model cannot explain for
+the frames the detector needs to show it. The body's heave on a rough road or over a bump is in
+``a_z`` too: that row's noise grows with the recent frame-to-frame changes of ``a_z`` (a road's
+vertical curve changes it smoothly, a bump from one frame to the next), and the rough mode barely
+uses it. The model knows the
 tyres' force, not the road's bumps: its error's variance grows with the acceleration, its rate of
 change and the gyro's own rate changes from frame to frame (a bump shows there first; quadratically
 above a knee, so a rough road switches the model off while a hill's single rate step does not).
@@ -93,6 +108,17 @@ class ImuTrackerParams:
     r_height_m: float = 0.05
     r_floor: tuple = (math.radians(0.02), 0.002)  # the noise estimate's floor (pitch [rad], height [m])
     max_rejects: int = 5
+    # the accelerometer's road-rate row a_z / v = rho + c / v (module docstring): its white noise
+    # (the heave the row ignores, with the sensor's own, at the frame rate), the gain on the recent
+    # mean square of a_z's change from frame to frame (over excite_tau_s: a rough road's heave), the
+    # factor on its variance in the rough mode, the speed below which it is not used (v small: a_z / v
+    # is noise), and the bias c's random walk. Chosen on replays of the hard and default suites'
+    # recorded episodes (oracle-2d at 0.1-0.4 deg, CLGo) with evaluation.tracker_replay
+    vert_noise_mps2: float = 0.05
+    vert_rough_gain: float = 1.0
+    vert_rough_factor: float = 100.0
+    vert_min_speed_mps: float = 5.0
+    q_vert_bias_mps2: float = 1e-4  # [m/s^2 per sqrt(s)]
 
 
 def fitted_noise(det) -> tuple[float, float] | None:
@@ -103,15 +129,17 @@ def fitted_noise(det) -> tuple[float, float] | None:
     return None if p is None else (float(p.R[1][1]), float(p.R[0][0]))
 
 
-#: the initial covariance of (pitch, bias, road rate, height, level)
-P_INIT = (math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2, math.radians(1.0) ** 2)
-PHI, BIAS, ROAD, HEIGHT, LEVEL = range(5)
+#: the initial covariance of (pitch, gyro bias, road rate, height, level, accelerometer bias)
+P_INIT = (math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2, math.radians(1.0) ** 2, 0.2 ** 2)
+PHI, BIAS, ROAD, HEIGHT, LEVEL, VBIAS = range(6)
+N_STATES = len(P_INIT)
+G = 9.81
 
 
 class ImuPoseTracker:
-    """``update(pose_or_None, imu, dt, accel) -> Pose`` once per frame (``imu``: the env's
+    """``update(pose_or_None, imu, dt, accel, speed) -> Pose`` once per frame (``imu``: the env's
     ``info["imu"]``; ``accel``: the acceleration the tyres achieved, ``info["accel"]``, what
-    ``tracked`` gets)."""
+    ``tracked`` gets; ``speed``: the wheel speed [m/s], for the accelerometer's row)."""
 
     def __init__(self, params: ImuTrackerParams = ImuTrackerParams(), gate: float = CHI2_2DOF_999,
                  fitted_noise: tuple[float, float] | None = None, suspension=None):
@@ -132,7 +160,11 @@ class ImuPoseTracker:
         self.dev_rate_var = Q[3, 3] / s.dt ** 2  # the fitted deviation's process noise as a rate variance
         # the rows a frame may have: the detector's pitch and height; the gyro and the suspension
         # model together, omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L (module docstring)
-        self._H = np.array([[1.0, 0, 0, 0, 0], [0, 0, 0, 1.0, 0], [-self.alpha, 1.0, 1.0, 0, self.alpha]])
+        # and the accelerometer's, a_z / v = rho + c / v (its last entry is 1 / v, set each frame)
+        self._H = np.zeros((4, N_STATES))
+        self._H[0, PHI] = self._H[1, HEIGHT] = 1.0
+        self._H[2, [PHI, BIAS, ROAD, LEVEL]] = -self.alpha, 1.0, 1.0, self.alpha
+        self._H[3, ROAD] = 1.0
         self.noise = MeasurementNoise([params.r_pitch_rad ** 2, params.r_height_m ** 2], np.array(params.r_floor) ** 2)
         self.reset()
 
@@ -144,8 +176,8 @@ class ImuPoseTracker:
 
         filters = []
         for _ in range(3):
-            kf = KalmanFilter(dim_x=5, dim_z=3, dim_u=2)
-            kf.x = np.zeros((5, 1))
+            kf = KalmanFilter(dim_x=N_STATES, dim_z=4, dim_u=2)
+            kf.x = np.zeros((N_STATES, 1))
             kf.P = np.diag(P_INIT)
             filters.append(kf)
         self.imm = make_imm(filters, self.p.stay)
@@ -154,6 +186,9 @@ class ImuPoseTracker:
         self._last = None  # the previous frame's (gyro rate, acceleration)
         self._rate_change = 0.0  # mean square of the gyro rate's change a frame [(rad/s)^2]
         self._jerk = 0.0  # mean square of the acceleration's rate of change [(m/s^3)^2]
+        self._speed = None  # the previous frame's wheel speed (for v')
+        self._a_z = None  # the previous frame's world-vertical acceleration
+        self._a_z_change = 0.0  # mean square of its change a frame [(m/s^2)^2]
         self.R_pose = np.diag([self.p.r_pitch_rad ** 2, self.p.r_height_m ** 2])
         self.initialised = False
         self.rejects = 0
@@ -165,7 +200,7 @@ class ImuPoseTracker:
         return self.R_pose
 
     def _init(self, pose: Pose) -> None:
-        x = np.zeros((5, 1))
+        x = np.zeros((N_STATES, 1))
         x[PHI, 0], x[HEIGHT, 0], x[LEVEL, 0] = pose.pitch_rad, pose.height_m, pose.pitch_rad - self.mount[1]
         for kf in self.imm.filters:
             kf.x = x.copy()
@@ -187,31 +222,49 @@ class ImuPoseTracker:
         return ((p.accel_noise * self.beta * accel) ** 2 + p.jerk_noise_s ** 2 * self.beta ** 2 * self._jerk
                 + p.bump_gain * self._rate_change * (1.0 + self._rate_change / p.bump_knee))
 
+    def _vertical(self, imu: dict | None, speed: float | None, dt: float) -> float | None:
+        """The world-vertical acceleration ``a_z`` [m/s^2] from the accelerometer (module
+        docstring), or None without a reading, a speed or a previous frame's speed; also updates
+        the mean square of its change a frame."""
+        f_x, f_z = (imu or {}).get("accel_x"), (imu or {}).get("accel_z")
+        ok = all(v is not None and math.isfinite(v) for v in (f_x, f_z, speed)) and dt > 0
+        last, self._speed = self._speed, (float(speed) if ok else None)
+        if not ok or last is None:
+            return None
+        sin_th = min(0.3, max(-0.3, (f_x - (speed - last) / dt) / G))
+        a_z = f_x * sin_th + f_z * math.sqrt(1.0 - sin_th * sin_th) - G
+        if self._a_z is not None:
+            k = math.exp(-dt / self.p.excite_tau_s)
+            self._a_z_change = k * self._a_z_change + (1 - k) * (a_z - self._a_z) ** 2
+        self._a_z = a_z
+        return a_z
+
     def _predict(self, omega: float, dt: float) -> None:
         p = self.p
         a_r, a_h = math.exp(-dt / p.tau_road_s), math.exp(-dt / p.tau_height_s)
-        F = np.eye(5)
+        F = np.eye(N_STATES)
         F[PHI, BIAS] = F[PHI, ROAD] = dt
         F[ROAD, ROAD], F[HEIGHT, HEIGHT] = a_r, a_h
-        B = np.zeros((5, 2))
+        B = np.zeros((N_STATES, 2))
         B[PHI, 0] = -dt
         B[HEIGHT, 1] = (1 - a_h) * self.mount[0]  # the height relaxes to the mount's
         base = np.diag([(p.gyro_noise_rad_s * dt) ** 2, p.q_bias_rad_s ** 2 * dt, p.q_road_rate ** 2 * dt,
-                        p.q_height_m ** 2 * dt, p.q_level_rad ** 2])
+                        p.q_height_m ** 2 * dt, p.q_level_rad ** 2, p.q_vert_bias_mps2 ** 2 * dt])
         for mode, kf in enumerate(self.imm.filters):
             q = base.copy()
             if mode == 1:
                 q[PHI, PHI] += p.rough_pitch ** 2 * dt
                 q[ROAD, ROAD] = p.rough_road_rate ** 2 * dt
             elif mode == 2:  # a step moves the pitch and its level together
-                v = np.zeros((5, 1))
+                v = np.zeros((N_STATES, 1))
                 v[PHI, 0] = v[LEVEL, 0] = 1.0
                 q += p.jump_pitch ** 2 * (v @ v.T)
                 q[HEIGHT, HEIGHT] += p.jump_height ** 2
             kf.F, kf.B, kf.Q = F, B, q
         self.imm.predict(u=np.array([[omega], [1.0]]))
 
-    def update(self, pose: Pose | None, imu: dict | None, dt: float, accel: float = 0.0) -> Pose:
+    def update(self, pose: Pose | None, imu: dict | None, dt: float, accel: float = 0.0,
+               speed: float | None = None) -> Pose:
         if not self.initialised:
             if pose is None:
                 return Pose(*self.mount)
@@ -224,23 +277,32 @@ class ImuPoseTracker:
         omega = rate if rate is not None else 0.0
         self.body += omega * dt
         excite = self._excitation(rate, accel, dt)
+        a_z = self._vertical(imu, speed, dt)
+        if a_z is not None and speed < self.p.vert_min_speed_mps:
+            a_z = None
         measured = pose is not None and pose.is_finite()
         if measured:
             # the noise from the estimate with the body's pitching taken out (module docstring)
             self.R_pose = np.diag(self.noise.add([pose.pitch_rad + self.body, pose.height_m])
                                   if self.fitted_noise is None else self.fitted_noise)
         self._predict(omega, dt)
-        if not measured and rate is None:
+        if not measured and rate is None and a_z is None:
             return self.estimate()
+        v = speed if a_z is not None else 1.0
         z = np.array([[pose.pitch_rad if measured else 0.0], [pose.height_m if measured else 0.0],
-                      [omega + self.beta * accel - self.alpha * self.mount[1]]])
-        rows = ([0, 1] if measured else []) + ([2] if rate is not None else [])
-        H, z = self._H[rows], z[rows]
+                      [omega + self.beta * accel - self.alpha * self.mount[1]], [a_z / v if a_z is not None else 0.0]])
+        rows = ([0, 1] if measured else []) + ([2] if rate is not None else []) + ([3] if a_z is not None else [])
+        H = self._H.copy()
+        H[3, VBIAS] = 1.0 / v
+        H, z = H[rows], z[rows]
+        p = self.p
+        r_vert = (p.vert_noise_mps2 ** 2 + p.vert_rough_gain * self._a_z_change) / v ** 2
         for mode, kf in enumerate(self.imm.filters):
-            dev = self.p.rough_dev if mode == 1 else self.p.smooth_dev
-            R = np.zeros((3, 3))
+            dev = p.rough_dev if mode == 1 else p.smooth_dev
+            R = np.zeros((4, 4))
             R[:2, :2] = self.R_pose
             R[2, 2] = dev * self.dev_rate_var + excite
+            R[3, 3] = r_vert * (p.vert_rough_factor if mode == 1 else 1.0)
             kf.H, kf.R, kf.dim_z = H, R[np.ix_(rows, rows)], len(rows)  # the rows this frame has
         if not measured:
             self.imm.update(z)

@@ -133,7 +133,8 @@ class PerceptionPipeline:
             dt = t - self._t if self._t is not None and t > self._t else 0.05
             self._t = t
             if src == "tracked-imu":
-                pose = self.tracker.update(est if err is None else None, info.get("imu"), dt, info.get("accel", 0.0))
+                pose = self.tracker.update(est if err is None else None, info.get("imu"), dt, info.get("accel", 0.0),
+                                           info.get("speed"))
             else:
                 pose = self.tracker.update(est if err is None else None, info.get("ride_height"), dt)
         else:

@@ -150,3 +150,39 @@ def test_a_frame_without_a_gyro_rate_or_with_a_nan_acceleration_keeps_the_filter
         assert out.is_finite()
     assert out.pitch_rad == pytest.approx(P0, abs=math.radians(0.05))
     assert tr.update(None, {"pitch_rate": 0.0}, DT, 0.0).is_finite()  # the gyro alone carries a frame
+
+
+def test_the_accelerometer_shows_a_crest_and_a_dip_as_the_car_meets_them():
+    """Over hard/crest_before_curve's dip and crest (the env's own car, IMU and speed, driven by
+    the truth), the road plane pitches under the car before the body follows: the vertical
+    acceleration says how fast (a_z / v), so the filter with the accelerometer's row follows the
+    camera's pitch there better than with the gyro alone (0.12-0.16 against 0.16-0.19 deg RMS at
+    0.25 deg of noise, the detector's noise given)."""
+    from clgo_env.env import LaneKeepingEnv, hold_lane
+
+    env = LaneKeepingEnv("hard/crest_before_curve", image_size=(48, 64))
+    _, info = env.reset(seed=0)
+    mount = info["calibration_height"], info["calibration_pitch"]
+    frames = []
+    for _ in range(240):
+        frames.append((info["cam_pitch"], info["cam_height"], dict(info["imu"]), info["accel"], info["speed"], info["t"]))
+        _, _, term, trunc, info = env.step(hold_lane(env, info))
+        assert not (term or trunc)
+    pitch, t = np.array([f[0] for f in frames]), np.array([f[5] for f in frames])
+    over = (t > 4.5) & (t < 11.0)  # the dip, the crest and the braking after them
+    assert np.ptp([f[2]["accel_z"] for f in frames]) > 2.0  # +-1 m/s^2 of vertical acceleration
+
+    def rms_over(seed, with_accel):
+        rng = np.random.default_rng(seed)
+        f = ImuPoseTracker(fitted_noise=(math.radians(0.25) ** 2, 0.025 ** 2))
+        f.set_mount(*mount)
+        out = []
+        for phi, h, imu, a, v, _ in frames:
+            est = Pose(h + rng.normal(0, 0.025), phi + rng.normal(0, math.radians(0.25)))
+            out.append(f.update(est, imu if with_accel else {"pitch_rate": imu["pitch_rate"]}, DT, a, v).pitch_rad)
+        return math.degrees(float(np.sqrt(np.mean((np.array(out) - pitch)[over] ** 2))))
+
+    for seed in (0, 1):
+        with_accel, gyro_only = rms_over(seed, True), rms_over(seed, False)
+        assert with_accel < 0.9 * gyro_only
+        assert with_accel < 0.18

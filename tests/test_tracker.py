@@ -1,5 +1,7 @@
 import math
 
+import math
+
 import numpy as np
 import pytest
 
@@ -207,9 +209,10 @@ def test_a_recorded_episode_replays_through_both_trackers_like_the_run():
 
 
 def test_a_recorded_tracked_imu_episode_replays_like_the_run():
-    """The same for ``tracked-imu``: the gyro's rate and the achieved acceleration in the trace, fed
-    to a fresh filter, give the pose the run used; the accelerometer is recorded beside them
-    (specific force: about g upwards on a level road)."""
+    """The same for ``tracked-imu``: the gyro's rate, the accelerometer, the achieved acceleration
+    and the wheel speed in the trace (recorded after each step: the frame's is the step's before),
+    fed to a fresh filter, give the pose the run used (specific force: about g upwards on a level
+    road)."""
     from evaluation.episode import run_episode
     from evaluation.jobs import Job
     from evaluation.tracker_replay import calibration
@@ -220,10 +223,17 @@ def test_a_recorded_tracked_imu_episode_replays_like_the_run():
     tr = res["trace"]
     f = ImuPoseTracker()
     f.set_mount(*calibration(res))
-    t = tr["t"]
-    again = [f.update(Pose(h, p), {"pitch_rate": w}, t[k] - t[k - 1] if k and t[k] > t[k - 1] else 0.05, a).pitch_rad
-             for k, (h, p, w, a) in enumerate(zip(tr["height_est"], tr["pitch_est"], tr["gyro_pitch_rate"], tr["accel"]))]
+    t, speed = tr["t"], [math.nan] + tr["speed"][:-1]
+    again = [f.update(Pose(h, p), {"pitch_rate": w, "accel_x": fx, "accel_z": fz},
+                      t[k] - t[k - 1] if k and t[k] > t[k - 1] else 0.05, a, speed[k]).pitch_rad
+             for k, (h, p, w, fx, fz, a) in enumerate(zip(tr["height_est"], tr["pitch_est"], tr["gyro_pitch_rate"],
+                                                           tr["imu_accel_x"], tr["imu_accel_z"], tr["accel"]))]
     assert np.allclose(again, tr["pitch_used"], atol=1e-9)
+    without = ImuPoseTracker()  # the accelerometer's row is in use: without it the poses differ
+    without.set_mount(*calibration(res))
+    alone = [without.update(Pose(h, p), {"pitch_rate": w}, 0.05, a).pitch_rad
+             for h, p, w, a in zip(tr["height_est"], tr["pitch_est"], tr["gyro_pitch_rate"], tr["accel"])]
+    assert not np.allclose(alone, tr["pitch_used"], atol=1e-6)
     assert np.median(tr["imu_accel_z"]) == pytest.approx(9.81, abs=0.3)
     assert np.all(np.isfinite(tr["imu_accel_x"]))
 
