@@ -63,11 +63,12 @@ class Recording:
     tracker_nis: list  # the pose tracker's normalised innovations squared, one per measured frame
 
 
-#: per frame; ``accel`` (the achieved acceleration), ``gyro_pitch_rate`` (the IMU's), the levelling's
-#: pose from the ride-height sensors (``rh_pitch``, ``rh_height``) and the raw estimate
-#: (``pitch_est``, ``height_est``) are what the pose trackers were given, so a tracker can be
-#: replayed on a recorded episode (evaluation.tracker_replay); the accelerometer's longitudinal and
-#: vertical specific force (``imu_accel_x``, ``imu_accel_z``) are recorded beside them for filters to come
+#: per frame; ``accel`` (the achieved acceleration), ``gyro_pitch_rate`` and the accelerometer's
+#: longitudinal and vertical specific force (``imu_accel_x``, ``imu_accel_z``), the wheel speed
+#: (``speed``, recorded after the step: the frame's is the step's before), the levelling's pose from
+#: the ride-height sensors (``rh_pitch``, ``rh_height``) and the raw estimate (``pitch_est``,
+#: ``height_est``) are what the pose trackers were given, so a tracker can be replayed on a recorded
+#: episode (evaluation.tracker_replay)
 TRACE_KEYS = ("t", "offset", "heading", "pitch_true", "pitch_used", "pitch_est", "height_true", "height_used",
               "height_est", "accel", "gyro_pitch_rate", "imu_accel_x", "imu_accel_z", "rh_pitch", "rh_height",
               "lat_accel", "speed", "frame_f")
