@@ -32,7 +32,7 @@ kappa``, so
                                  rate of change); c the accelerometer's bias (a state: up to 20 mg
                                  at turn-on, 0.2 m/s^2, as much as a crest's whole signal)
 
-is one more row, without it the onset of a crest or dip is a pitch the model cannot explain for
+is one more row: without it, the onset of a crest or a dip is pitch the model cannot explain for
 the frames the detector needs to show it. The body's heave on a rough road or over a bump is in
 ``a_z`` too: that row's noise grows with the recent frame-to-frame changes of ``a_z`` (a road's
 vertical curve changes it smoothly, a bump from one frame to the next), and the rough mode barely
@@ -65,6 +65,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from clgo_env import geometry
+from clgo_env.imu import G
 
 from .tracker import CHI2_2DOF_999
 from .types import Pose
@@ -133,7 +134,6 @@ def fitted_noise(det) -> tuple[float, float] | None:
 P_INIT = (math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2, math.radians(1.0) ** 2, 0.2 ** 2)
 PHI, BIAS, ROAD, HEIGHT, LEVEL, VBIAS = range(6)
 N_STATES = len(P_INIT)
-G = 9.81
 
 
 class ImuPoseTracker:
