@@ -224,8 +224,8 @@ class ImuPoseTracker:
 
     def _vertical(self, imu: dict | None, speed: float | None, dt: float) -> float | None:
         """The world-vertical acceleration ``a_z`` [m/s^2] from the accelerometer (module
-        docstring), or None without a reading, a speed or a previous frame's speed; also updates
-        the mean square of its change a frame."""
+        docstring), or None without a reading, a speed or a previous frame's speed, or below the
+        row's minimum speed; also updates the mean square of its change a frame."""
         f_x, f_z = (imu or {}).get("accel_x"), (imu or {}).get("accel_z")
         ok = all(v is not None and math.isfinite(v) for v in (f_x, f_z, speed)) and dt > 0
         last, self._speed = self._speed, (float(speed) if ok else None)
@@ -237,7 +237,7 @@ class ImuPoseTracker:
             k = math.exp(-dt / self.p.excite_tau_s)
             self._a_z_change = k * self._a_z_change + (1 - k) * (a_z - self._a_z) ** 2
         self._a_z = a_z
-        return a_z
+        return a_z if speed >= self.p.vert_min_speed_mps else None
 
     def _predict(self, omega: float, dt: float) -> None:
         p = self.p
@@ -278,8 +278,6 @@ class ImuPoseTracker:
         self.body += omega * dt
         excite = self._excitation(rate, accel, dt)
         a_z = self._vertical(imu, speed, dt)
-        if a_z is not None and speed < self.p.vert_min_speed_mps:
-            a_z = None
         measured = pose is not None and pose.is_finite()
         if measured:
             # the noise from the estimate with the body's pitching taken out (module docstring)
