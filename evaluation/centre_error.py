@@ -12,9 +12,11 @@ so two sources' rows differ by the pose alone), and the ego-lane centreline that
 (:func:`perception.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
 them) is compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
 lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit's lookahead); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
-``|error|`` [m], missing frames, the mean signed error and the jitter: the standard deviation of
-the error's change from one evaluated frame to the next, the noise a controller steers by) and
-the mean over all frames.
+``|error|`` [m], missing frames, the mean signed error, the jitter: the standard deviation of
+the error's change from one evaluated frame to the next, the noise a controller steers by, and over
+the bend frames (curvature above 1/300 1/m 10 m ahead) the mean signed error towards the bend's
+outside: negative, the detected centre lies towards the inside and the car cuts the bend by about
+that much) and the mean over all frames.
 """
 from __future__ import annotations
 
@@ -65,7 +67,9 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
     agent = agents.create(agent or oracle_for(name), scenario=sc, dt=1.0 / sc.policy_hz)
     pipe.reset()
     agent.reset()
-    errors, missing, k = [], 0, 0
+    from .perception_measures import BEND_AHEAD_M, BEND_CURVATURE
+
+    errors, outward, missing, k = [], [], 0, 0
     tracked = lanes == "tracked"
 
     def act(obs, info):
@@ -81,6 +85,9 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
                     missing += 1
                 else:
                     errors.append(c.x_at(y_eval) - truth)
+                    kappa = env.road.curvature(float(info["s"]) + BEND_AHEAD_M)
+                    if abs(kappa) > BEND_CURVATURE:  # towards the bend's outside: + in a left bend (X right)
+                        outward.append(errors[-1] * math.copysign(1.0, kappa))
         k += 1
         return agent.act(None, obs, info)
 
@@ -90,7 +97,9 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
             "mean_abs_m": float(e.mean()) if e.size else float("nan"),
             "p95_abs_m": float(np.percentile(e, 95)) if e.size else float("nan"),
             "mean_signed_m": float(np.mean(errors)) if errors else float("nan"),
-            "jitter_m": float(np.std(np.diff(errors))) if len(errors) > 2 else float("nan"), "abs_errors": e.tolist()}
+            "jitter_m": float(np.std(np.diff(errors))) if len(errors) > 2 else float("nan"),
+            "bend_frames": len(outward), "bend_outward_m": float(np.mean(outward)) if outward else float("nan"),
+            "abs_errors": e.tolist()}
 
 
 def main(argv=None) -> int:
@@ -123,12 +132,12 @@ def main(argv=None) -> int:
     rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose, a.agent, a.lanes)
             for s in tqdm(a.scenarios, desc="scenarios")]
     print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}, lanes {a.lanes}\n")
-    print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] |\n"
-          "|---|---|---|---|---|---|---|")
+    print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] | "
+          "bend frames | outward in bends [m] |\n|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         left = " (the oracle left the road: a shorter drive)" if r["oracle_left_road"] else ""
         print(f"| {r['scenario']}{left} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
-              f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} |")
+              f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} | {r['bend_frames']} | {r['bend_outward_m']:+.3f} |")
     allerr = np.concatenate([r["abs_errors"] for r in rows]) if rows else np.zeros(0)
     print(f"\nall frames: mean |error| {allerr.mean():.3f} m over {allerr.size} frames "
           f"({sum(r['missing'] for r in rows)} missing)")

@@ -10,6 +10,11 @@ steer the car. Per episode, over every frame and per frame class:
   from the lanes (:func:`perception.centreline.ego_centreline`, lanes of p >= 0.5) against the
   true centre, at 8 m and at pure pursuit's lookahead (0.6 s x speed, 8-25 m);
 * ``centre_jitter_8m``: the standard deviation of that error's change between frames [m];
+* ``bend_outward_8m`` / ``bend_outward_la``: over the bend frames, the mean *signed* centre error
+  towards the bend's outside [m] (negative: towards its inside). A detector that draws a bend's
+  near part too straight or too tight moves the agents' target sideways in every frame of the bend,
+  the same way: the car then runs the bend that far off its centre, which a mean |error| mixed with
+  jitter does not tell apart from noise;
 * ``ghost_rate``: the share of frames with a detected line (p >= 0.5) inside the ego lane's
   corridor (its mean X over 5-30 m nearer the true centre than half the lane width less 0.5 m)
   with no true line within 0.5 m of it;
@@ -46,6 +51,7 @@ from perception.centreline import x_along as _x_at
 
 CLASSES = ("straight", "bend", "crest_dip")
 BEND_CURVATURE = 1 / 300.0
+BEND_AHEAD_M = 10.0  # a frame's class is the road's this far ahead of the car
 CREST_GRADE_RATE = 5e-4  # [1/m]
 MIN_PROB = 0.5
 
@@ -55,7 +61,7 @@ def lookahead_m(speed: float) -> float:
 
 
 def frame_class(road, s: float) -> str:
-    if abs(road.curvature(s + 10.0)) > BEND_CURVATURE:
+    if abs(road.curvature(s + BEND_AHEAD_M)) > BEND_CURVATURE:
         return "bend"
     g = road.elevation.grade
     if abs(float(g(s + 15.0)) - float(g(s - 15.0))) / 30.0 > CREST_GRADE_RATE:
@@ -95,8 +101,12 @@ class ClosedLoopMeasures:
             tcap = true_cap(self.road, float(info["s"]), agent.a_lat, agent.decel, agent.preview)
         if self.departed_at is None and abs(float(info.get("lateral_offset", 0.0))) > self.margin:
             self.departed_at = len(self.rows)
-        self.rows.append((frame_class(self.road, float(info["s"])), err8, err_la, ghost, ids, float(info["s"]),
-                          float(info["t"]), int(info.get("lane_index", -1)), cap, tcap, target_speed))
+        cls = frame_class(self.road, float(info["s"]))
+        # the road bends left for curvature > 0 and X is positive to the right: an error towards the
+        # outside is positive in a left bend and negative in a right one
+        outward = float(np.sign(self.road.curvature(float(info["s"]) + BEND_AHEAD_M))) if cls == "bend" else 0.0
+        self.rows.append((cls, err8, err_la, ghost, ids, float(info["s"]), float(info["t"]),
+                          int(info.get("lane_index", -1)), cap, tcap, target_speed, outward))
 
     @staticmethod
     def _identities(lines, true_lines) -> tuple[int, int]:
@@ -142,18 +152,23 @@ class ClosedLoopMeasures:
         e8 = np.array([r[1] for r in rows], float)
         ela = np.array([r[2] for r in rows], float)
         ghost = np.array([r[3] for r in rows], bool)
-        out = self._block(np.ones(len(cls), bool), e8, ela, ghost)
+        outward = np.array([r[11] for r in rows], float)
+        out = self._block(np.ones(len(cls), bool), e8, ela, ghost, outward)
         out["identity_flips_per_km"] = self._flips_per_km(rows)
         out.update(self._caps(rows))
-        out["by_class"] = {k: self._block(cls == k, e8, ela, ghost) for k in CLASSES if (cls == k).any()}
+        out["by_class"] = {k: self._block(cls == k, e8, ela, ghost, outward) for k in CLASSES if (cls == k).any()}
         return out
 
     @staticmethod
-    def _block(m, e8, ela, ghost) -> dict:
+    def _block(m, e8, ela, ghost, outward) -> dict:
         def mean_abs(e):
             e = e[m]
             e = e[np.isfinite(e)]
             return float(np.mean(np.abs(e))) if len(e) else None
+
+        def mean_outward(e):
+            b = m & (outward != 0) & np.isfinite(e)
+            return float(np.mean(e[b] * outward[b])) if b.any() else None
 
         e = e8.copy()
         e[~m] = np.nan
@@ -161,6 +176,7 @@ class ClosedLoopMeasures:
         d = d[np.isfinite(d)]
         return {"frames": int(m.sum()), "centre_err_8m": mean_abs(e8), "centre_err_la": mean_abs(ela),
                 "centre_jitter_8m": float(np.std(d)) if len(d) >= 2 else None,
+                "bend_outward_8m": mean_outward(e8), "bend_outward_la": mean_outward(ela),
                 "ghost_rate": float(ghost[m].mean()) if m.any() else None,
                 "missing": float(np.mean(~np.isfinite(e8[m]))) if m.any() else None}
 

@@ -36,6 +36,10 @@ def _pre(e: dict, key: str):
     return (p.get("before_departure") or p).get(key)
 
 
+def _abs(v):
+    return None if v is None else abs(float(v))
+
+
 #: (name, how to read it from an episode, higher is better)
 MEASURES = (
     ("lane_f_score", lambda e: e.get("lane_f_score"), True),
@@ -45,6 +49,8 @@ MEASURES = (
     ("centre_jitter_8m", lambda e: _pre(e, "centre_jitter_8m"), False),
     ("bend_centre_err_8m", lambda e: ((e.get("perception") or {}).get("by_class", {}).get("bend") or {}).get(
         "centre_err_8m"), False),
+    ("bend_outward_la_abs", lambda e: _abs(((e.get("perception") or {}).get("by_class", {}).get("bend") or {}).get(
+        "bend_outward_la")), False),
     ("ghost_rate", lambda e: _pre(e, "ghost_rate"), False),
     ("identity_flips_per_km", lambda e: _pre(e, "identity_flips_per_km"), False),
     ("missing", lambda e: _pre(e, "missing"), False),

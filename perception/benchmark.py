@@ -35,7 +35,8 @@ FIXED_POSE = Pose(1.6, math.radians(5.0))
 SOURCES = ("gt", "fixed", "predicted")
 COLUMNS = [("Height", "height_cm"), ("Pitch", "pitch_deg"), ("F-Score", "f_score"), ("AP", "ap"),
            ("X near", "x_error_near"), ("X far", "x_error_far"), ("Z near", "z_error_near"), ("Z far", "z_error_far"),
-           ("Ctr 8m", "centre_err_8m"), ("Ghost %", "ghost_pct")]
+           ("Ctr 8m", "centre_err_8m"), ("Bend out", "bend_outward_8m"), ("Ghost %", "ghost_pct")]
+BEND_CURVATURE = 1 / 300.0  # [1/m] a frame whose true centre bends more than this (5-30 m) is a bend frame
 
 
 def frame_count(split: str, frames: int, data: Path | None = None) -> int:
@@ -121,7 +122,7 @@ def agent_view(gt_records: list[dict], pred_records: list[dict]) -> dict:
     (:func:`perception.centreline.count_ghosts`)."""
     from .centreline import centre_errors, count_ghosts, x_along
 
-    errs, ghosts = [], []
+    errs, outward, ghosts = [], [], []
     for g, p in zip(gt_records, pred_records):
         centres = [np.asarray(c, float) for c in g.get("centerLines", []) if len(c) >= 2]
         if not centres:
@@ -141,9 +142,26 @@ def agent_view(gt_records: list[dict], pred_records: list[dict]) -> dict:
         e = centre_errors(lines, centre, (8.0,), width)[0]
         if np.isfinite(e):
             errs.append(abs(e))
+            bend = _bend_sign(centre)
+            if bend:
+                outward.append(e * bend)
         ghosts.append(count_ghosts(lines, true_lines, centre, width) > 0)
     return {"centre_err_8m": float(np.mean(errs)) if errs else math.nan,
+            "bend_outward_8m": float(np.mean(outward)) if outward else math.nan,
             "ghost_pct": 100.0 * float(np.mean(ghosts)) if ghosts else math.nan}
+
+
+def _bend_sign(centre: np.ndarray) -> float:
+    """+1 where the true centre bends left over 5-30 m (more than ``BEND_CURVATURE``), -1 right, 0
+    otherwise: the sign that turns a centre error (X right) into one towards the bend's outside."""
+    from .centreline import x_along
+
+    y = np.arange(5.0, 30.1, 2.5)
+    x = np.array([float(x_along(centre, v)) for v in y])
+    if not np.isfinite(x).all():
+        return 0.0
+    kappa = -2.0 * np.polyfit(y, x, 2)[0]  # x'' < 0: bending left (X right), the road's curvature > 0
+    return float(np.sign(kappa)) if abs(kappa) > BEND_CURVATURE else 0.0
 
 
 def figures(result: dict) -> dict:

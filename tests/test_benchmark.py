@@ -244,3 +244,23 @@ def test_the_agents_view_of_one_frame_sees_a_ghost_and_a_shifted_centre():
     assert perfect["centre_err_8m"] < 0.05 and perfect["ghost_pct"] == 0.0
     assert agent_view(gts, pred(ghost=True))["ghost_pct"] == 100.0
     assert agent_view(gts, pred(shift=0.3))["centre_err_8m"] == pytest.approx(0.3, abs=0.05)
+
+
+def test_the_agents_view_tells_a_bend_cut_from_one_run_wide():
+    """perception.benchmark's "Bend out 8m": lanes 0.3 m to the right of the truth are 0.3 m towards
+    the outside of a left bend (R = 100 m, X right: the lines curve to negative X) and 0.3 m towards
+    the inside of a right one; a straight road has no bend frames."""
+    from perception.benchmark import agent_view
+
+    y = np.arange(0.0, 60.0, 1.0)
+
+    def record(curv, shift=0.0):  # curv > 0: bending left
+        lines = [[[x - curv * v * v / 2 + shift, v, 0.0] for v in y] for x in (-1.75, 1.75)]
+        return {"laneLines": lines, "laneLines_prob": [0.9, 0.9],
+                "centerLines": [[[-curv * v * v / 2 + shift, v, 0.0] for v in y]]}
+
+    for curv, want in ((0.01, 0.3), (-0.01, -0.3)):
+        got = agent_view([record(curv)], [record(curv, shift=0.3)])
+        assert got["centre_err_8m"] == pytest.approx(0.3, abs=1e-6)
+        assert got["bend_outward_8m"] == pytest.approx(want, abs=1e-6)
+    assert np.isnan(agent_view([record(0.0)], [record(0.0, shift=0.3)])["bend_outward_8m"])

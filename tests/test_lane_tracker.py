@@ -170,6 +170,33 @@ def test_closed_loop_measures_count_ghosts_flips_and_centre_errors():
     assert shifted["centre_err_8m"] == pytest.approx(0.2, abs=1e-6) and shifted["centre_jitter_8m"] < 1e-9
 
 
+def test_closed_loop_measures_tell_a_bend_cut_from_one_run_wide():
+    """Lanes drawn 0.2 m to the right of the truth are 0.2 m towards the outside of a left bend and
+    0.2 m towards the inside of a right one (hard/tight_curves: left at s = 206 m, right at 435 m);
+    straight frames add nothing to the bend's figure."""
+    from clgo_env.env import LaneKeepingEnv
+    from evaluation.perception_measures import ClosedLoopMeasures
+    from scenarios import load
+
+    road = LaneKeepingEnv(load("hard/tight_curves"), image_size=(48, 64)).road
+    assert road.curvature(216.0) > 1 / 300 and road.curvature(445.0) < -1 / 300 and road.curvature(295.0) == 0
+    truth = [np.stack([np.full(len(Y), x), Y, np.zeros(len(Y))], -1) for x in (-1.75, 1.75)]
+    centre = np.stack([np.zeros(len(Y)), Y, np.zeros(len(Y))], -1)
+
+    def outward(s0):
+        m = ClosedLoopMeasures(road, 3.5)
+        for k in range(20):
+            s = s0 + k * 0.5 if k < 10 else 285.0 + k * 0.5  # ten frames in the bend, ten on the straight
+            m.add({"ego_centre": centre, "lane_lines": truth, "speed": 20.0, "s": s, "t": k * DT, "lane_index": 1},
+                  [Lane3D(t + [0.2, 0, 0], 0.9) for t in truth])
+        out = m.summary()
+        assert out["by_class"]["straight"]["bend_outward_8m"] is None
+        return out["by_class"]["bend"]["bend_outward_8m"], out["bend_outward_la"]
+
+    assert outward(206.0) == pytest.approx((0.2, 0.2), abs=1e-6)
+    assert outward(435.0) == pytest.approx((-0.2, -0.2), abs=1e-6)
+
+
 def test_closed_loop_measures_before_the_first_departure_leave_out_what_followed_it():
     from clgo_env.env import LaneKeepingEnv
     from evaluation.perception_measures import ClosedLoopMeasures
