@@ -558,3 +558,33 @@ def test_a_shipped_checkpoint_is_named_by_its_file_name(tmp_path, monkeypatch):
     assert weights_path("nothing.pt") == Path("nothing.pt")
     with pytest.raises(FileNotFoundError, match="nothing.pt"):
         checkpoint.load_model(weights_path("nothing.pt"))
+
+
+def test_the_near_grid_supervises_the_lanes_where_the_agents_read_them():
+    """On the paper's Y grid a lane line first seen at 5-8 m has no target before 10 m (the stretch
+    the agents' centre at 8 m comes from); the near grid (``--y-grid near``) gives it a target at
+    8 m, the true line's X; a batch refuses samples on two grids."""
+    from perception.centreline import x_along
+    from perception.clgo.data import NEAR_Y_STEPS, Y_STEPS, collate, frame_to_sample
+
+    frame = render_sample("bends", "test", 0, 1)
+    paper, near = frame_to_sample(frame, Y_STEPS), frame_to_sample(frame, NEAR_Y_STEPS)
+
+    def target(sample, grid, x15):  # the target line whose X at 15 m is x15: its first valid Y, X at 8 m
+        k15 = grid.index(15.0)
+        k = min(range(int(sample["lane_mask"].sum())), key=lambda k: abs(float(sample["xz"][k, k15, 0]) - x15))
+        v = sample["valid"][k].numpy()
+        k8 = grid.index(8.0) if 8.0 in grid else None
+        return grid[int(np.flatnonzero(v)[0])], (float(sample["xz"][k, k8, 0]) if k8 is not None and v[k8] else None)
+
+    seen = [np.asarray(l, float)[np.asarray(v) > 0] for l, v in zip(frame.lane_lines, frame.lane_visibility)]
+    late = [p for p in seen if len(p) >= 2 and 5.0 < p[0, 1] < 8.0 and abs(float(x_along(p, 15.0))) < 10]
+    assert late, "a line first seen between 5 and 8 m"
+    for p in late:
+        x15 = float(x_along(p, 15.0))
+        assert target(paper, Y_STEPS, x15)[0] >= 10.0
+        first, x8 = target(near, NEAR_Y_STEPS, x15)
+        assert first < 9.0 and x8 == pytest.approx(float(x_along(p, 8.0)), abs=1e-3)
+    assert collate([near, near])["y"].tolist() == list(NEAR_Y_STEPS)
+    with pytest.raises(ValueError, match="Y grids"):
+        collate([paper, near])

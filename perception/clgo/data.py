@@ -12,6 +12,12 @@ from .states import draw as draw_state
 
 #: the paper's resampling Y positions [m]
 Y_STEPS = (3.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 65.0, 80.0, 100.0)
+#: the paper's positions with the near field filled in. The camera sees the road from about 5.5 m;
+#: on the paper's grid the first sample a line's visible part reaches is then 10 m, so nothing
+#: supervises the stretch at 6-10 m that the agents steer by (their centre at 8 m, pure pursuit's
+#: lookahead from 8 m), and in a bend the cubic's shape there is free (docs/training.md, round 15)
+NEAR_Y_STEPS = (3.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 12.5, 15.0, 20.0, 30.0, 40.0, 50.0, 65.0, 80.0, 100.0)
+Y_GRIDS = {"paper": Y_STEPS, "near": NEAR_Y_STEPS}
 MAX_LANES = 7
 X_LIMIT_M = 10.0  # the top view's and the metric's lateral range
 #: [m] the farthest lane end a target asks for: the metric's last Y sample (102 m). The ground truth
@@ -72,9 +78,12 @@ def augment(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return cv2.LUT(image, lut.reshape(256, 1, 3))
 
 
-def frame_to_sample(frame: Frame) -> dict:
-    xz, valid, bounds, mask = lane_targets(frame.lane_lines, frame.lane_visibility)
+def frame_to_sample(frame: Frame, y_steps=Y_STEPS) -> dict:
+    """A training sample: the image, the lanes' targets at ``y_steps`` (one of :data:`Y_GRIDS`),
+    the camera pose."""
+    xz, valid, bounds, mask = lane_targets(frame.lane_lines, frame.lane_visibility, y_steps)
     return {"image": torch.from_numpy(np.ascontiguousarray(frame.image)),  # [H, W, 3]; collate makes it CHW
+            "y": tuple(float(v) for v in y_steps),
             "xz": torch.from_numpy(xz), "valid": torch.from_numpy(valid), "bounds": torch.from_numpy(bounds),
             "lane_mask": torch.from_numpy(mask), "h": torch.tensor(frame.cam_height, dtype=torch.float32),
             "phi": torch.tensor(frame.cam_pitch, dtype=torch.float32)}
@@ -82,10 +91,13 @@ def frame_to_sample(frame: Frame) -> dict:
 
 def collate(samples: list[dict]) -> dict:
     """Stacked samples; ``image`` becomes ``[B, 3, H, W]`` uint8 in channels-last memory (a view of
-    the stacked HWC frames, no transposing copy)."""
-    batch = {k: torch.stack([s[k] for s in samples]) for k in samples[0] if k != "image"}
+    the stacked HWC frames, no transposing copy); ``y`` the samples' one grid of Y positions."""
+    grids = {s.get("y", Y_STEPS) for s in samples}
+    if len(grids) != 1:
+        raise ValueError(f"a batch's samples have {len(grids)} different Y grids; one is needed")
+    batch = {k: torch.stack([s[k] for s in samples]) for k in samples[0] if k not in ("image", "y")}
     batch["image"] = torch.from_numpy(np.stack([s["image"].numpy() for s in samples])).permute(0, 3, 1, 2)
-    batch["y"] = torch.tensor(Y_STEPS, dtype=torch.float32)
+    batch["y"] = torch.tensor(grids.pop(), dtype=torch.float32)
     return batch
 
 
@@ -105,8 +117,9 @@ class SceneStream(torch.utils.data.IterableDataset):
 
     def __init__(self, seed: int = 0, start: int = 0, batch: int = 8, views: int = 16,
                  mix=(("balanced", 0.7), ("rare", 0.3)), augment_p: float = 0.8, lane_jitter_m: float = LANE_JITTER_M,
-                 heading_std_deg: float = HEADING_STD_DEG, states=None, states_p: float = 0.0):
+                 heading_std_deg: float = HEADING_STD_DEG, states=None, states_p: float = 0.0, y_steps=Y_STEPS):
         self.seed, self.start, self.batch, self.views = seed, start, batch, views
+        self.y_steps = tuple(y_steps)
         self.states, self.states_p = states, states_p  # recorded closed-loop states (perception.clgo.states)
         self.mix, self.augment_p = mix, augment_p
         self.lane_jitter_m = lane_jitter_m
@@ -135,7 +148,7 @@ class SceneStream(torch.utils.data.IterableDataset):
                                 heading_std_deg=self.heading_std_deg, state=state)
             if rng.random() < self.augment_p:
                 frame.image = augment(frame.image, rng)
-            samples.append(frame_to_sample(frame))
+            samples.append(frame_to_sample(frame, self.y_steps))
         return collate(samples)
 
     def __iter__(self):

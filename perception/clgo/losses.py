@@ -28,7 +28,7 @@ WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 100.0, "cam_phi": 
 #: inside the ego corridor (|X| < GHOST_CORRIDOR_M) with no true line within GHOST_CLEAR_M pays
 #: -log(1 - p) on top of the classification term
 GHOST_CORRIDOR_M, GHOST_CLEAR_M = 1.3, 0.5
-GHOST_NEAR = slice(1, 6)  # Y_STEPS 5, 10, 15, 20, 30 m
+GHOST_NEAR_M = (5.0, 30.0)  # the Y range [m] whose samples place a would-be line (the paper's grid: 5-30 m)
 #: the near-field cost (``--weights near=W``, off by default): the agents steer by the ego lane's
 #: centre 5-20 m ahead, where the points term weighs a sample no more than one 80 m away; this one
 #: adds |dX| over the samples at Y <= NEAR_Y_MAX_M of the true lines bounding the ego lane's
@@ -100,9 +100,11 @@ class SetCriterion(nn.Module):
         """``[B, Q]``: the queries that would be ghosts if they were lines: not matched, their mean
         near-field X inside the ego corridor, no true lane within :data:`GHOST_CLEAR_M` there."""
         with torch.no_grad():
-            xq = X[..., GHOST_NEAR]  # [B, Q, k]
-            xg = targets["xz"][..., GHOST_NEAR, 0]  # [B, G, k]
-            vg = (targets["valid"][..., GHOST_NEAR] & targets["lane_mask"][..., None]).float()
+            y = targets["y"].reshape(-1)
+            near = (y >= GHOST_NEAR_M[0]) & (y <= GHOST_NEAR_M[1])
+            xq = X[..., near]  # [B, Q, k]
+            xg = targets["xz"][..., near, 0]  # [B, G, k]
+            vg = (targets["valid"][..., near] & targets["lane_mask"][..., None]).float()
             d = (xq[:, :, None] - xg[:, None]).abs()  # [B, Q, G, k]
             d = (d * vg[:, None]).sum(-1) / vg[:, None].sum(-1).clamp(min=1)
             d = torch.where(vg.sum(-1)[:, None] > 0, d, torch.full_like(d, float("inf")))

@@ -39,7 +39,7 @@ from clgo_env import geometry
 from clgo_env.dataset.sampling import HEADING_STD_DEG, LANE_JITTER_M
 
 from . import checkpoint
-from .data import X_LIMIT_M, SceneStream, collate, frame_to_sample
+from .data import X_LIMIT_M, Y_GRIDS, Y_STEPS, SceneStream, collate, frame_to_sample
 from .losses import BOUND_LOSSES, SetCriterion, total
 from .model import CLGo, CLGoConfig, parse_config_value
 from .states import load as load_states
@@ -131,6 +131,9 @@ class Args:
     heading_std_deg: float = HEADING_STD_DEG
     """the training views' heading spread off the road's [deg, standard deviation] (the test
     splits': 1.5); a car drifting in a bend is several degrees off"""
+    y_grid: str = "paper"
+    """the Y positions the lanes are supervised at: 'paper' (3, 5, 10, ... 100 m) or 'near' (the same
+    with 6-9 and 12.5 m: the near field the agents steer by; perception.clgo.data.Y_GRIDS)"""
     states: str = ""
     """recorded closed-loop states (.npz of python -m perception.clgo.states) for a share of the
     views: DAgger for perception (round 8)"""
@@ -275,6 +278,8 @@ def parse_args(argv=None) -> Args:
         p.error(f"--lane-jitter-m must be >= 0 (metres), got {args.lane_jitter_m}")
     if not args.heading_std_deg >= 0:
         p.error(f"--heading-std-deg must be >= 0 (degrees), got {args.heading_std_deg}")
+    if args.y_grid not in Y_GRIDS:
+        p.error(f"--y-grid must be one of {', '.join(Y_GRIDS)}, got {args.y_grid!r}")
     if not args.shift_m >= 0:
         p.error(f"--shift-m must be >= 0 (metres), got {args.shift_m}")
     if args.resume:
@@ -412,11 +417,13 @@ class Trainer:
         if a.apollo_dir:
             from clgo_env.dataset import ApolloDataset
 
-            ds = _ApolloStream(ApolloDataset(a.apollo_dir, a.apollo_split, "train"), a.seed, self.step, a.batch)
+            ds = _ApolloStream(ApolloDataset(a.apollo_dir, a.apollo_split, "train"), a.seed, self.step, a.batch,
+                               Y_GRIDS[a.y_grid])
         else:
             ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views, mix=a.scene_mix(),
                              lane_jitter_m=a.lane_jitter_m, heading_std_deg=a.heading_std_deg,
-                             states=load_states(a.states) if a.states else None, states_p=a.states_p)
+                             states=load_states(a.states) if a.states else None, states_p=a.states_p,
+                             y_steps=Y_GRIDS[a.y_grid])
         return torch.utils.data.DataLoader(ds, batch_size=None, num_workers=a.workers,
                                            prefetch_factor=4 if a.workers else None,
                                            persistent_workers=False, pin_memory=self.device.type == "cuda",
@@ -523,8 +530,8 @@ def train(args: Args) -> Path:
 class _ApolloStream(torch.utils.data.IterableDataset):
     """Batches of an Apollo-format dataset in a seeded order per epoch; ``start`` is a batch index."""
 
-    def __init__(self, ds, seed: int, start: int, batch: int):
-        self.ds, self.seed, self.start, self.batch = ds, seed, start, batch
+    def __init__(self, ds, seed: int, start: int, batch: int, y_steps=Y_STEPS):
+        self.ds, self.seed, self.start, self.batch, self.y_steps = ds, seed, start, batch, y_steps
 
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
@@ -534,7 +541,7 @@ class _ApolloStream(torch.utils.data.IterableDataset):
             samples = []
             for i in range(n * self.batch, (n + 1) * self.batch):
                 perm = np.random.default_rng([self.seed, i // len(self.ds)]).permutation(len(self.ds))
-                samples.append(frame_to_sample(self.ds[int(perm[i % len(self.ds)])]))
+                samples.append(frame_to_sample(self.ds[int(perm[i % len(self.ds)])], self.y_steps))
             yield collate(samples)
             n += W
 
