@@ -8,7 +8,7 @@ import torch
 
 from clgo_env.dataset import render_sample
 from perception.clgo import checkpoint
-from perception.clgo.data import collate, frame_to_sample
+from perception.clgo.data import Y_STEPS as Y_STEPS_PAPER, collate, frame_to_sample
 from perception.clgo.losses import SetCriterion, total
 from perception.clgo.matcher import HungarianMatcher
 from perception.clgo.model import BOUND_MAX, CLGo, CLGoConfig, LaneOutput
@@ -588,3 +588,32 @@ def test_the_near_grid_supervises_the_lanes_where_the_agents_read_them():
     assert collate([near, near])["y"].tolist() == list(NEAR_Y_STEPS)
     with pytest.raises(ValueError, match="Y grids"):
         collate([paper, near])
+
+
+def test_on_the_paper_points_grid_the_near_samples_count_in_the_near_cost_only():
+    """``points_grid="paper"`` (``--points-grid paper``): with the near grid's targets, an error only
+    at the extra samples (6-9, 12.5 m) leaves the points term as it is and moves the near-field cost;
+    with ``"all"`` the points term sees it too."""
+    from perception.clgo.data import NEAR_Y_STEPS
+
+    cfg = CLGoConfig()
+    model = CLGo(cfg).eval()
+    frame = render_sample("balanced", "test", 0, 0)
+    batch = collate([frame_to_sample(frame, NEAR_Y_STEPS)])
+    with torch.no_grad():
+        out = model.stage2_from(batch["image"].float() / 255.0, None, batch["h"], batch["phi"])[0]
+    extra = ~torch.isin(batch["y"], torch.tensor(Y_STEPS_PAPER))
+    crit = {g: SetCriterion(cfg.intrinsics, points_grid=g) for g in ("all", "paper")}
+    idx = crit["all"].matcher(out, batch)
+
+    def terms(g, shift):
+        t = dict(batch)
+        t["xz"] = batch["xz"].clone()
+        t["xz"][..., extra, 0] += shift
+        return crit[g].lane_losses(out, t, idx)
+
+    assert terms("paper", 1.0)["pts"] == pytest.approx(float(terms("paper", 0.0)["pts"]), abs=1e-6)
+    assert terms("paper", 1.0)["near"] > terms("paper", 0.0)["near"]
+    assert terms("all", 1.0)["pts"] != pytest.approx(float(terms("all", 0.0)["pts"]), abs=1e-3)
+    with pytest.raises(ValueError, match="points_grid"):
+        SetCriterion(cfg.intrinsics, points_grid="near")

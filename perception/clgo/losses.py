@@ -13,6 +13,7 @@ from torch import nn
 
 from clgo_env import geometry
 
+from .data import Y_STEPS
 from .matcher import HungarianMatcher
 from .model import BOUND_MAX, LaneOutput, lane_points
 
@@ -28,6 +29,7 @@ WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 100.0, "cam_phi": 
 #: inside the ego corridor (|X| < GHOST_CORRIDOR_M) with no true line within GHOST_CLEAR_M pays
 #: -log(1 - p) on top of the classification term
 GHOST_CORRIDOR_M, GHOST_CLEAR_M = 1.3, 0.5
+POINTS_GRIDS = ("all", "paper")
 GHOST_NEAR_M = (5.0, 30.0)  # the Y range [m] whose samples place a would-be line (the paper's grid: 5-30 m)
 #: the near-field cost (``--weights near=W``, off by default): the agents steer by the ego lane's
 #: centre 5-20 m ahead, where the points term weighs a sample no more than one 80 m away; this one
@@ -47,13 +49,18 @@ class SetCriterion(nn.Module):
     i.e. a soft-target cross-entropy on the bounds' logits less its minimum. Both are 0 at a perfect
     prediction; the KL's gradient on the logit is ``(t - target) / BOUND_MAX``, where the L1's is
     scaled by the sigmoid's slope and vanishes as the head saturates. ``"l1"``: |t - target| (the
-    paper's L1)."""
+    paper's L1). ``points_grid``: the Y samples the points term averages over: ``"all"`` of the
+    targets' grid, or only the paper's (:data:`perception.clgo.data.Y_STEPS`), so that a denser
+    grid's extra samples count in the near-field cost alone."""
 
-    def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None, bound_loss: str = "kl"):
+    def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None, bound_loss: str = "kl",
+                 points_grid: str = "all"):
         super().__init__()
         if bound_loss not in BOUND_LOSSES:
             raise ValueError(f"bound_loss must be one of {', '.join(BOUND_LOSSES)}, got {bound_loss!r}")
-        self.bound_loss = bound_loss
+        if points_grid not in POINTS_GRIDS:
+            raise ValueError(f"points_grid must be one of {', '.join(POINTS_GRIDS)}, got {points_grid!r}")
+        self.bound_loss, self.points_grid = bound_loss, points_grid
         self.K = K
         self.matcher = matcher or HungarianMatcher(A_CLS, A_PTS, A_BND)
         self.register_buffer("cls_weight", torch.tensor([NO_LANE_WEIGHT, 1.0]), persistent=False)
@@ -74,10 +81,13 @@ class SetCriterion(nn.Module):
         loss_cls = F.cross_entropy(out.logits.flatten(0, 1), cls_t.flatten(), weight=self.cls_weight)
         X, Z = lane_points(out, targets["y"])
         valid = targets["valid"][b, g].float()
-        nv = valid.sum(-1).clamp(min=1)
+        on_grid = valid
+        if self.points_grid == "paper":  # a denser grid's extra samples count in the near-field cost only
+            y = targets["y"].reshape(-1)
+            on_grid = valid * torch.isin(y, torch.tensor(Y_STEPS, dtype=y.dtype, device=y.device)).float()
         dx = (X[b, q] - targets["xz"][b, g, :, 0]).abs()
         d = dx + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
-        loss_pts = ((d * valid).sum(-1) / nv).sum() / n_lanes
+        loss_pts = ((d * on_grid).sum(-1) / on_grid.sum(-1).clamp(min=1)).sum() / n_lanes
         loss_bnd = self._bound_loss(out, targets, b, q, g) / n_lanes
         ghost = self.ghost_mask(X, targets, cls_t > 0)
         nolane = -F.log_softmax(out.logits.float(), -1)[..., 0]

@@ -40,7 +40,7 @@ from clgo_env.dataset.sampling import HEADING_STD_DEG, LANE_JITTER_M
 
 from . import checkpoint
 from .data import X_LIMIT_M, Y_GRIDS, Y_STEPS, SceneStream, collate, frame_to_sample
-from .losses import BOUND_LOSSES, SetCriterion, total
+from .losses import BOUND_LOSSES, POINTS_GRIDS, SetCriterion, total
 from .model import CLGo, CLGoConfig, parse_config_value
 from .states import load as load_states
 
@@ -134,6 +134,9 @@ class Args:
     y_grid: str = "paper"
     """the Y positions the lanes are supervised at: 'paper' (3, 5, 10, ... 100 m) or 'near' (the same
     with 6-9 and 12.5 m: the near field the agents steer by; perception.clgo.data.Y_GRIDS)"""
+    points_grid: str = "all"
+    """the Y samples the points term averages over: 'all' of --y-grid's, or only the 'paper''s (the
+    near grid's extra samples then count in the near-field cost alone, --weights near=W)"""
     states: str = ""
     """recorded closed-loop states (.npz of python -m perception.clgo.states) for a share of the
     views: DAgger for perception (round 8)"""
@@ -278,6 +281,8 @@ def parse_args(argv=None) -> Args:
         p.error(f"--lane-jitter-m must be >= 0 (metres), got {args.lane_jitter_m}")
     if not args.heading_std_deg >= 0:
         p.error(f"--heading-std-deg must be >= 0 (degrees), got {args.heading_std_deg}")
+    if args.points_grid not in POINTS_GRIDS:
+        p.error(f"--points-grid must be one of {', '.join(POINTS_GRIDS)}, got {args.points_grid!r}")
     if args.y_grid not in Y_GRIDS:
         p.error(f"--y-grid must be one of {', '.join(Y_GRIDS)}, got {args.y_grid!r}")
     if not args.shift_m >= 0:
@@ -408,7 +413,7 @@ class Trainer:
         self.step = 0
         if resuming:
             self.step = checkpoint.load_training(self.ckpt_path, self.model, self.opt, self.sched)["step"]
-        self.crit = SetCriterion(cfg.intrinsics, bound_loss=args.bound_loss).to(self.device)
+        self.crit = SetCriterion(cfg.intrinsics, bound_loss=args.bound_loss, points_grid=args.points_grid).to(self.device)
         self.weights = args.loss_weights()
         self.scaler = torch.amp.GradScaler("cuda") if (args.amp and self.device.type == "cuda") else None
 
