@@ -617,3 +617,14 @@ def test_on_the_paper_points_grid_the_near_samples_count_in_the_near_cost_only()
     assert terms("all", 1.0)["pts"] != pytest.approx(float(terms("all", 0.0)["pts"]), abs=1e-3)
     with pytest.raises(ValueError, match="points_grid"):
         SetCriterion(cfg.intrinsics, points_grid="near")
+
+
+def test_the_training_cli_refuses_an_unknown_y_grid_or_points_grid(capsys):
+    from perception.clgo.train import parse_args
+
+    for flag, bad in (("--y-grid", "far"), ("--points-grid", "near")):
+        with pytest.raises(SystemExit) as e:
+            parse_args(["--out", "runs/x", flag, bad])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert f"{flag} must be one of" in err and repr(bad) in err
