@@ -67,7 +67,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
     agent = agents.create(agent or oracle_for(name), scenario=sc, dt=1.0 / sc.policy_hz)
     pipe.reset()
     agent.reset()
-    from .perception_measures import BEND_AHEAD_M, BEND_CURVATURE
+    from .perception_measures import bend_sign
 
     errors, outward, missing, k = [], [], 0, 0
     tracked = lanes == "tracked"
@@ -85,9 +85,9 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
                     missing += 1
                 else:
                     errors.append(c.x_at(y_eval) - truth)
-                    kappa = env.road.curvature(float(info["s"]) + BEND_AHEAD_M)
-                    if abs(kappa) > BEND_CURVATURE:  # towards the bend's outside: + in a left bend (X right)
-                        outward.append(errors[-1] * math.copysign(1.0, kappa))
+                    outward_sign = bend_sign(env.road, float(info["s"]))
+                    if outward_sign:
+                        outward.append(errors[-1] * outward_sign)
         k += 1
         return agent.act(None, obs, info)
 

@@ -46,11 +46,10 @@ import numpy as np
 
 from agents.curve_speed import planned_speed
 from clgo_env.scoring import VEHICLE_WIDTH_M
-from perception.centreline import centre_errors, count_ghosts
+from perception.centreline import BEND_CURVATURE, centre_errors, count_ghosts
 from perception.centreline import x_along as _x_at
 
 CLASSES = ("straight", "bend", "crest_dip")
-BEND_CURVATURE = 1 / 300.0
 BEND_AHEAD_M = 10.0  # a frame's class is the road's this far ahead of the car
 CREST_GRADE_RATE = 5e-4  # [1/m]
 MIN_PROB = 0.5
@@ -60,8 +59,16 @@ def lookahead_m(speed: float) -> float:
     return float(np.clip(0.6 * speed, 8.0, 25.0))
 
 
+def bend_sign(road, s: float) -> float:
+    """+1 where the road :data:`BEND_AHEAD_M` ahead bends left tighter than :data:`BEND_CURVATURE`,
+    -1 right, 0 off the bends: the sign that turns a centre error (X positive to the right; the
+    road's curvature positive to the left) into one towards the bend's outside."""
+    k = road.curvature(s + BEND_AHEAD_M)
+    return float(np.sign(k)) if abs(k) > BEND_CURVATURE else 0.0
+
+
 def frame_class(road, s: float) -> str:
-    if abs(road.curvature(s + BEND_AHEAD_M)) > BEND_CURVATURE:
+    if bend_sign(road, s):
         return "bend"
     g = road.elevation.grade
     if abs(float(g(s + 15.0)) - float(g(s - 15.0))) / 30.0 > CREST_GRADE_RATE:
@@ -101,12 +108,9 @@ class ClosedLoopMeasures:
             tcap = true_cap(self.road, float(info["s"]), agent.a_lat, agent.decel, agent.preview)
         if self.departed_at is None and abs(float(info.get("lateral_offset", 0.0))) > self.margin:
             self.departed_at = len(self.rows)
-        cls = frame_class(self.road, float(info["s"]))
-        # the road bends left for curvature > 0 and X is positive to the right: an error towards the
-        # outside is positive in a left bend and negative in a right one
-        outward = float(np.sign(self.road.curvature(float(info["s"]) + BEND_AHEAD_M))) if cls == "bend" else 0.0
-        self.rows.append((cls, err8, err_la, ghost, ids, float(info["s"]), float(info["t"]),
-                          int(info.get("lane_index", -1)), cap, tcap, target_speed, outward))
+        s = float(info["s"])
+        self.rows.append((frame_class(self.road, s), err8, err_la, ghost, ids, s, float(info["t"]),
+                          int(info.get("lane_index", -1)), cap, tcap, target_speed, bend_sign(self.road, s)))
 
     @staticmethod
     def _identities(lines, true_lines) -> tuple[int, int]:

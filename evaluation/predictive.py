@@ -36,6 +36,12 @@ def _pre(e: dict, key: str):
     return (p.get("before_departure") or p).get(key)
 
 
+def _bend(e: dict, key: str):
+    """A closed-loop measure over the episode's bend frames (``by_class``; its frames after a
+    departure included)."""
+    return (((e.get("perception") or {}).get("by_class") or {}).get("bend") or {}).get(key)
+
+
 def _abs(v):
     return None if v is None else abs(float(v))
 
@@ -47,10 +53,8 @@ MEASURES = (
     ("centre_err_8m", lambda e: _pre(e, "centre_err_8m"), False),
     ("centre_err_la", lambda e: _pre(e, "centre_err_la"), False),
     ("centre_jitter_8m", lambda e: _pre(e, "centre_jitter_8m"), False),
-    ("bend_centre_err_8m", lambda e: ((e.get("perception") or {}).get("by_class", {}).get("bend") or {}).get(
-        "centre_err_8m"), False),
-    ("bend_outward_la_abs", lambda e: _abs(((e.get("perception") or {}).get("by_class", {}).get("bend") or {}).get(
-        "bend_outward_la")), False),
+    ("bend_centre_err_8m", lambda e: _bend(e, "centre_err_8m"), False),
+    ("bend_outward_la_abs", lambda e: _abs(_bend(e, "bend_outward_la")), False),
     ("ghost_rate", lambda e: _pre(e, "ghost_rate"), False),
     ("identity_flips_per_km", lambda e: _pre(e, "identity_flips_per_km"), False),
     ("missing", lambda e: _pre(e, "missing"), False),

@@ -36,7 +36,6 @@ SOURCES = ("gt", "fixed", "predicted")
 COLUMNS = [("Height", "height_cm"), ("Pitch", "pitch_deg"), ("F-Score", "f_score"), ("AP", "ap"),
            ("X near", "x_error_near"), ("X far", "x_error_far"), ("Z near", "z_error_near"), ("Z far", "z_error_far"),
            ("Ctr 8m", "centre_err_8m"), ("Bend out", "bend_outward_8m"), ("Ghost %", "ghost_pct")]
-BEND_CURVATURE = 1 / 300.0  # [1/m] a frame whose true centre bends more than this (5-30 m) is a bend frame
 
 
 def frame_count(split: str, frames: int, data: Path | None = None) -> int:
@@ -154,7 +153,7 @@ def agent_view(gt_records: list[dict], pred_records: list[dict]) -> dict:
 def _bend_sign(centre: np.ndarray) -> float:
     """+1 where the true centre bends left over 5-30 m (more than ``BEND_CURVATURE``), -1 right, 0
     otherwise: the sign that turns a centre error (X right) into one towards the bend's outside."""
-    from .centreline import x_along
+    from .centreline import BEND_CURVATURE, x_along
 
     y = np.arange(5.0, 30.1, 2.5)
     x = np.array([float(x_along(centre, v)) for v in y])

@@ -124,6 +124,9 @@ def ego_centreline(lanes: list[np.ndarray], default_width: float = 3.5, max_widt
 
 
 # -- what one frame's lanes do to the agent (perception.benchmark, evaluation.perception_measures) --
+#: [1/m] a road (or a true centre line) that curves tighter than this (300 m) is a bend, for the
+#: closed-loop measures' frame classes and the bias towards a bend's outside
+BEND_CURVATURE = 1 / 300.0
 GHOST_NEAR_Y = np.arange(5.0, 31.0, 5.0)  # [m] where a line is tested for being a ghost
 GHOST_CLEAR_M, GHOST_MARGIN_M = 0.5, 0.5
 

@@ -92,7 +92,7 @@ def frame_to_sample(frame: Frame, y_steps=Y_STEPS) -> dict:
 def collate(samples: list[dict]) -> dict:
     """Stacked samples; ``image`` becomes ``[B, 3, H, W]`` uint8 in channels-last memory (a view of
     the stacked HWC frames, no transposing copy); ``y`` the samples' one grid of Y positions."""
-    grids = {s.get("y", Y_STEPS) for s in samples}
+    grids = {s["y"] for s in samples}
     if len(grids) != 1:
         raise ValueError(f"a batch's samples have {len(grids)} different Y grids; one is needed")
     batch = {k: torch.stack([s[k] for s in samples]) for k in samples[0] if k not in ("image", "y")}
