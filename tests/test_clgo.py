@@ -513,6 +513,32 @@ def test_near_field_cost_counts_the_ego_lines_near_samples_only(batch):
     assert (batch["y"] <= NEAR_Y_MAX_M).sum() >= 3
 
 
+def test_missed_ego_line_cost_falls_on_an_ego_line_made_unconfident_only(batch):
+    """``--weights miss=W``: a perfect output costs nothing; the query of a line near the car made
+    unconfident pays -log(p); the same done to a line far to the side pays nothing here (the
+    classification term sees both)."""
+    from perception.clgo.losses import EGO_LINE_M
+
+    crit = SetCriterion(CLGoConfig().intrinsics)
+    assert float(crit.stage2(perfect_output(batch), batch)["miss"]) < 1e-3
+    x10 = batch["xz"][..., list(batch["y"]).index(10.0), 0]
+    real = batch["lane_mask"] & batch["valid"][..., :5].any(-1)
+    ego = [(int(b), int(i)) for b, i in zip(*torch.nonzero(real & (x10.abs() < EGO_LINE_M), as_tuple=True))]
+    side = [(int(b), int(i)) for b, i in zip(*torch.nonzero(real & (x10.abs() > EGO_LINE_M + 0.5), as_tuple=True))]
+    assert ego and side, "the test frames should hold lines near the car and far to its side"
+
+    def lost(b: int, i: int) -> dict:
+        o = perfect_output(batch)
+        o.logits[b, i] = torch.tensor([2.0, -2.0])  # p(lane) = sigmoid(-4)
+        return crit.stage2(o, batch)
+
+    B = batch["xz"].shape[0]
+    expected = float(-torch.log_softmax(torch.tensor([2.0, -2.0]), -1)[1]) / B
+    assert float(lost(*ego[0])["miss"]) == pytest.approx(expected, rel=1e-2)
+    assert float(lost(*side[0])["miss"]) < 1e-3
+    assert float(lost(*side[0])["cls"]) > float(crit.stage2(perfect_output(batch), batch)["cls"])
+
+
 def test_recorded_states_place_training_views_where_the_car_was(tmp_path):
     """perception.clgo.states: rows from episode traces (frames past the lane's edge left out), a
     file round trip, and a training view rendered at a drawn state (mirrored or not)."""

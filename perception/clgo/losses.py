@@ -23,7 +23,7 @@ A_CLS, A_PTS, A_BND = 1.0, 5.0, 5.0
 #: round's 5 and 10 left the pose far behind the lanes; 20 per m kept the height near a constant
 #: guess (both A/Bs in docs/training.md)
 WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 100.0, "cam_phi": 60.0, "grd": 1.0, "img": A_PTS,
-           "ghost": 0.0, "near": 0.0}
+           "ghost": 0.0, "near": 0.0, "miss": 0.0}
 #: the ghost cost (``--weights ghost=W``, off by default): a false line near the ego steers the car
 #: where a false line far off does not, so an unmatched query whose near field (Y 5-30 m) lies
 #: inside the ego corridor (|X| < GHOST_CORRIDOR_M) with no true line within GHOST_CLEAR_M pays
@@ -36,6 +36,10 @@ GHOST_NEAR_M = (5.0, 30.0)  # the Y range [m] whose samples place a would-be lin
 #: adds |dX| over the samples at Y <= NEAR_Y_MAX_M of the true lines bounding the ego lane's
 #: neighbourhood (|X| < EGO_LINE_M at Y = 10 m: the ego lane's own lines with the car up to 1.5 m off)
 NEAR_Y_MAX_M, EGO_LINE_M = 20.0, 3.0
+#: the missed-ego-line cost (``--weights miss=W``, off by default): a lost ego line at a bend's entry
+#: throws the agent's centre by half a lane, where a lost line far off costs the F-score alone; the
+#: query matched to a true line the near-field cost counts (:meth:`SetCriterion.near_mask`) pays
+#: -log(p) on top of the classification term, whose no-lane weighting dilutes it among the queries
 NO_LANE_WEIGHT = 0.4
 MIN_RAY_DEPTH = 0.5  # [m] points closer than this below the camera height are left out of L_grd
 
@@ -94,7 +98,10 @@ class SetCriterion(nn.Module):
         loss_ghost = (nolane * ghost).sum() / out.logits.shape[0]
         near = valid * self.near_mask(targets, g, b)
         loss_near = ((dx * near).sum(-1) / near.sum(-1).clamp(min=1)).sum() / n_lanes
-        return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd, "ghost": loss_ghost, "near": loss_near}
+        lane = -F.log_softmax(out.logits.float(), -1)[..., 1]
+        loss_miss = (lane[b, q] * (near.sum(-1) > 0)).sum() / out.logits.shape[0]
+        return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd, "ghost": loss_ghost, "near": loss_near,
+                "miss": loss_miss}
 
     @staticmethod
     def near_mask(targets: dict, g: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
