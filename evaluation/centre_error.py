@@ -2,6 +2,7 @@
 
     python -m evaluation.centre_error [--detector clgo] [--scenarios NAME ...] [--every 2] [--y 8] [--pose gt]
                                       [--lanes raw|tracked] [--agent oracle|oracle-curve-speed]
+                                      [--pose-offset DH_M DPITCH_DEG]
 
 The car is driven by an oracle agent (its suite's agent steering on ground truth: ``oracle-curve-speed``
 on the hard suite's scenarios, ``oracle``, pure pursuit, elsewhere; ``--agent`` to choose), so that
@@ -11,7 +12,9 @@ the detector runs with the true camera pose (``--pose``: another source; the fra
 so two sources' rows differ by the pose alone), and the ego-lane centreline that the agents steer by
 (:func:`perception.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
 them) is compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
-lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit's lookahead); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
+lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit's lookahead;
+``--pose-offset DH_M DPITCH_DEG`` adds a constant error to the pose given, to see how the lanes
+move with it); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
 ``|error|`` [m], missing frames, the mean signed error, the jitter: the standard deviation of
 the error's change from one evaluated frame to the next, the noise a controller steers by, and over
 the bend frames (curvature above 1/300 1/m 10 m ahead) the mean signed error towards the bend's
@@ -49,6 +52,26 @@ def oracle_for(name: str) -> str:
     from scenarios import suite_scenarios
 
     return "oracle-curve-speed" if name in suite_scenarios("hard") else "oracle"
+
+
+class PoseOffset:
+    """``detector`` handed the pose its source gives plus constant offsets (``dh`` [m], ``dpitch``
+    [rad]): how the lanes move with a pose error of known size. Everything else is the detector's."""
+
+    def __init__(self, detector, dh: float, dpitch: float):
+        if not (math.isfinite(dh) and math.isfinite(dpitch)):
+            raise ValueError(f"--pose-offset must be finite, got {dh} m, {math.degrees(dpitch)} deg")
+        self._detector, self.dh, self.dpitch = detector, dh, dpitch
+
+    def __getattr__(self, key):
+        return getattr(self._detector, key)
+
+    def detect(self, frame, pose):
+        from perception.types import Pose
+
+        if pose is not None:
+            pose = Pose(pose.height_m + self.dh, pose.pitch_rad + self.dpitch)
+        return self._detector.detect(frame, pose)
 
 
 def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL, pose: str = "gt",
@@ -122,16 +145,23 @@ def main(argv=None) -> int:
     p.add_argument("--lanes", choices=LANE_MODES, default="raw",
                    help="the detector's lanes as they are, or tracked over frames (perception.lane_tracker); "
                         "with tracked lanes the detector runs on every frame and --every only thins the comparison")
+    p.add_argument("--pose-offset", nargs=2, type=float, default=(0.0, 0.0), metavar=("DH_M", "DPITCH_DEG"),
+                   help="add this height [m] and pitch [deg] to the pose the source gives (how the lanes move "
+                        "with a pose error of known size; default 0 0)")
     p.add_argument("--json", help="write the per-scenario figures here")
     a = p.parse_args(argv)
     try:
         det = create(a.detector, **parse_kwargs(a.detector_arg))
+        dh, dpitch = a.pose_offset
+        if dh or dpitch or not (math.isfinite(dh) and math.isfinite(dpitch)):
+            det = PoseOffset(det, dh, math.radians(dpitch))
     except (ValueError, KeyError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose, a.agent, a.lanes)
             for s in tqdm(a.scenarios, desc="scenarios")]
-    print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}, lanes {a.lanes}\n")
+    shift = f" {a.pose_offset[0]:+g} m {a.pose_offset[1]:+g} deg" if isinstance(det, PoseOffset) else ""
+    print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}{shift}, lanes {a.lanes}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] | "
           "bend frames | outward in bends [m] |\n|---|---|---|---|---|---|---|---|---|")
     for r in rows:

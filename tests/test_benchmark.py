@@ -170,6 +170,40 @@ def test_the_hard_suites_oracle_plans_its_speed_and_keeps_the_lane():
     assert pp["departures"] > 0 and pp["terminated"]
 
 
+def test_a_pose_offset_reaches_the_detector_whatever_the_source_and_nan_is_refused(capsys):
+    """evaluation.centre_error --pose-offset: the detector is handed its source's pose plus the
+    offset (the true pose, or its own estimate), keeps its name and contract; a NaN offset exits 2
+    with one line naming the option."""
+    from evaluation.centre_error import PoseOffset, main
+    from perception.detector import run_detector, traits
+    from perception.types import FrameInput, Pose
+
+    class Probe:
+        name, estimates_pose = "probe", True
+
+        def __init__(self):
+            self.seen = []
+
+        def estimate_pose(self, frame):
+            return Pose(1.4, 0.01)
+
+        def detect(self, frame, pose):
+            self.seen.append(pose)
+            return []
+
+    probe = Probe()
+    det = PoseOffset(probe, 0.05, math.radians(0.1))
+    frame = FrameInput(np.zeros((4, 4, 3), np.uint8))
+    assert traits(det).name == "probe" and traits(det).estimates_pose
+    run_detector(det, frame, Pose(1.5, 0.0))
+    run_detector(det, frame, None)
+    assert probe.seen[0] == pytest.approx(Pose(1.55, math.radians(0.1)))
+    assert probe.seen[1] == pytest.approx(Pose(1.45, 0.01 + math.radians(0.1)))
+    assert main(["--detector", "oracle", "--scenarios", "flat_straight", "--pose-offset", "nan", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--pose-offset" in err[0]
+
+
 def test_seeds_vary_the_drive_and_the_same_seed_repeats_it():
     sc = scenarios.load("highway_curves")
     a, b, a2 = realise(sc, 0), realise(sc, 1), realise(sc, 0)
