@@ -61,6 +61,7 @@ class LaneAgent:
         self.blind_s = 0.0
         self.steer = 0.0
         self.wheel_angle = 0.0  # the road-wheel angle the commands reached (the actuator's model) [rad]
+        self.demand = 0.0  # the last steering demand over the speed's limit (above 1: the steering saturates)
         self.width = 3.5
         self.invalid_frames = 0
         self.own_road.reset()
@@ -145,8 +146,11 @@ class LaneAgent:
             self.invalid_frames += 1
             self.blind_s += self.dt
         lim = self.steer_limit(speed)
+        self.demand = 0.0
         if model is not None:
-            self.steer = float(np.clip(self.steering(model, speed), -lim, lim))
+            raw = self.steering(model, speed)
+            self.demand = abs(raw) / lim
+            self.steer = float(np.clip(raw, -lim, lim))
         elif self.last is not None and self.blind_s <= self.hold_s:
             self.steer *= 0.9  # hold the last command, decaying
         else:

@@ -29,6 +29,18 @@ the bend's exit ahead): the car must not speed up while its steering is at the l
 keeper allows (3 m/s^2), or it runs wide. At the planned 2.5 m/s^2 this cap stays above the speed
 (``turn_margin`` 0.9 of 3 m/s^2 is 2.7) and changes nothing. Without an IMU reading there is no
 turn cap.
+
+A third cap acts when the steering saturates: pure pursuit asks for more road-wheel angle than
+the limit allows (``demand`` = the asked angle over the limit, above 1), as when the car has come
+into a bend too fast or off its line. At a given path curvature the lateral acceleration goes with
+the speed squared, so the speed at which the asked path takes ``turn_margin`` of the limit is
+
+    v_sat = v * sqrt(turn_margin / demand)
+
+and the car brakes for it (at most 1.6 ``decel``, as for a bend), where the yaw-rate cap, which
+sees only the turn the saturated steering achieves, lets it run wide at the limit. What a lane
+keeper with a bounded steering does with its speed controller; with true lanes it hardly acts
+(oracle-2d's true-pose rows of the hard suite are unchanged by it, docs/agents.md).
 """
 from __future__ import annotations
 
@@ -153,8 +165,17 @@ class CurveSpeedAgent(PurePursuitAgent):
         self.offset_integral = float(np.clip(self.offset_integral + cg_offset * self.dt, -2.0, 2.0))
         return delta - self.k_int * self.speed_schedule(speed) * self.offset_integral
 
+    def saturation_cap(self) -> float:
+        """With the steering at its limit (the demand over it above 1), the speed at which the
+        demanded path would take ``turn_margin`` of the limit (lateral acceleration goes with the
+        speed squared at a given path curvature), at least ``min_speed_mps``; inf otherwise."""
+        d = self.demand
+        if d <= 1.0:
+            return math.inf
+        return max(self.min_speed, self.speed * math.sqrt(self.turn_margin / d))
+
     def target_speed(self) -> float:
-        return min(super().target_speed(), self.cap, self.turn_cap())
+        return min(super().target_speed(), self.cap, self.turn_cap(), self.saturation_cap())
 
     def speed_command(self, target: float, speed: float) -> float:
         # brake for a curve no harder than planned (with a margin for late detections)

@@ -129,10 +129,50 @@ def test_curve_speed_caps_the_speed_by_the_turn_its_wheels_are_making():
         agents.create("curve-speed", turn_margin=0.0)
 
 
+def test_curve_speed_brakes_while_its_steering_saturates(monkeypatch, tmp_path):
+    """The saturation cap: asked for 1.5 x the steering's limit at 17 m/s the agent asks for
+    17 sqrt(0.9 / 1.5) m/s, inside the limit for nothing. In a 100 m bend entered at a set 19 m/s
+    (3.6 m/s^2 at that speed) with neither the preview nor the turn cap (both switched off), it
+    alone keeps the car in lane;
+    switched off too, the car runs wide."""
+    import agents
+    from agents.curve_speed import CurveSpeedAgent
+
+    a = agents.create("curve-speed", scenario=scenarios.load("hard/tight_curves"), dt=0.05)
+    a.speed, a.demand = 17.0, 0.8
+    assert a.saturation_cap() == math.inf
+    a.demand = 1.5
+    assert a.saturation_cap() == pytest.approx(17.0 * math.sqrt(0.9 / 1.5), rel=1e-6)
+    assert a.target_speed() == pytest.approx(a.saturation_cap())
+
+    monkeypatch.setattr(CurveSpeedAgent, "model_cap", lambda self: None)
+    monkeypatch.setattr(CurveSpeedAgent, "turn_cap", lambda self: math.inf)
+    path = tmp_path / "too_fast.toml"
+    path.write_text('''name = "too_fast"
+seed = 1
+duration_s = 10.0
+[road]
+n_lanes = 2
+lane_width_m = 3.5
+pieces = [{ length_m = 60.0 }, { length_m = 600.0, radius_m = 100.0 }]
+[ego]
+lane = 0
+start_s_m = 10.0
+speed_profile = [[0.0, 19.0]]
+''')
+    job = run_eval.Job(str(path), "oracle", "gt", 0, 0, "curve-speed")
+    r = run_eval.run_episode(job, image_size=SMALL)
+    assert r["departures"] == 0 and max(r["trace"]["speed"][-40:]) < 18.5
+    monkeypatch.setattr(CurveSpeedAgent, "saturation_cap", lambda self: math.inf)
+    off = run_eval.run_episode(job, image_size=SMALL)
+    assert off["departures"] > 0
+
+
 def test_curve_speed_does_not_speed_up_in_a_bend_its_preview_cannot_read(monkeypatch, tmp_path):
     """Inside a 100 m bend, with the far field unread (the preview's cap released) and a set speed
     of 22 m/s that the bend cannot take within the steering's 3 m/s^2, the agent holds the speed
-    the turn allows and keeps its lane; without the turn cap it speeds up and runs wide."""
+    the turn allows and keeps its lane; without the turn cap (and the saturation cap, which
+    would brake once the steering saturates) it speeds up and runs wide."""
     from agents.curve_speed import CurveSpeedAgent
 
     monkeypatch.setattr(CurveSpeedAgent, "model_cap", lambda self: None)
@@ -152,6 +192,7 @@ speed_profile = [[0.0, 16.0], [2.0, 22.0]]
     job = run_eval.Job(str(path), "oracle", "gt", 0, 0, "curve-speed")
     r = run_eval.run_episode(job, image_size=SMALL)
     assert r["departures"] == 0 and max(r["trace"]["speed"][-40:]) < 17.5
+    monkeypatch.setattr(CurveSpeedAgent, "saturation_cap", lambda self: math.inf)
     off = run_eval.run_episode(dataclasses.replace(job, agent_args=(("turn_margin", 1.5),)), image_size=SMALL)
     assert off["departures"] > 0 and max(off["trace"]["speed"]) > 19.0
 
