@@ -94,12 +94,11 @@ class SetCriterion(nn.Module):
         loss_pts = ((d * on_grid).sum(-1) / on_grid.sum(-1).clamp(min=1)).sum() / n_lanes
         loss_bnd = self._bound_loss(out, targets, b, q, g) / n_lanes
         ghost = self.ghost_mask(X, targets, cls_t > 0)
-        nolane = -F.log_softmax(out.logits.float(), -1)[..., 0]
-        loss_ghost = (nolane * ghost).sum() / out.logits.shape[0]
+        logp = F.log_softmax(out.logits.float(), -1)  # [B, Q, 2]: no lane, lane
+        loss_ghost = (-logp[..., 0] * ghost).sum() / out.logits.shape[0]
         near = valid * self.near_mask(targets, g, b)
         loss_near = ((dx * near).sum(-1) / near.sum(-1).clamp(min=1)).sum() / n_lanes
-        lane = -F.log_softmax(out.logits.float(), -1)[..., 1]
-        loss_miss = (lane[b, q] * (near.sum(-1) > 0)).sum() / out.logits.shape[0]
+        loss_miss = (-logp[b, q, 1] * (near.sum(-1) > 0)).sum() / out.logits.shape[0]
         return {"cls": loss_cls, "pts": loss_pts, "bnd": loss_bnd, "ghost": loss_ghost, "near": loss_near,
                 "miss": loss_miss}
 
