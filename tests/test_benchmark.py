@@ -129,6 +129,25 @@ def test_curve_speed_caps_the_speed_by_the_turn_its_wheels_are_making():
         agents.create("curve-speed", turn_margin=0.0)
 
 
+def bend_job(tmp_path, name: str, duration_s: float, straight_m: float, start_s_m: float, speed_profile) -> "run_eval.Job":
+    """An oracle-driven curve-speed episode on a two-lane road: ``straight_m`` of straight, then a
+    600 m bend of 100 m radius; the car starts at ``start_s_m`` with ``speed_profile``."""
+    path = tmp_path / f"{name}.toml"
+    path.write_text(f'''name = "{name}"
+seed = 1
+duration_s = {duration_s}
+[road]
+n_lanes = 2
+lane_width_m = 3.5
+pieces = [{{ length_m = {straight_m} }}, {{ length_m = 600.0, radius_m = 100.0 }}]
+[ego]
+lane = 0
+start_s_m = {start_s_m}
+speed_profile = {speed_profile}
+''')
+    return run_eval.Job(str(path), "oracle", "gt", 0, 0, "curve-speed")
+
+
 def test_curve_speed_brakes_while_its_steering_saturates(monkeypatch, tmp_path):
     """The saturation cap: asked for 1.5 x the steering's limit at 17 m/s the agent asks for
     17 sqrt(0.9 / 1.5) m/s, inside the limit for nothing. In a 100 m bend entered at a set 19 m/s
@@ -147,20 +166,7 @@ def test_curve_speed_brakes_while_its_steering_saturates(monkeypatch, tmp_path):
 
     monkeypatch.setattr(CurveSpeedAgent, "model_cap", lambda self: None)
     monkeypatch.setattr(CurveSpeedAgent, "turn_cap", lambda self: math.inf)
-    path = tmp_path / "too_fast.toml"
-    path.write_text('''name = "too_fast"
-seed = 1
-duration_s = 10.0
-[road]
-n_lanes = 2
-lane_width_m = 3.5
-pieces = [{ length_m = 60.0 }, { length_m = 600.0, radius_m = 100.0 }]
-[ego]
-lane = 0
-start_s_m = 10.0
-speed_profile = [[0.0, 19.0]]
-''')
-    job = run_eval.Job(str(path), "oracle", "gt", 0, 0, "curve-speed")
+    job = bend_job(tmp_path, "too_fast", 10.0, 60.0, 10.0, [[0.0, 19.0]])
     r = run_eval.run_episode(job, image_size=SMALL)
     assert r["departures"] == 0 and max(r["trace"]["speed"][-40:]) < 18.5
     monkeypatch.setattr(CurveSpeedAgent, "saturation_cap", lambda self: math.inf)
@@ -176,20 +182,7 @@ def test_curve_speed_does_not_speed_up_in_a_bend_its_preview_cannot_read(monkeyp
     from agents.curve_speed import CurveSpeedAgent
 
     monkeypatch.setattr(CurveSpeedAgent, "model_cap", lambda self: None)
-    path = tmp_path / "in_the_bend.toml"
-    path.write_text('''name = "in_the_bend"
-seed = 1
-duration_s = 12.0
-[road]
-n_lanes = 2
-lane_width_m = 3.5
-pieces = [{ length_m = 30.0 }, { length_m = 600.0, radius_m = 100.0 }]
-[ego]
-lane = 0
-start_s_m = 40.0
-speed_profile = [[0.0, 16.0], [2.0, 22.0]]
-''')
-    job = run_eval.Job(str(path), "oracle", "gt", 0, 0, "curve-speed")
+    job = bend_job(tmp_path, "in_the_bend", 12.0, 30.0, 40.0, [[0.0, 16.0], [2.0, 22.0]])
     r = run_eval.run_episode(job, image_size=SMALL)
     assert r["departures"] == 0 and max(r["trace"]["speed"][-40:]) < 17.5
     monkeypatch.setattr(CurveSpeedAgent, "saturation_cap", lambda self: math.inf)
