@@ -152,9 +152,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         det = create(a.detector, **parse_kwargs(a.detector_arg))
-        dh, dpitch = a.pose_offset
-        if dh or dpitch or not (math.isfinite(dh) and math.isfinite(dpitch)):
-            det = PoseOffset(det, dh, math.radians(dpitch))
+        if tuple(a.pose_offset) != (0.0, 0.0):  # a NaN differs too, and is refused by PoseOffset
+            det = PoseOffset(det, a.pose_offset[0], math.radians(a.pose_offset[1]))
     except (ValueError, KeyError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -68,6 +68,7 @@ class SetCriterion(nn.Module):
         self.K = K
         self.matcher = matcher or HungarianMatcher(A_CLS, A_PTS, A_BND)
         self.register_buffer("cls_weight", torch.tensor([NO_LANE_WEIGHT, 1.0]), persistent=False)
+        self.register_buffer("paper_y", torch.tensor(Y_STEPS), persistent=False)
 
     @staticmethod
     def _gather(indices):
@@ -88,7 +89,7 @@ class SetCriterion(nn.Module):
         on_grid = valid
         if self.points_grid == "paper":  # a denser grid's extra samples count in the near-field cost only
             y = targets["y"].reshape(-1)
-            on_grid = valid * torch.isin(y, torch.tensor(Y_STEPS, dtype=y.dtype, device=y.device)).float()
+            on_grid = valid * torch.isin(y, self.paper_y.to(y.dtype)).float()
         dx = (X[b, q] - targets["xz"][b, g, :, 0]).abs()
         d = dx + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
         loss_pts = ((d * on_grid).sum(-1) / on_grid.sum(-1).clamp(min=1)).sum() / n_lanes
