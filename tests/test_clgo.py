@@ -654,3 +654,36 @@ def test_the_training_cli_refuses_an_unknown_y_grid_or_points_grid(capsys):
         assert e.value.code == 2
         err = capsys.readouterr().err
         assert f"{flag} must be one of" in err and repr(bad) in err
+
+
+def test_soup_averages_runs_into_loadable_weights(tmp_path):
+    """The soup is the share-weighted mean of each parameter, frozen (equal) parameters come out
+    unchanged, and it loads as shipped weights; inputs of another config are refused by name."""
+    from perception.clgo import soup
+
+    torch.manual_seed(0)
+    a, b = CLGo(), CLGo()
+    b.stage1.load_state_dict(a.stage1.state_dict())  # a frozen stage: the same in both runs
+    paths = []
+    for name, m in (("a", a), ("b", b)):
+        opt = torch.optim.Adam(m.parameters())
+        checkpoint.save_training(tmp_path / f"{name}.pt", m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [1]), 0, {})
+        paths.append(tmp_path / f"{name}.pt")
+    out = tmp_path / "soup.pt"
+    assert soup.main([str(p) for p in paths] + ["--out", str(out), "--shares", "1,3"]) == 0
+    m = checkpoint.load_model(out)
+    k = next(k for k, v in m.state_dict().items() if k.startswith("stage2.") and v.is_floating_point() and v.numel() > 10)
+    want = 0.25 * a.state_dict()[k] + 0.75 * b.state_dict()[k]
+    assert torch.allclose(m.state_dict()[k], want.half().float())
+    assert not torch.allclose(m.state_dict()[k], a.state_dict()[k].half().float())
+    s1 = next(k for k, v in m.state_dict().items() if k.startswith("stage1.") and v.is_floating_point() and v.numel() > 10)
+    assert torch.equal(m.state_dict()[s1], a.state_dict()[s1].half().float())
+
+    other = CLGo(CLGoConfig(head="fc"))
+    opt = torch.optim.Adam(other.parameters())
+    checkpoint.save_training(tmp_path / "fc.pt", other, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [1]), 0, {})
+    with pytest.raises(ValueError, match="another CLGo config.*head"):
+        soup.average([paths[0], tmp_path / "fc.pt"])
+    with pytest.raises(ValueError, match="2 shares for 3"):
+        soup.parse_shares("1,2", 3)
+    assert soup.main([str(paths[0]), "--out", str(out)]) == 2  # one input: a one-line error
