@@ -340,6 +340,28 @@ def test_compare_reports_the_validation_figures_of_each_weights_file(tmp_path, c
     assert compare.main([str(tmp_path / "missing.pt"), "--frames", "1"]) == 2
 
 
+def test_near_range_records_cut_both_the_true_and_the_detected_lines():
+    """The near-range F's records: true points beyond the range become invisible, detected lanes end
+    there, and a detected lane that starts beyond it stays a (scoreable) two-point line."""
+    from perception.clgo.compare import clip_records
+    from perception.metrics import evaluate_records
+
+    line = [[1.8, float(y), 0.0] for y in range(0, 101, 5)]
+    gt = [{"raw_file": "a.jpg", "cam_height": 1.6, "cam_pitch": 0.0, "laneLines": [line],
+           "laneLines_visibility": [[1] * len(line)], "centerLines": [], "centerLines_visibility": []}]
+    far_off = [[1.8 if y <= 50 else 9.0, float(y), 0.0] for y in range(0, 101, 5)]  # right near, wrong far
+    beyond = [[-1.8, float(y), 0.0] for y in range(60, 101, 5)]
+    pred = [{"raw_file": "a.jpg", "laneLines": [far_off, beyond], "laneLines_prob": [0.9, 0.1],
+             "centerLines": [], "centerLines_prob": []}]
+    g, p = clip_records(gt, pred, 50.0)
+    assert all(pt[1] <= 50 for pt in p[0]["laneLines"][0]) and len(p[0]["laneLines"][1]) == 2
+    assert g[0]["laneLines_visibility"][0] == [1 if pt[1] <= 50 else 0 for pt in line]
+    assert gt[0]["laneLines_visibility"][0] == [1] * len(line)  # the inputs are left as they were
+    full = evaluate_records(gt, pred, "full")["laneLines"]["f_score"]
+    near = evaluate_records(g, p, "near")["laneLines"]["f_score"]
+    assert full < 0.5 < near  # the far field's error fails the full match and not the near one
+
+
 def test_kl_bound_loss_is_zero_at_the_target_and_keeps_its_gradient_when_saturated(batch):
     """The KL bound loss: 0 for bounds equal to their targets; on a saturated head (logit 8) with a
     short-lane target its gradient on the logit stays ~(t - target), where the L1's has vanished."""

@@ -11,7 +11,9 @@ the error of stage 2's far lane ends with the true pose [m], stage 2's |dX| + |d
 with the true pose [m] (what the agent steers by), and the benchmark's own figures on the
 same frames (``perception.benchmark``, the standard 3D-lane metric): F-score and precision [%] at
 the best threshold with the true and the predicted pose (higher is better), over all the frames and
-the F with the predicted pose and stage 1's mean |pitch error| [deg] and |height error| [cm] per split. The query-level
+the F with the predicted pose and stage 1's mean |pitch error| [deg] and |height error| [cm] per split,
+and the near-range F (the predicted pose, both the true and the detected lines cut at Y <= 50 m: the road
+the agents steer and brake by; not the gate, which stays the full F pred). The query-level
 precision counts a query right when it is matched to a lane at all; the metric's also needs 75 % of
 the lane's length within 1.5 m, so an overlong lane fails it.
 Accepts exported weights and training checkpoints alike.
@@ -32,19 +34,41 @@ from .checkpoint import load_model
 from .losses import SetCriterion
 from .train import VAL_KEYS, VALIDATION_FRAMES, VALIDATION_SHARES, validate, validation_frames, validation_set
 
+#: the range of the near-range F (``metric_f_pred_near``): the standard metric with the true and the
+#: detected lines both cut at this Y, the part of the road the agents steer and brake by; the full F
+#: weighs the 50-100 m where a lane's far end is least certain as much as the near field
+NEAR_RANGE_M = 50.0
+
 COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [deg]", 1.0),
            "val_s1_pts": ("s1 lanes [m]", 1.0), "val_s2_pts": ("s2 lanes gt [m]", 1.0),
            "val_s2_pts_pred": ("s2 lanes pred [m]", 1.0), "val_s2_precision": ("precision", 1.0),
            "val_s2_recall": ("recall", 1.0), "val_s2_end_m": ("s2 far end gt [m]", 1.0),
            "val_s2_near": ("s2 near gt [m]", 1.0), "val_s2_ghosts": ("s2 ghosts/frame", 1.0),
            "metric_f_gt": ("F gt [%]", 1.0), "metric_precision_gt": ("P gt [%]", 1.0),
-           "metric_f_pred": ("F pred [%]", 1.0), "metric_precision_pred": ("P pred [%]", 1.0)}
+           "metric_f_pred": ("F pred [%]", 1.0), "metric_precision_pred": ("P pred [%]", 1.0),
+           "metric_f_pred_near": (f"F pred <={NEAR_RANGE_M:.0f} m", 1.0)}
 COLUMNS.update({f"metric_f_pred_{split}": (f"F pred {split}", 1.0) for split, _ in VALIDATION_SHARES})
 COLUMNS.update({f"pitch_deg_{split}": (f"pitch {split}", 1.0) for split, _ in VALIDATION_SHARES})
 COLUMNS.update({f"height_m_{split}": (f"height {split} [cm]", 100.0) for split, _ in VALIDATION_SHARES})
-KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metric_precision_pred",
+KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metric_precision_pred", "metric_f_pred_near",
         *(f"metric_f_pred_{split}" for split, _ in VALIDATION_SHARES),
         *(f"pitch_deg_{split}" for split, _ in VALIDATION_SHARES), *(f"height_m_{split}" for split, _ in VALIDATION_SHARES))
+
+
+def clip_records(gt_records: list[dict], pred_records: list[dict], y_max: float) -> tuple[list[dict], list[dict]]:
+    """Copies of the Apollo-format records with every lane cut at ``Y <= y_max``: true points beyond
+    it made invisible, detected lanes cut there (a lane starting beyond it keeps its first two
+    points, which the metric then counts as a line outside the range)."""
+    import copy
+
+    gt, pred = copy.deepcopy(gt_records), copy.deepcopy(pred_records)
+    for rec in gt:
+        rec["laneLines_visibility"] = [[v if pt[1] <= y_max else 0 for v, pt in zip(vis, line)]
+                                       for vis, line in zip(rec["laneLines_visibility"], rec["laneLines"])]
+    for rec in pred:
+        cut = ([pt for pt in line if pt[1] <= y_max] for line in rec["laneLines"])
+        rec["laneLines"] = [c if len(c) >= 2 else line[:2] for c, line in zip(cut, rec["laneLines"])]
+    return gt, pred
 
 
 def compare(paths: list[str], frames: int = VALIDATION_FRAMES) -> dict[str, dict[str, float]]:
@@ -65,6 +89,8 @@ def compare(paths: list[str], frames: int = VALIDATION_FRAMES) -> dict[str, dict
             lanes = evaluate_records(gt_records, preds[src], f"{src} predictions")["laneLines"]
             out[path][f"metric_f_{tag}"] = lanes["f_score"] * 100
             out[path][f"metric_precision_{tag}"] = lanes["precision"] * 100
+        near_gt, near_pred = clip_records(gt_records, preds["predicted"], NEAR_RANGE_M)
+        out[path]["metric_f_pred_near"] = evaluate_records(near_gt, near_pred, "near-range predictions")["laneLines"]["f_score"] * 100
         for split, _ in VALIDATION_SHARES:
             idx = [i for i, s in enumerate(split_of) if s == split]
             lanes = evaluate_records([gt_records[i] for i in idx], [preds["predicted"][i] for i in idx],
