@@ -13,6 +13,7 @@ input. Parameters that are equal in every input (a stage the runs froze) come ou
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import torch
 
 from perception.cli import input_errors, main_status
 
-from .checkpoint import FORMAT, _atomic_save, _read
+from .checkpoint import FORMAT, _atomic_save, _check_config, _read
 from .model import CLGoConfig
 
 
@@ -34,7 +35,7 @@ def parse_shares(text: str, n: int) -> list[float]:
         raise ValueError(f"--shares {text!r}: expected comma-separated numbers, e.g. 1,1,2") from None
     if len(shares) != n:
         raise ValueError(f"--shares {text!r}: {len(shares)} shares for {n} weights files (one each)")
-    if any(not (s >= 0) or s == float("inf") for s in shares) or sum(shares) <= 0:
+    if not all(math.isfinite(s) and s >= 0 for s in shares) or sum(shares) <= 0:
         raise ValueError(f"--shares {text!r}: expected finite shares >= 0 with a positive sum")
     total = sum(shares)
     return [s / total for s in shares]
@@ -45,14 +46,11 @@ def average(paths: list[str | Path], shares: list[float] | None = None) -> dict:
     shipped-weights dict (fp16 floats, the first input's config)."""
     if len(paths) < 2:
         raise ValueError(f"a soup needs at least two weights files (got {len(paths)})")
-    shares = shares or [1.0 / len(paths)] * len(paths)
+    shares = shares or parse_shares("", len(paths))
     states = [_read(Path(p)) for p in paths]
-    ref_cfg = CLGoConfig.from_dict(states[0]["config"]).to_dict()
+    ref_cfg = CLGoConfig.from_dict(states[0]["config"])
     for p, s in zip(paths[1:], states[1:]):
-        cfg = CLGoConfig.from_dict(s["config"]).to_dict()
-        diff = sorted(k for k in ref_cfg if cfg.get(k) != ref_cfg[k])
-        if diff:
-            raise ValueError(f"{p}: another CLGo config than {paths[0]} ({', '.join(diff)}); cannot average")
+        _check_config(s, ref_cfg, Path(p))  # the same refusal as loading a checkpoint into another config
         if set(s["model"]) != set(states[0]["model"]):
             raise ValueError(f"{p}: other parameters than {paths[0]}; cannot average")
     out = {}
@@ -66,7 +64,7 @@ def average(paths: list[str | Path], shares: list[float] | None = None) -> dict:
                 raise ValueError(f"{k}: shape {tuple(s['model'][k].shape)} vs {tuple(v0.shape)}; cannot average")
             acc += w * s["model"][k].double()
         out[k] = acc.half()
-    return {"format": FORMAT, "config": ref_cfg, "model": out, "step": int(states[0].get("step", 0)),
+    return {"format": FORMAT, "config": ref_cfg.to_dict(), "model": out, "step": int(states[0].get("step", 0)),
             "soup": {"inputs": [str(p) for p in paths], "shares": shares}}
 
 
