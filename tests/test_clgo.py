@@ -386,6 +386,51 @@ def test_kl_bound_loss_is_zero_at_the_target_and_keeps_its_gradient_when_saturat
         SetCriterion(CLGoConfig().intrinsics, bound_loss="l2")
 
 
+def test_reach_bound_target_ends_a_line_where_it_leaves_the_truth_by_the_metrics_limit(batch):
+    """``bound_target="reach"``: a perfect line keeps its visible end as the target (loss 0 at it);
+    a line bent away from the truth beyond 40 m is asked to end where it is 1.5 m off, so its
+    visible-end bounds now cost and bounds at that point cost nothing."""
+    from perception.clgo.losses import reach
+    from perception.clgo.model import BOUND_MAX, X_SCALE, lane_points
+
+    y = torch.tensor([3.0, 5, 10, 15, 20, 30, 40, 50, 65, 80, 100])
+    d = torch.tensor([[0.1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.8, 1.0, 2.0, 3.0, 4.0], [0.1] * 11, [2.0] * 11])
+    valid = torch.ones_like(d, dtype=torch.bool)
+    r = reach(d, valid, y)
+    assert r[0] == pytest.approx(57.5) and torch.isinf(r[1]) and r[2] == pytest.approx(10.0)
+    valid[0, 8:] = False  # the error beyond the true line's end does not count
+    assert torch.isinf(reach(d, valid, y)[0])
+
+    crit = SetCriterion(CLGoConfig().intrinsics, bound_target="reach")
+    out = perfect_output(batch)
+    t = batch["bounds"].clamp(0.01, 1.0)
+    batch = {**batch, "bounds": t}
+    out.bound_logits, out.bounds = torch.logit(t / BOUND_MAX), t.clone()
+    idx = crit.matcher(out, batch)
+    assert float(crit.lane_losses(out, batch, idx)["bnd"]) < 1e-5
+    b, q = 0, int(idx[0][0][0])
+    g = int(idx[0][1][0])
+    yy = batch["y"].reshape(-1)
+    far = yy > 40.0
+    assert batch["valid"][b, g, far].any(), "the test lane should be visible beyond 40 m"
+    # bend the query's line away from the truth: X grows by 0.1 m per metre beyond 40 m
+    y_n = yy / 100.0
+    bend = torch.where(far, (yy - 40.0) * 0.1, torch.zeros_like(yy)) / X_SCALE
+    powers = torch.stack([y_n ** k for k in range(4)], -1)
+    extra = torch.linalg.lstsq(powers, bend[:, None]).solution[:, 0]
+    out.x_coef[b, q] = out.x_coef[b, q] + extra
+    assert float(crit.lane_losses(out, batch, idx)["bnd"]) > 1e-3
+    X, Z = lane_points(out, batch["y"])
+    dist = torch.hypot(X[b, q] - batch["xz"][b, g, :, 0], Z[b, q] - batch["xz"][b, g, :, 1])
+    end = float(reach(dist[None], batch["valid"][b, g][None], yy)[0]) / 100.0
+    assert end < float(t[b, g, 1])
+    new_t = torch.tensor([float(t[b, g, 0]), end])
+    out.bound_logits[b, q], out.bounds[b, q] = torch.logit(new_t / BOUND_MAX), new_t
+    assert float(crit.lane_losses(out, batch, idx)["bnd"]) < 1e-5
+    with pytest.raises(ValueError, match="bound_target must be one of"):
+        SetCriterion(CLGoConfig().intrinsics, bound_target="end")
+
+
 def test_lane_end_targets_are_reachable_by_the_bounds_head():
     """A fully visible lane (the truth runs 125 m ahead) asks for an end the head can output; a lane
     hidden beyond a crest at 50 m asks for 50 m. (An unreachable 1.25 saturated the head's sigmoid

@@ -45,6 +45,33 @@ MIN_RAY_DEPTH = 0.5  # [m] points closer than this below the camera height are l
 
 
 BOUND_LOSSES = ("l1", "kl")
+#: what a lane's far bound is trained to (``--bound-target``): ``"visible"``, the true line's last
+#: visible Y; ``"reach"``, that or, where the query's own line (gradient stopped) first leaves the
+#: true one by :data:`REACH_M` or more beyond :data:`REACH_FROM_M`, the Y where it does
+#: (interpolated between samples), whichever is nearer. The standard metric counts a detected line
+#: only when 75 % of its samples lie within 1.5 m of the true one, so a line that runs on where it
+#: is wrong fails however good its near part (an oracle trim of the shipped weights' lines at that
+#: point raises the fixed set's F pred 76.6 -> 84.3, precision 72 -> 88 %, recall unchanged);
+#: ``reach`` teaches the bounds head where its own lines stop being right
+BOUND_TARGETS = ("visible", "reach")
+REACH_M, REACH_FROM_M = 1.5, 10.0
+
+
+def reach(dist: torch.Tensor, valid: torch.Tensor, y: torch.Tensor, limit: float = REACH_M,
+          start: float = REACH_FROM_M) -> torch.Tensor:
+    """``[L]`` Y [m] where each line's distance ``dist [L, K]`` from its true line (over the ``valid``
+    samples at the ascending depths ``y [K]``) first reaches ``limit`` at a depth of at least
+    ``start``, linearly interpolated from the sample before; ``inf`` for a line that never does."""
+    bad = valid & (dist >= limit) & (y >= start)[None]
+    k = torch.where(bad.any(-1), bad.float().argmax(-1), torch.full_like(bad[:, 0], -1, dtype=torch.long))
+    i = torch.arange(len(k), device=dist.device)
+    kk = k.clamp(min=0)
+    prev = (kk - 1).clamp(min=0)
+    d1, d0 = dist[i, kk], dist[i, prev]
+    ok = (kk > 0) & valid[i, prev] & (d0 < limit)
+    frac = torch.where(ok, ((limit - d0) / (d1 - d0).clamp(min=1e-6)).clamp(0, 1), torch.ones_like(d1))
+    y_at = torch.where(ok, y[prev] + frac * (y[kk] - y[prev]), y[kk])
+    return torch.where(k >= 0, y_at, torch.full_like(y_at, float("inf")))
 
 
 class SetCriterion(nn.Module):
@@ -55,16 +82,19 @@ class SetCriterion(nn.Module):
     scaled by the sigmoid's slope and vanishes as the head saturates. ``"l1"``: |t - target| (the
     paper's L1). ``points_grid``: the Y samples the points term averages over: ``"all"`` of the
     targets' grid, or only the paper's (:data:`perception.clgo.data.Y_STEPS`), so that a denser
-    grid's extra samples count in the near-field cost alone."""
+    grid's extra samples count in the near-field cost alone. ``bound_target``: what the far bound is
+    trained to (:data:`BOUND_TARGETS`)."""
 
     def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None, bound_loss: str = "kl",
-                 points_grid: str = "all"):
+                 points_grid: str = "all", bound_target: str = "visible"):
         super().__init__()
         if bound_loss not in BOUND_LOSSES:
             raise ValueError(f"bound_loss must be one of {', '.join(BOUND_LOSSES)}, got {bound_loss!r}")
         if points_grid not in POINTS_GRIDS:
             raise ValueError(f"points_grid must be one of {', '.join(POINTS_GRIDS)}, got {points_grid!r}")
-        self.bound_loss, self.points_grid = bound_loss, points_grid
+        if bound_target not in BOUND_TARGETS:
+            raise ValueError(f"bound_target must be one of {', '.join(BOUND_TARGETS)}, got {bound_target!r}")
+        self.bound_loss, self.points_grid, self.bound_target = bound_loss, points_grid, bound_target
         self.K = K
         self.matcher = matcher or HungarianMatcher(A_CLS, A_PTS, A_BND)
         self.register_buffer("cls_weight", torch.tensor([NO_LANE_WEIGHT, 1.0]), persistent=False)
@@ -93,7 +123,12 @@ class SetCriterion(nn.Module):
         dx = (X[b, q] - targets["xz"][b, g, :, 0]).abs()
         d = dx + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
         loss_pts = ((d * on_grid).sum(-1) / on_grid.sum(-1).clamp(min=1)).sum() / n_lanes
-        loss_bnd = self._bound_loss(out, targets, b, q, g) / n_lanes
+        t = targets["bounds"][b, g]
+        if self.bound_target == "reach":
+            dz = Z[b, q] - targets["xz"][b, g, :, 1]
+            t = torch.stack([t[:, 0], torch.minimum(t[:, 1], reach(torch.hypot(dx, dz).detach(), targets["valid"][b, g],
+                                                                   targets["y"].reshape(-1)) / 100.0)], -1)
+        loss_bnd = self._bound_loss(out, t, b, q) / n_lanes
         ghost = self.ghost_mask(X, targets, cls_t > 0)
         logp = F.log_softmax(out.logits.float(), -1)  # [B, Q, 2]: no lane, lane
         loss_ghost = (-logp[..., 0] * ghost).sum() / out.logits.shape[0]
@@ -128,8 +163,7 @@ class SetCriterion(nn.Module):
             clear = d.amin(-1) > GHOST_CLEAR_M if d.shape[-1] else torch.ones_like(matched)
             return (~matched & (xq.mean(-1).abs() < GHOST_CORRIDOR_M) & clear).float()
 
-    def _bound_loss(self, out: LaneOutput, targets: dict, b, q, g) -> torch.Tensor:
-        t = targets["bounds"][b, g]
+    def _bound_loss(self, out: LaneOutput, t: torch.Tensor, b, q) -> torch.Tensor:
         if self.bound_loss == "l1":
             return (out.bounds[b, q] - t).abs().sum()
         if out.bound_logits is None:

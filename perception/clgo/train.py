@@ -40,7 +40,7 @@ from clgo_env.dataset.sampling import HEADING_STD_DEG, LANE_JITTER_M
 
 from . import checkpoint
 from .data import X_LIMIT_M, Y_GRIDS, Y_STEPS, SceneStream, collate, frame_to_sample
-from .losses import BOUND_LOSSES, POINTS_GRIDS, SetCriterion, total
+from .losses import BOUND_LOSSES, BOUND_TARGETS, POINTS_GRIDS, SetCriterion, total
 from .model import CLGo, CLGoConfig, parse_config_value
 from .states import load as load_states
 
@@ -113,6 +113,9 @@ class Args:
     """frames drawn from each rendered scene (one per batch, over this many batches)"""
     bound_loss: str = "kl"
     """how lane bounds are scored: kl (no vanishing gradient at a saturated head) or l1 (the paper's)"""
+    bound_target: str = "visible"
+    """what a lane's far bound is trained to: visible (the true line's end) or reach (nearer, where the
+    query's own line first leaves the true one by 1.5 m: the metric's test; round 18)"""
     set: str = ""
     """CLGoConfig overrides for a new model, e.g. 'top_stride=16,dropout=0.1' (default: recommended())"""
     paper: bool = False
@@ -277,6 +280,8 @@ def parse_args(argv=None) -> Args:
         p.error(f"--stage must be one of {', '.join(STAGES)}, got {args.stage!r}")
     if args.bound_loss not in BOUND_LOSSES:
         p.error(f"--bound-loss must be one of {', '.join(BOUND_LOSSES)}, got {args.bound_loss!r}")
+    if args.bound_target not in BOUND_TARGETS:
+        p.error(f"--bound-target must be one of {', '.join(BOUND_TARGETS)}, got {args.bound_target!r}")
     if not args.lane_jitter_m >= 0:
         p.error(f"--lane-jitter-m must be >= 0 (metres), got {args.lane_jitter_m}")
     if not args.heading_std_deg >= 0:
@@ -413,7 +418,8 @@ class Trainer:
         self.step = 0
         if resuming:
             self.step = checkpoint.load_training(self.ckpt_path, self.model, self.opt, self.sched)["step"]
-        self.crit = SetCriterion(cfg.intrinsics, bound_loss=args.bound_loss, points_grid=args.points_grid).to(self.device)
+        self.crit = SetCriterion(cfg.intrinsics, bound_loss=args.bound_loss, points_grid=args.points_grid,
+                                 bound_target=args.bound_target).to(self.device)
         self.weights = args.loss_weights()
         self.scaler = torch.amp.GradScaler("cuda") if (args.amp and self.device.type == "cuda") else None
 
