@@ -340,6 +340,29 @@ def test_compare_reports_the_validation_figures_of_each_weights_file(tmp_path, c
     assert compare.main([str(tmp_path / "missing.pt"), "--frames", "1"]) == 2
 
 
+def test_oracle_ends_cut_a_detected_line_where_it_leaves_the_truth():
+    """compare's "F pred oracle ends": a line right to 60 m and 0.2 m per metre off beyond is cut
+    where it is 1.5 m off (67.5 m), which turns a failed match into a counted one; a line right all
+    along and a line beside no true line are left whole."""
+    from perception.clgo.compare import trim_at_reach
+    from perception.metrics import evaluate_records
+
+    line = [[1.8, float(y), 0.0] for y in range(3, 101)]
+    gt = [{"raw_file": "a.jpg", "cam_height": 1.6, "cam_pitch": 0.0, "laneLines": [line],
+           "laneLines_visibility": [[1] * len(line)], "centerLines": [], "centerLines_visibility": []}]
+    bent = [[1.8 + max(0.0, y - 60) * 0.2, float(y), 0.0] for y in range(3, 101)]
+    lonely = [[-9.0, float(y), 0.0] for y in range(3, 101)]
+    pred = [{"raw_file": "a.jpg", "laneLines": [bent, line, lonely], "laneLines_prob": [0.9, 0.9, 0.9],
+             "centerLines": [], "centerLines_prob": []}]
+    cut = trim_at_reach(gt, pred)[0]["laneLines"]
+    assert cut[0][-1][1] == 67.0 and cut[0] == bent[:65]
+    assert cut[1] == line and cut[2] == lonely
+    assert pred[0]["laneLines"][0] == bent  # the input is left as it was
+    one = [{**pred[0], "laneLines": [bent], "laneLines_prob": [0.9]}]
+    assert evaluate_records(gt, one, "x")["laneLines"]["precision"] < 0.5
+    assert evaluate_records(gt, trim_at_reach(gt, one), "x")["laneLines"]["precision"] > 0.99
+
+
 def test_near_range_records_cut_both_the_true_and_the_detected_lines():
     """The near-range F's records: true points beyond the range become invisible, detected lanes end
     there, and a detected lane that starts beyond it stays a (scoreable) two-point line."""

@@ -13,7 +13,10 @@ same frames (``perception.benchmark``, the standard 3D-lane metric): F-score and
 the best threshold with the true and the predicted pose (higher is better), over all the frames and
 the F with the predicted pose and stage 1's mean |pitch error| [deg] and |height error| [cm] per split,
 and the near-range F (the predicted pose, both the true and the detected lines cut at Y <= 50 m: the road
-the agents steer and brake by; not the gate, which stays the full F pred). The query-level
+the agents steer and brake by; not the gate, which stays the full F pred), and the F with oracle ends
+(the predicted pose, each detected line cut where it first leaves its nearest true line by the
+metric's 1.5 m beyond 10 m, as ``--bound-target reach`` trains the bounds head to: how much of the
+F the lines' far ends cost, an upper bound of what better ends can give). The query-level
 precision counts a query right when it is matched to a lane at all; the metric's also needs 75 % of
 the lane's length within 1.5 m, so an overlong lane fails it.
 Accepts exported weights and training checkpoints alike.
@@ -46,11 +49,13 @@ COLUMNS = {"val_err_h_m": ("height [cm]", 100.0), "val_err_phi_deg": ("pitch [de
            "val_s2_near": ("s2 near gt [m]", 1.0), "val_s2_ghosts": ("s2 ghosts/frame", 1.0),
            "metric_f_gt": ("F gt [%]", 1.0), "metric_precision_gt": ("P gt [%]", 1.0),
            "metric_f_pred": ("F pred [%]", 1.0), "metric_precision_pred": ("P pred [%]", 1.0),
-           "metric_f_pred_near": (f"F pred <={NEAR_RANGE_M:.0f} m", 1.0)}
+           "metric_f_pred_near": (f"F pred <={NEAR_RANGE_M:.0f} m", 1.0),
+           "metric_f_pred_reach": ("F pred oracle ends", 1.0)}
 COLUMNS.update({f"metric_f_pred_{split}": (f"F pred {split}", 1.0) for split, _ in VALIDATION_SHARES})
 COLUMNS.update({f"pitch_deg_{split}": (f"pitch {split}", 1.0) for split, _ in VALIDATION_SHARES})
 COLUMNS.update({f"height_m_{split}": (f"height {split} [cm]", 100.0) for split, _ in VALIDATION_SHARES})
 KEYS = (*VAL_KEYS, "metric_f_gt", "metric_precision_gt", "metric_f_pred", "metric_precision_pred", "metric_f_pred_near",
+        "metric_f_pred_reach",
         *(f"metric_f_pred_{split}" for split, _ in VALIDATION_SHARES),
         *(f"pitch_deg_{split}" for split, _ in VALIDATION_SHARES), *(f"height_m_{split}" for split, _ in VALIDATION_SHARES))
 
@@ -69,6 +74,47 @@ def clip_records(gt_records: list[dict], pred_records: list[dict], y_max: float)
         cut = ([pt for pt in line if pt[1] <= y_max] for line in rec["laneLines"])
         rec["laneLines"] = [c if len(c) >= 2 else line[:2] for c, line in zip(cut, rec["laneLines"])]
     return gt, pred
+
+
+def trim_at_reach(gt_records: list[dict], pred_records: list[dict]) -> list[dict]:
+    """Copies of the detected records with every lane cut where it first leaves the true line it
+    matches best (most samples within 1.5 m over their common Y range) by
+    :data:`perception.clgo.losses.REACH_M` beyond :data:`~perception.clgo.losses.REACH_FROM_M`
+    (:func:`perception.clgo.losses.reach`, the training target of ``--bound-target reach``); a lane
+    with no true line within 1.5 m anywhere is left whole."""
+    import copy
+
+    from .losses import REACH_M, reach
+
+    out = copy.deepcopy(pred_records)
+    for g, rec in zip(gt_records, out):
+        truth = []
+        for line, vis in zip(g["laneLines"], g["laneLines_visibility"]):
+            t = np.array([pt for pt, v in zip(line, vis) if v], float).reshape(-1, 3)
+            if len(t) >= 2:
+                truth.append(t[np.argsort(t[:, 1])])
+        lanes = []
+        for line in rec["laneLines"]:
+            L = np.asarray(line, float)
+            if L.shape[1] == 2:
+                L = np.concatenate([L, np.zeros((len(L), 1))], 1)
+            best = None
+            for t in truth:
+                inside = (L[:, 1] >= t[0, 1]) & (L[:, 1] <= t[-1, 1])
+                if inside.sum() < 2:
+                    continue
+                d = np.hypot(L[:, 0] - np.interp(L[:, 1], t[:, 1], t[:, 0]), L[:, 2] - np.interp(L[:, 1], t[:, 1], t[:, 2]))
+                score = np.mean(d[inside] < REACH_M)
+                if score > 0 and (best is None or score > best[0]):
+                    best = (score, d, inside)
+            if best is None or not np.all(np.diff(L[:, 1]) > 0):
+                lanes.append(line)
+                continue
+            end = float(reach(torch.tensor(best[1])[None], torch.tensor(best[2])[None], torch.tensor(L[:, 1]))[0])
+            keep = [pt for pt, y in zip(line, L[:, 1]) if y <= end]
+            lanes.append(keep if len(keep) >= 2 else list(line[:2]))
+        rec["laneLines"] = lanes
+    return out
 
 
 def compare(paths: list[str], frames: int = VALIDATION_FRAMES) -> dict[str, dict[str, float]]:
@@ -91,6 +137,8 @@ def compare(paths: list[str], frames: int = VALIDATION_FRAMES) -> dict[str, dict
             out[path][f"metric_precision_{tag}"] = lanes["precision"] * 100
         near_gt, near_pred = clip_records(gt_records, preds["predicted"], NEAR_RANGE_M)
         out[path]["metric_f_pred_near"] = evaluate_records(near_gt, near_pred, "near-range predictions")["laneLines"]["f_score"] * 100
+        reach_pred = trim_at_reach(gt_records, preds["predicted"])
+        out[path]["metric_f_pred_reach"] = evaluate_records(gt_records, reach_pred, "oracle-end predictions")["laneLines"]["f_score"] * 100
         for split, _ in VALIDATION_SHARES:
             idx = [i for i, s in enumerate(split_of) if s == split]
             lanes = evaluate_records([gt_records[i] for i in idx], [preds["predicted"][i] for i in idx],
