@@ -96,6 +96,9 @@ def trim_at_reach(gt_records: list[dict], pred_records: list[dict]) -> list[dict
         lanes = []
         for line in rec["laneLines"]:
             L = np.asarray(line, float)
+            if not np.all(np.diff(L[:, 1]) > 0):  # not a line sampled along Y: left whole
+                lanes.append(line)
+                continue
             if L.shape[1] == 2:
                 L = np.concatenate([L, np.zeros((len(L), 1))], 1)
             best = None
@@ -107,7 +110,7 @@ def trim_at_reach(gt_records: list[dict], pred_records: list[dict]) -> list[dict
                 score = np.mean(d[inside] < REACH_M)
                 if score > 0 and (best is None or score > best[0]):
                     best = (score, d, inside)
-            if best is None or not np.all(np.diff(L[:, 1]) > 0):
+            if best is None:
                 lanes.append(line)
                 continue
             end = float(reach(torch.tensor(best[1])[None], torch.tensor(best[2])[None], torch.tensor(L[:, 1]))[0])

@@ -51,7 +51,8 @@ BOUND_LOSSES = ("l1", "kl")
 #: (interpolated between samples), whichever is nearer. The standard metric counts a detected line
 #: only when 75 % of its samples lie within 1.5 m of the true one, so a line that runs on where it
 #: is wrong fails however good its near part (an oracle trim of the shipped weights' lines at that
-#: point raises the fixed set's F pred 76.6 -> 84.3, precision 72 -> 88 %, recall unchanged);
+#: point, ``perception.clgo.compare``'s "F pred oracle ends", raises the fixed set's F pred
+#: 76.6 -> 84.3; precision 72 -> 88 % and recall unchanged in an ad-hoc reading of the same cut);
 #: ``reach`` teaches the bounds head where its own lines stop being right
 BOUND_TARGETS = ("visible", "reach")
 REACH_M, REACH_FROM_M = 1.5, 10.0
@@ -121,11 +122,11 @@ class SetCriterion(nn.Module):
             y = targets["y"].reshape(-1)
             on_grid = valid * torch.isin(y, self.paper_y.to(y.dtype)).float()
         dx = (X[b, q] - targets["xz"][b, g, :, 0]).abs()
-        d = dx + (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
+        dz = (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
+        d = dx + dz
         loss_pts = ((d * on_grid).sum(-1) / on_grid.sum(-1).clamp(min=1)).sum() / n_lanes
         t = targets["bounds"][b, g]
         if self.bound_target == "reach":
-            dz = Z[b, q] - targets["xz"][b, g, :, 1]
             t = torch.stack([t[:, 0], torch.minimum(t[:, 1], reach(torch.hypot(dx, dz).detach(), targets["valid"][b, g],
                                                                    targets["y"].reshape(-1)) / 100.0)], -1)
         loss_bnd = self._bound_loss(out, t, b, q) / n_lanes
