@@ -226,6 +226,34 @@ def test_stage_runs_train_only_their_stage_and_merge_on_export(tmp_path):
         assert torch.allclose(merged[k], src[k].half().float())
 
 
+def test_stage2_can_train_on_stage_ones_own_pose_and_leave_stage_one_as_it_was(tmp_path, batch):
+    """``--stage1-pose-p 1``: stage 2's IPM pose is stage 1's eval-mode estimate on every frame
+    (not the true pose); training leaves stage 1's weights and batch-norm statistics unchanged;
+    the option is refused outside [0, 1] and outside ``--stage 2``."""
+    from perception.clgo.train import Trainer, parse_args, train
+
+    base = ["--batch", "2", "--views", "2", "--workers", "0", "--val-frames", "2", "--val-every", "1000",
+            "--steps", "2", "--out", str(tmp_path / "a")]
+    tr = Trainer(parse_args(base + ["--stage1-pose-p", "1"]))
+    before = {k: v.clone() for k, v in tr.model.stage1.state_dict().items()}
+    images = tr.model.normalise(batch["image"])
+    h, phi = tr.stage1_pose(images, batch["h"], batch["phi"], torch.Generator().manual_seed(0))
+    assert tr.model.stage1.training  # back in training mode after the estimate
+    tr.model.eval()
+    with torch.no_grad():
+        _, (want_h, want_phi), _ = tr.model.stage1(images)
+    torch.testing.assert_close(h, want_h)
+    torch.testing.assert_close(phi, want_phi)
+    assert not torch.allclose(h, batch["h"])
+    train(parse_args(base + ["--stage1-pose-p", "1"]))
+    after = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)["model"]
+    for k, v in before.items():
+        assert torch.equal(after[f"stage1.{k}"], v), k
+    for bad in (["--stage1-pose-p", "1.5"], ["--stage1-pose-p", "0.5", "--stage", "joint"]):
+        with pytest.raises(SystemExit):
+            parse_args(base + bad)
+
+
 def test_clgo_runs_in_the_loop_with_every_pose_source(tmp_path):
     import run_eval
 

@@ -128,6 +128,10 @@ class Args:
     """stage 2: share of frames whose IPM pose is perturbed"""
     pose_noise_pitch_deg: float = 0.3
     pose_noise_height_m: float = 0.05
+    stage1_pose_p: float = 0.0
+    """stage 2: share of frames whose IPM pose is stage 1's own estimate (stage 1 frozen, in eval
+    mode, without gradient) instead of the perturbed true pose: stage 2 learns the errors stage 1
+    really makes, which are tied to the image (a road's slope read as pitch), not white (round 19)"""
     lane_jitter_m: float = LANE_JITTER_M
     """the training views' lateral range around a lane's centre [m] (the test splits': 0.5). Wider
     views teach the detected centre to follow the car (round 6)"""
@@ -299,6 +303,10 @@ def parse_args(argv=None) -> Args:
             p.error(str(e))
     if not 0 <= args.states_p <= 1:
         p.error(f"--states-p must be in [0, 1], got {args.states_p}")
+    if not 0 <= args.stage1_pose_p <= 1:
+        p.error(f"--stage1-pose-p must be in [0, 1], got {args.stage1_pose_p}")
+    if args.stage1_pose_p and args.stage != "2":
+        p.error(f"--stage1-pose-p applies to --stage 2 only (got --stage {args.stage}: joint already feeds stage 1's pose)")
     if args.states:
         try:
             load_states(args.states)
@@ -447,6 +455,8 @@ class Trainer:
         if a.stage == "2":
             gen = torch.Generator().manual_seed(a.seed * 1_000_003 + self.step)
             h, phi = perturbed_pose(batch["h"], batch["phi"], a, gen)
+            if a.stage1_pose_p > 0:
+                h, phi = self.stage1_pose(images, h, phi, gen)
             x_shift = None
             if a.shift_m > 0:
                 x_shift = ((torch.rand(h.shape[0], generator=gen) * 2 - 1) * a.shift_m).to(h.device)
@@ -463,6 +473,24 @@ class Trainer:
             logs.update({f"s2_{k}": v for k, v in l2.items()})
             loss = loss + total(l2, self.weights)
         return loss, logs
+
+    @torch.no_grad()
+    def stage1_pose(self, images: torch.Tensor, h: torch.Tensor, phi: torch.Tensor, gen: torch.Generator):
+        """``(h, phi)`` with stage 1's own estimate in place on a share ``--stage1-pose-p`` of the
+        frames (stage 1 runs on those frames only, in eval mode: its batch norms keep their
+        statistics)."""
+        on = torch.rand(h.shape[0], generator=gen) < self.args.stage1_pose_p
+        if not bool(on.any()):
+            return h, phi
+        idx = on.nonzero().squeeze(1).to(h.device)
+        stage1 = self.model.stage1
+        was = stage1.training
+        stage1.eval()
+        try:
+            _, (ph, pphi), _ = stage1(images.index_select(0, idx))
+        finally:
+            stage1.train(was)
+        return h.index_copy(0, idx, ph.to(h.dtype)), phi.index_copy(0, idx, pphi.to(phi.dtype))
 
     def train_step(self, batch: dict) -> tuple[float, dict]:
         a = self.args
