@@ -81,18 +81,17 @@ def trim_at_reach(gt_records: list[dict], pred_records: list[dict]) -> list[dict
     matches best (most samples within 1.5 m over their common Y range) by
     :data:`perception.clgo.losses.REACH_M` beyond :data:`~perception.clgo.losses.REACH_FROM_M`
     (:func:`perception.clgo.losses.reach`, the training target of ``--bound-target reach``); a lane
-    with no true line within 1.5 m anywhere is left whole."""
+    with no true line within 1.5 m anywhere is left whole. The true lines are the metric's own
+    (:func:`perception.metrics.prepare_gt`: visible points in its range)."""
     import copy
+
+    from perception.metrics import prepare_gt
 
     from .losses import REACH_M, reach
 
     out = copy.deepcopy(pred_records)
     for g, rec in zip(gt_records, out):
-        truth = []
-        for line, vis in zip(g["laneLines"], g["laneLines_visibility"]):
-            t = np.array([pt for pt, v in zip(line, vis) if v], float).reshape(-1, 3)
-            if len(t) >= 2:
-                truth.append(t[np.argsort(t[:, 1])])
+        truth = [t[np.argsort(t[:, 1])] for t in prepare_gt(g["laneLines"], g["laneLines_visibility"])]
         lanes = []
         for line in rec["laneLines"]:
             L = np.asarray(line, float)
