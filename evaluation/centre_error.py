@@ -19,7 +19,9 @@ move with it); a frame where the detector gives no centreline counts as missing.
 the error's change from one evaluated frame to the next, the noise a controller steers by, and over
 the bend frames (curvature above 1/300 1/m 10 m ahead) the mean signed error towards the bend's
 outside: negative, the detected centre lies towards the inside and the car cuts the bend by about
-that much) and the mean over all frames.
+that much), the identity flips over the compared frames (the true line nearest at 8 m to the detected
+line the agent takes as its left or right changes from one compared frame to the next while the car
+stays in its lane; :func:`evaluation.perception_measures.count_flips`) and the mean over all frames.
 """
 from __future__ import annotations
 
@@ -90,9 +92,9 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
     agent = agents.create(agent or oracle_for(name), scenario=sc, dt=1.0 / sc.policy_hz)
     pipe.reset()
     agent.reset()
-    from .perception_measures import bend_sign
+    from .perception_measures import ClosedLoopMeasures, bend_sign, count_flips
 
-    errors, outward, missing, k = [], [], 0, 0
+    errors, outward, sides, missing, k = [], [], [], 0, 0
     tracked = lanes == "tracked"
 
     def act(obs, info):
@@ -111,6 +113,9 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
                     outward_sign = bend_sign(env.road, float(info["s"]))
                     if outward_sign:
                         outward.append(errors[-1] * outward_sign)
+                true_lines = [np.asarray(t, float) for t in info["lane_lines"] if len(t) >= 2]
+                ids = ClosedLoopMeasures.identities([np.asarray(p, float) for p in lines if len(p) >= 2], true_lines)
+                sides.append((ids, int(info.get("lane_index", -1))))
         k += 1
         return agent.act(None, obs, info)
 
@@ -122,7 +127,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
             "mean_signed_m": float(np.mean(errors)) if errors else float("nan"),
             "jitter_m": float(np.std(np.diff(errors))) if len(errors) > 2 else float("nan"),
             "bend_frames": len(outward), "bend_outward_m": float(np.mean(outward)) if outward else float("nan"),
-            "abs_errors": e.tolist()}
+            "identity_flips": count_flips(sides), "abs_errors": e.tolist()}
 
 
 def main(argv=None) -> int:
@@ -162,11 +167,12 @@ def main(argv=None) -> int:
     shift = f" {a.pose_offset[0]:+g} m {a.pose_offset[1]:+g} deg" if isinstance(det, PoseOffset) else ""
     print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}{shift}, lanes {a.lanes}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] | "
-          "bend frames | outward in bends [m] |\n|---|---|---|---|---|---|---|---|---|")
+          "bend frames | outward in bends [m] | identity flips |\n|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         left = " (the oracle left the road: a shorter drive)" if r["oracle_left_road"] else ""
         print(f"| {r['scenario']}{left} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
-              f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} | {r['bend_frames']} | {r['bend_outward_m']:+.3f} |")
+              f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} | {r['bend_frames']} | {r['bend_outward_m']:+.3f} | "
+              f"{r['identity_flips']} |")
     allerr = np.concatenate([r["abs_errors"] for r in rows]) if rows else np.zeros(0)
     print(f"\nall frames: mean |error| {allerr.mean():.3f} m over {allerr.size} frames "
           f"({sum(r['missing'] for r in rows)} missing)")

@@ -82,6 +82,18 @@ def true_cap(road, s: float, a_lat: float, decel: float, preview=(20.0, 80.0)) -
     return planned_speed(y, np.abs(road.curvature(s + y)), a_lat, decel, preview[0])
 
 
+def count_flips(seq) -> int:
+    """Identity flips in ``seq``, one ``((left id, right id), lane index)`` per frame in order (the
+    ids from :meth:`ClosedLoopMeasures.identities`): a side whose true line changes from one frame
+    to the next while the car stays in its lane. A side without a line (-1) in either frame is no flip."""
+    flips, prev = 0, None
+    for ids, lane in seq:
+        if prev is not None and lane == prev[1]:
+            flips += sum(1 for a, b in zip(ids, prev[0]) if a >= 0 and b >= 0 and a != b)
+        prev = (ids, lane)
+    return flips
+
+
 class ClosedLoopMeasures:
     """Fed every frame (:meth:`add`), summarised per episode (:meth:`summary`)."""
 
@@ -101,7 +113,7 @@ class ClosedLoopMeasures:
         err8, err_la = centre_errors(lines, truth, (8.0, la), self.width)
         true_lines = [np.asarray(t, float) for t in info["lane_lines"] if len(t) >= 2]
         ghost = len(truth) >= 2 and count_ghosts(lines, true_lines, truth, self.width) > 0
-        ids = self._identities(lines, true_lines)
+        ids = self.identities(lines, true_lines)
         cap = getattr(agent, "cap", math.nan) if agent is not None else math.nan
         tcap = math.nan
         if agent is not None and hasattr(agent, "cap_from"):
@@ -113,7 +125,7 @@ class ClosedLoopMeasures:
                           int(info.get("lane_index", -1)), cap, tcap, target_speed, bend_sign(self.road, s)))
 
     @staticmethod
-    def _identities(lines, true_lines) -> tuple[int, int]:
+    def identities(lines, true_lines) -> tuple[int, int]:
         """The true lines (indices) nearest at 8 m to the detected lines the agent takes as its
         left and right (the nearest left and right of the car at 8 m): -1 where none."""
         if not lines or not true_lines:
@@ -186,14 +198,8 @@ class ClosedLoopMeasures:
 
     @staticmethod
     def _flips_per_km(rows) -> float | None:
-        flips, prev = 0, None
-        s0, s1 = rows[0][5], rows[-1][5]
-        for r in rows:
-            ids, lane = r[4], r[7]
-            if prev is not None and lane == prev[1]:
-                flips += sum(1 for a, b in zip(ids, prev[0]) if a >= 0 and b >= 0 and a != b)
-            prev = (ids, lane)
-        km = (s1 - s0) / 1000.0
+        flips = count_flips([(r[4], r[7]) for r in rows])
+        km = (rows[-1][5] - rows[0][5]) / 1000.0
         return float(flips / km) if km > 0.05 else None
 
     @staticmethod

@@ -250,3 +250,31 @@ def test_centre_error_measures_tracked_lanes_on_every_frame(tmp_path):
     assert row["frames"] == round(sc.duration_s * sc.policy_hz / 5) and row["missing"] == 0
     assert row["oracle_left_road"] is False
     assert row["mean_abs_m"] < 0.03
+    assert row["identity_flips"] == 0
+
+
+def test_centre_error_counts_identity_flips_along_the_oracles_path():
+    """``evaluation.centre_error`` counts an identity flip where the line the agent takes as its
+    left becomes another true line: perfect lanes whose ego-left line is drawn one lane further
+    left (onto the next lane's line) on every other compared frame flip on every compared frame
+    after the first; the same lanes untouched do not flip at all."""
+    from evaluation.centre_error import scenario_errors
+    from perception.oracle import OracleDetector
+
+    class DropsLeftLine(OracleDetector):
+        calls = 0
+
+        def detect(self, frame, pose):
+            lanes = super().detect(frame, pose)
+            self.calls += 1
+            if self.calls % 2:
+                return lanes
+            left = [-2.5 < np.interp(8.0, lane.points[:, 1], lane.points[:, 0]) < 0 for lane in lanes]
+            return [Lane3D(lane.points - [3.5, 0, 0], lane.prob) if is_left else lane
+                    for lane, is_left in zip(lanes, left)]
+
+    clean = scenario_errors("flat_straight", OracleDetector(), every=10, seed=0)
+    dropping = DropsLeftLine()
+    flipped = scenario_errors("flat_straight", dropping, every=10, seed=0)
+    assert clean["identity_flips"] == 0
+    assert flipped["identity_flips"] == dropping.calls - 1
