@@ -73,6 +73,37 @@ def fit(traces, level_std=(0.002, math.radians(0.05))):
     return dt, F, B, np.diag(q)
 
 
+def fit_order2(traces) -> dict:
+    """Per axis the second-order deviation model ``dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0 u_{k+1}
+    + b1 u_k + w`` (:attr:`perception.tracker.TrackerParams.order2`): the suspension is a damped
+    spring and the brakes build their force over a few frames, so the pitch follows a change of
+    acceleration within a few frames, which the first-order fit (:func:`fit`) averages into a
+    lag of seconds.
+
+    The coefficients are a robust fit (Huber's loss, SciPy's ``least_squares``, the scale from the
+    residuals' median absolute deviation): a bump or a rough road moves the pitch with no
+    acceleration to explain it, and in plain least squares those frames decide the model of the
+    smooth road (the tracker's rough mode is there for them). ``q`` is the residuals' variance
+    over every frame, bumps included, the scale the tracker's modes multiply as for the first order."""
+    from scipy.optimize import least_squares
+
+    a, b, q = [], [], []
+    for axis in (0, 1):
+        X, Y = [], []
+        for rows, _ in traces:
+            e, u = rows[:, axis], rows[:, 2]
+            X.append(np.column_stack([e[1:-1], e[:-2], u[2:], u[1:-1]]))
+            Y.append(e[2:])
+        X, Y = np.vstack(X), np.concatenate(Y)
+        c, *_ = np.linalg.lstsq(X, Y, rcond=None)
+        scale = max(1.4826 * float(np.median(np.abs(Y - X @ c))), 1e-12)
+        c = least_squares(lambda c: (Y - X @ c) / scale, c, loss="huber", f_scale=1.345).x
+        a.append([float(c[0]), float(c[1])])
+        b.append([float(c[2]), float(c[3])])
+        q.append(float(np.var(Y - X @ c)))
+    return {"a": a, "b": b, "q": q}
+
+
 def main(argv=None) -> int:
     import scenarios
 
@@ -105,7 +136,7 @@ def main(argv=None) -> int:
     from perception.io import atomic_write_text
 
     out = {"dt": dt, "F": F.tolist(), "B": B.tolist(), "Q": Q.tolist(), "R": R.tolist(),
-           "detector": key[0], "files_sha256": key[1],
+           "order2": fit_order2(traces), "detector": key[0], "files_sha256": key[1],
            "source": f"perception.tracker_fit: {len(traces)} episodes, {sum(len(t[0]) for t in traces)} steps, "
                      f"{len(errors)} {a.detector} estimates; measurement bias (h m, phi rad) = "
                      f"({bias[0]:.4f}, {bias[1]:.5f}); pitch noise {math.degrees(math.sqrt(R[1, 1])):.3f} deg, "

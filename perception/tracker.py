@@ -4,9 +4,12 @@ State, per axis (height, pitch) around the mount pose ``(h0, phi0)``: a slowly d
 (random walk: load, calibration drift, detector bias) and the suspension *deviation* that relaxes
 as ``dev' = a dev + b u`` with ``u`` the longitudinal acceleration the tyres achieved [m/s^2]
 (``info["accel"]``; braking pitches the nose down): ``x = [level_h, dev_h, level_phi, dev_phi]``; the detector
-measures ``z = [h - h0, phi - phi0] = [level_h + dev_h, level_phi + dev_phi]``. ``a``, ``b`` and the
-deviation's process noise are fitted from simulated runs by :mod:`evaluation.tracker_fit` per
-detector: ``tracker_params.json`` beside this file holds the shipped CLGo's;
+measures ``z = [h - h0, phi - phi0] = [level_h + dev_h, level_phi + dev_phi]``. Where the fit
+holds a second-order model (``TrackerParams.order2``: ``dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0
+u_{k+1} + b1 u_k``, the brakes' force building over a few frames and the spring answering it), each
+axis carries its deviation of the frame before as a state as well and ``tracked`` uses that model.
+The models and the deviation's process noise are fitted from simulated runs by
+:mod:`evaluation.tracker_fit` per detector: ``tracker_params.json`` beside this file holds the shipped CLGo's;
 ``tracker_params/<detector>-<hash>.json`` another detector's (the hash of its weights and data
 files). :func:`params_for` picks the file that matches the detector at hand and warns, naming the
 command to fit one, when none does.
@@ -55,6 +58,13 @@ class TrackerParams:
     #: "fitted": R is the detector's, measured against the truth by the fit; "online": the fit is
     #: another detector's, so the tracker learns the noise from the measurements (params_for)
     noise: str = "fitted"
+    #: the suspension deviation as a second-order model per axis (height, pitch), fitted beside the
+    #: first-order one: ``dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0 u_{k+1} + b1 u_k + w``, ``w`` of
+    #: variance ``q``; ``{"a": [[a1, a2], [a1, a2]], "b": [[b0, b1], [b0, b1]], "q": [q_h, q_phi]}``.
+    #: The car's pitch answers braking as a damped spring, within a few frames and with overshoot,
+    #: which a first-order model lags. When set, ``tracked`` uses it; None: the first-order ``F``,
+    #: ``B``, ``Q`` (which ``tracked-imu``'s suspension row uses either way)
+    order2: dict | None = None
 
     @classmethod
     def load(cls, path: Path = PARAMS_FILE) -> "TrackerParams":
@@ -153,6 +163,9 @@ class Modes:
     #: or a harder stop pitches otherwise (replays: loaded_car 0.74 -> 0.70 of raw at 0.1 deg,
     #: CLGo's hard_accel_brake 0.96 -> 0.83; the flat roads unchanged)
     accel_noise: float = 3.0
+    #: the same for the second-order model (``TrackerParams.order2``), whose forced step follows
+    #: the change of acceleration rather than the acceleration itself
+    accel_noise_order2: float = 1.0
     level_step: tuple = (0.0005, math.radians(0.01))
     level_jump: tuple = (0.03, math.radians(0.5))
     stay: tuple = (0.99, 0.8, 0.8)
@@ -216,32 +229,60 @@ class PoseTracker:
         """The static calibration the spring model relaxes to (the scenario's camera mount)."""
         self.params.mount_height_m, self.params.mount_pitch_rad = float(height_m), float(pitch_rad)
 
+    def _model(self):
+        """The filter's matrices: ``F``, ``B`` (two inputs: this frame's acceleration and the last
+        one), ``Q``, ``H`` and the indices of each axis' level and deviation. First order: ``x =
+        [level_h, dev_h, level_phi, dev_phi]``; second order (``params.order2``): each axis adds
+        its deviation of the frame before, ``x = [level_h, dev_h, dev_h', level_phi, dev_phi, dev_phi']``."""
+        p = self.params
+        if p.order2 is None:
+            F, Q = np.array(p.F, float), np.array(p.Q, float)
+            B = np.hstack([np.array(p.B, float), np.zeros((4, 1))])
+            level, dev = [0, 2], [1, 3]
+        else:
+            o = p.order2
+            F, B, Q = np.eye(6), np.zeros((6, 2)), np.zeros((6, 6))
+            level, dev = [0, 3], [1, 4]
+            for axis, (li, di) in enumerate(zip(level, dev)):
+                F[di, di] = F[di + 1, di + 1] = 0.0
+                F[di, [di, di + 1]] = o["a"][axis]
+                F[di + 1, di] = 1.0
+                B[di] = o["b"][axis]
+                Q[di, di] = o["q"][axis]
+                Q[li, li] = np.array(p.Q, float)[2 * axis, 2 * axis]
+        H = np.zeros((2, len(F)))
+        H[0, [level[0], dev[0]]] = H[1, [level[1], dev[1]]] = 1.0
+        return F, B, Q, H, level, dev
+
     def reset(self) -> None:
-        p, m = self.params, self.modes
-        Q = np.array(p.Q, float)
+        m = self.modes
+        F, B, Q, H, level, dev = self._model()
+        n = len(F)
+        p0 = np.zeros(n)
+        p0[level], p0[dev] = (P0[0], P0[2]), (P0[1], P0[3])
+        if n == 6:
+            p0[[d + 1 for d in dev]] = p0[dev]
         filters = []
         for mode in range(3):
-            kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=1)
-            kf.F = np.array(p.F, float)
-            kf.B = np.array(p.B, float)
+            kf = KalmanFilter(dim_x=n, dim_z=2, dim_u=2)
+            kf.F, kf.B, kf.H = F.copy(), B.copy(), H.copy()
             q = Q.copy()
             if mode < 2:
                 scale = m.smooth_dev if mode == 0 else m.rough_dev
-                q[1, 1] *= scale
-                q[3, 3] *= scale
-                q[0, 0], q[2, 2] = m.level_step[0] ** 2, m.level_step[1] ** 2
+                q[dev, dev] *= scale
+                q[level, level] = np.array(m.level_step) ** 2
             else:
-                q[0, 0] += m.level_jump[0] ** 2
-                q[2, 2] += m.level_jump[1] ** 2
+                q[level, level] += np.array(m.level_jump) ** 2
             kf.Q = q
-            kf.R = np.array(p.R, float)
-            kf.H = np.array([[1.0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
-            kf.x = np.zeros((4, 1))
-            kf.P = np.diag(P0)
+            kf.R = np.array(self.params.R, float)
+            kf.x = np.zeros((n, 1))
+            kf.P = np.diag(p0)
             filters.append(kf)
         self.imm = make_imm(filters, m.stay)
+        self._level, self._dev, self._p0 = level, dev, p0
         self._mode_q = [f.Q.copy() for f in filters]  # each mode's process noise without the acceleration's part
-        self._b_dev = np.array(p.B, float)[[1, 3], 0]  # the fitted gains of the deviations (height, pitch)
+        self._b_dev = B[dev]  # per axis, the gains of this frame's and the last frame's acceleration
+        self._last_accel = 0.0
         self.noise.reset()
         self.initialised = False
         self.rejects = 0
@@ -258,12 +299,16 @@ class PoseTracker:
 
     def update(self, pose: Pose | None, accel: float = 0.0, t: float | None = None) -> Pose:
         imm = self.imm
+        accel = float(accel) if math.isfinite(accel) else 0.0
+        u = np.array([[accel], [self._last_accel]])
+        self._last_accel = accel
         measured = pose is not None and pose.is_finite()
         if measured and not self.initialised:
             z = self._z(pose)
             self.noise.add(z[:, 0])
             for f in imm.filters:  # start as a level offset
-                f.x = np.array([[z[0, 0]], [0.0], [z[1, 0]], [0.0]])
+                f.x = np.zeros_like(f.x)
+                f.x[self._level, 0] = z[:, 0]
             imm.x = imm.filters[0].x.copy()
             self.initialised = True
             return self.estimate()
@@ -272,12 +317,14 @@ class PoseTracker:
             R = np.diag(self.noise.add(z[:, 0])) if self.params.noise == "online" else np.diag(self.noise.prior[0])
             for f in imm.filters:
                 f.R = R
-        accel = float(accel) if math.isfinite(accel) else 0.0
-        g = self.modes.accel_noise * self._b_dev * accel
-        excite = np.diag([0.0, g[0] ** 2, 0.0, g[1] ** 2])
+        # the model's forced step this frame, times accel_noise: the uncertainty of the fitted gains
+        gain_noise = self.modes.accel_noise if self.params.order2 is None else self.modes.accel_noise_order2
+        g = gain_noise * (self._b_dev @ u)[:, 0]
+        excite = np.zeros(len(self._p0))
+        excite[self._dev] = g ** 2
         for f, q in zip(imm.filters, self._mode_q):
-            f.Q = q + excite
-        imm.predict(u=np.array([[accel]]))
+            f.Q = q + np.diag(excite)
+        imm.predict(u=u)
         if measured:
             nis, fused = fuse(imm, z, R, self.gate)
             self.nis.append(nis)
@@ -289,13 +336,13 @@ class PoseTracker:
                 if self.rejects >= self.max_rejects:  # lost: widen the state (not reset: pitch the
                     # road itself causes is not an outlier to start again from)
                     for f in imm.filters:
-                        f.P = f.P + np.diag(P0)
+                        f.P = f.P + np.diag(self._p0)
                     self.rejects = 0
         return self.estimate()
 
     def estimate(self) -> Pose:
-        x = self.imm.x[:, 0]
-        return Pose(float(x[0] + x[1] + self.params.mount_height_m), float(x[2] + x[3] + self.params.mount_pitch_rad))
+        h, phi = (self.imm.filters[0].H @ self.imm.x)[:, 0]
+        return Pose(float(h + self.params.mount_height_m), float(phi + self.params.mount_pitch_rad))
 
     def std(self) -> tuple[float, float]:
         """1-sigma uncertainty of (height [m], pitch [rad])."""

@@ -300,3 +300,69 @@ def test_a_replay_takes_the_imu_filters_parameters_from_the_command_line(capsys)
         with pytest.raises(SystemExit) as e:
             main(["results/none", "--imu-param", bad])
         assert e.value.code == 2 and says in capsys.readouterr().err
+
+
+def _spring_pitch(u, dt=0.05, f_hz=1.2, zeta=0.4, gain=(0.004, math.radians(0.4)), sub=20):
+    """A damped spring's deviation (height m, pitch rad) answering the acceleration ``u`` [m/s^2]
+    per frame, as the car's suspension does (``gain``: the static deviation per m/s^2)."""
+    w = 2 * math.pi * f_hz
+    out = np.zeros((len(u), 2))
+    x, v = np.zeros(2), np.zeros(2)
+    for k in range(1, len(u)):
+        for _ in range(sub):  # u[k]: the acceleration over the step that ends at frame k
+            acc = -w * w * x - 2 * zeta * w * v + w * w * np.array(gain) * u[k]
+            v = v + acc * dt / sub
+            x = x + v * dt / sub
+        out[k] = x
+    return out
+
+
+def _brake_profile(rng, seconds=60.0, dt=0.05):
+    """Braking and accelerating in held steps of 1-3 s, as a speed profile gives them."""
+    u, k = np.zeros(int(seconds / dt)), 0
+    while k < len(u):
+        n = int(rng.uniform(1.0, 3.0) / dt)
+        u[k:k + n] = rng.choice([0.0, 0.0, -6.0, -3.0, 2.0])
+        k += n
+    return u
+
+
+def test_the_second_order_suspension_model_follows_a_brake_onset_that_the_first_order_lags():
+    """The suspension is a damped spring: the pitch answers braking within a few frames and
+    overshoots. Fitted from noise-free drives (evaluation.tracker_fit), the second-order model
+    (``TrackerParams.order2``) recovers it one step ahead to a fraction of the first-order model's
+    error and, given 0.1 deg of white noise, tracks the pitch with less error than the first-order
+    filter, most of all in the second after a change of acceleration (both with the fitted gains
+    taken as exact, ``accel_noise = 0``: the models alone are compared)."""
+    from evaluation.tracker_fit import fit, fit_order2
+    from perception.tracker import Modes
+
+    rng = np.random.default_rng(3)
+    train = []
+    for _ in range(3):
+        u = _brake_profile(rng)
+        train.append((np.column_stack([_spring_pitch(u), u]), 0.05))
+    dt, F, B, Q = fit(train)
+    o2 = fit_order2(train)
+    assert o2["q"][1] < 0.05 * Q[3, 3]  # one step ahead, the spring is nearly exact in second order
+    R = np.diag([0.01 ** 2, math.radians(0.1) ** 2]).tolist()
+    first = TrackerParams(dt, F.tolist(), B.tolist(), Q.tolist(), R)
+    second = TrackerParams(dt, F.tolist(), B.tolist(), Q.tolist(), R, order2=o2)
+    u = _brake_profile(np.random.default_rng(11))
+    dev = _spring_pitch(u)
+    noise = np.random.default_rng(5).normal(0, 1, (len(u), 2)) * [0.01, math.radians(0.1)]
+    err = {}
+    for name, p in (("first", first), ("second", second)):
+        tr = PoseTracker(p, modes=Modes(accel_noise=0.0, accel_noise_order2=0.0))
+        tr.set_mount(MOUNT_H, MOUNT_P)
+        est = np.array([tr.update(Pose(MOUNT_H + dev[k, 0] + noise[k, 0], MOUNT_P + dev[k, 1] + noise[k, 1]),
+                                  u[k]).pitch_rad - MOUNT_P for k in range(len(u))])
+        err[name] = np.degrees(est - dev[:, 1])[20:]
+    onset = np.flatnonzero(np.abs(np.diff(u)) > 0)[1:] + 1
+    near = np.unique(np.concatenate([np.arange(k, k + 20) for k in onset]))
+    near = near[(near >= 20) & (near < len(u))] - 20
+    rms = {n: float(np.sqrt(np.mean(e ** 2))) for n, e in err.items()}
+    rms_near = {n: float(np.sqrt(np.mean(e[near] ** 2))) for n, e in err.items()}
+    assert rms["second"] < 0.3 * 0.1  # under a third of the raw noise over the whole drive
+    assert rms["second"] < 0.5 * rms["first"], rms
+    assert rms_near["second"] < 0.5 * rms_near["first"], rms_near
