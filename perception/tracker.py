@@ -165,7 +165,7 @@ class Modes:
     accel_noise: float = 3.0
     #: the same for the second-order model (``TrackerParams.order2``), whose forced step follows
     #: the change of acceleration rather than the acceleration itself
-    accel_noise_order2: float = 1.0
+    accel_noise_order2: float = 2.0
     level_step: tuple = (0.0005, math.radians(0.01))
     level_jump: tuple = (0.03, math.radians(0.5))
     stay: tuple = (0.99, 0.8, 0.8)
