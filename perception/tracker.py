@@ -75,8 +75,13 @@ class TrackerParams:
             raise FileNotFoundError(f"{path}: the pose tracker's fitted parameters are missing; fit them with "
                                     f"`python -m evaluation.tracker_fit` (or reinstall the package)")
         try:
-            return cls(**json.loads(path.read_text()))
-        except (ValueError, TypeError) as e:
+            params = cls(**json.loads(path.read_text()))
+            o = params.order2
+            if o is not None and not (np.shape(o["a"]) == np.shape(o["b"]) == (2, 2) and np.shape(o["q"]) == (2,)
+                                      and np.all(np.isfinite([*np.ravel(o["a"]), *np.ravel(o["b"]), *o["q"]]))):
+                raise ValueError('"order2" must hold finite "a" and "b" of 2 x 2 and "q" of 2')
+            return params
+        except (ValueError, TypeError, KeyError) as e:
             raise ValueError(f"{path}: not a tracker parameter file ({e}); refit with `python -m evaluation.tracker_fit`") from None
 
     @classmethod

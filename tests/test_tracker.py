@@ -366,3 +366,17 @@ def test_the_second_order_suspension_model_follows_a_brake_onset_that_the_first_
     assert rms["second"] < 0.3 * 0.1  # under a third of the raw noise over the whole drive
     assert rms["second"] < 0.5 * rms["first"], rms
     assert rms_near["second"] < 0.5 * rms_near["first"], rms_near
+
+
+def test_a_tracker_fit_with_a_malformed_second_order_model_is_refused_naming_the_file(tmp_path):
+    import json
+
+    from perception.tracker import PARAMS_FILE
+
+    doc = json.loads(PARAMS_FILE.read_text())
+    for bad in ({"a": [[1.0, 0.0]], "b": [[0.0, 0.0], [0.0, 0.0]], "q": [0.0, 0.0]}, {"a": [[1, 0], [1, 0]]},
+                {"a": [[1, 0], [1, 0]], "b": [[0, 0], [0, float("nan")]], "q": [0, 0]}):
+        path = tmp_path / "p.json"
+        path.write_text(json.dumps({**doc, "order2": bad}))
+        with pytest.raises(ValueError, match=f"{path}.*order2|{path}.*'b'"):
+            TrackerParams.load(path)
