@@ -61,8 +61,8 @@ class TrackerParams:
     #: the suspension deviation as a second-order model per axis (height, pitch), fitted beside the
     #: first-order one: ``dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0 u_{k+1} + b1 u_k + w``, ``w`` of
     #: variance ``q``; ``{"a": [[a1, a2], [a1, a2]], "b": [[b0, b1], [b0, b1]], "q": [q_h, q_phi]}``.
-    #: The car's pitch answers braking as a damped spring, within a few frames and with overshoot,
-    #: which a first-order model lags. When set, ``tracked`` uses it; None: the first-order ``F``,
+    #: The car's pitch follows the achieved acceleration within a few frames (the brakes' force
+    #: builds, the spring answers), which a first-order model fitted over bumpy roads lags by seconds. When set, ``tracked`` uses it; None: the first-order ``F``,
     #: ``B``, ``Q`` (which ``tracked-imu``'s suspension row uses either way)
     order2: dict | None = None
 
