@@ -62,8 +62,9 @@ class TrackerParams:
     #: first-order one: ``dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0 u_{k+1} + b1 u_k + w``, ``w`` of
     #: variance ``q``; ``{"a": [[a1, a2], [a1, a2]], "b": [[b0, b1], [b0, b1]], "q": [q_h, q_phi]}``.
     #: The car's pitch follows the achieved acceleration within a few frames (the brakes' force
-    #: builds, the spring answers), which a first-order model fitted over bumpy roads lags by seconds. When set, ``tracked`` uses it; None: the first-order ``F``,
-    #: ``B``, ``Q`` (which ``tracked-imu``'s suspension row uses either way)
+    #: builds, the spring answers), which a first-order model fitted over bumpy roads lags by
+    #: seconds. When set, ``tracked`` uses it; None: the first-order ``F``, ``B``, ``Q`` (which
+    #: ``tracked-imu``'s suspension row uses either way)
     order2: dict | None = None
 
     @classmethod
@@ -287,6 +288,7 @@ class PoseTracker:
         self._level, self._dev, self._p0 = level, dev, p0
         self._mode_q = [f.Q.copy() for f in filters]  # each mode's process noise without the acceleration's part
         self._b_dev = B[dev]  # per axis, the gains of this frame's and the last frame's acceleration
+        self._gain_noise = m.accel_noise if self.params.order2 is None else m.accel_noise_order2
         self._last_accel = 0.0
         self.noise.reset()
         self.initialised = False
@@ -323,12 +325,11 @@ class PoseTracker:
             for f in imm.filters:
                 f.R = R
         # the model's forced step this frame, times accel_noise: the uncertainty of the fitted gains
-        gain_noise = self.modes.accel_noise if self.params.order2 is None else self.modes.accel_noise_order2
-        g = gain_noise * (self._b_dev @ u)[:, 0]
         excite = np.zeros(len(self._p0))
-        excite[self._dev] = g ** 2
+        excite[self._dev] = (self._gain_noise * (self._b_dev @ u)[:, 0]) ** 2
+        excite = np.diag(excite)
         for f, q in zip(imm.filters, self._mode_q):
-            f.Q = q + np.diag(excite)
+            f.Q = q + excite
         imm.predict(u=u)
         if measured:
             nis, fused = fuse(imm, z, R, self.gate)
