@@ -16,7 +16,10 @@ lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit'
 ``--pose-offset DH_M DPITCH_DEG`` adds a constant error to the pose given, to see how the lanes
 move with it); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
 ``|error|`` [m], missing frames, the mean signed error, the jitter: the standard deviation of
-the error's change from one evaluated frame to the next, the noise a controller steers by, and over
+the error's change from one evaluated frame to the next (a missing frame breaks the sequence), the
+noise a controller steers by, split into its jumps (the share of changes over 0.25 m: a frame whose
+lines all moved, or a ghost taken as the left or right line) and the jitter of the other changes;
+over
 the bend frames (curvature above 1/300 1/m 10 m ahead) the mean signed error towards the bend's
 outside: negative, the detected centre lies towards the inside and the car cuts the bend by about
 that much), the identity flips over the compared frames (the true line nearest at 8 m to the detected
@@ -92,9 +95,9 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
     agent = agents.create(agent or oracle_for(name), scenario=sc, dt=1.0 / sc.policy_hz)
     pipe.reset()
     agent.reset()
-    from .perception_measures import ClosedLoopMeasures, bend_sign, count_flips
+    from .perception_measures import ClosedLoopMeasures, bend_sign, count_flips, jitter_split
 
-    errors, outward, sides, missing, k = [], [], [], 0, 0
+    errors, seq, outward, sides, missing, k = [], [], [], [], 0, 0
     tracked = lanes == "tracked"
 
     def act(obs, info):
@@ -108,8 +111,10 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
                 c = ego_centreline(lines) if not det.error else None
                 if c is None:
                     missing += 1
+                    seq.append(math.nan)
                 else:
                     errors.append(c.x_at(y_eval) - truth)
+                    seq.append(errors[-1])
                     outward_sign = bend_sign(env.road, float(info["s"]))
                     if outward_sign:
                         outward.append(errors[-1] * outward_sign)
@@ -121,19 +126,27 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
 
     ended = drive(env, seed, act).terminated
     e = np.abs(np.array(errors))
+    jit = jitter_split(seq)
     return {"scenario": sc.name, "frames": len(errors) + missing, "missing": missing, "oracle_left_road": bool(ended),
             "mean_abs_m": float(e.mean()) if e.size else float("nan"),
             "p95_abs_m": float(np.percentile(e, 95)) if e.size else float("nan"),
             "mean_signed_m": float(np.mean(errors)) if errors else float("nan"),
-            "jitter_m": float(np.std(np.diff(errors))) if len(errors) > 2 else float("nan"),
+            "jitter_m": _or_nan(jit["jitter"]), "jump_rate": _or_nan(jit["jump_rate"]),
+            "jitter_smooth_m": _or_nan(jit["jitter_smooth"]),
             "bend_frames": len(outward), "bend_outward_m": float(np.mean(outward)) if outward else float("nan"),
             "identity_flips": count_flips(sides), "abs_errors": e.tolist()}
+
+
+def _or_nan(v) -> float:
+    return float("nan") if v is None else float(v)
 
 
 def main(argv=None) -> int:
     from perception.detector import create
     from perception.plugins import parse_kwargs
     from scenarios import list_scenarios
+
+    from .perception_measures import JUMP_M
 
     p = argparse.ArgumentParser(prog="python -m evaluation.centre_error", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -167,11 +180,13 @@ def main(argv=None) -> int:
     shift = f" {a.pose_offset[0]:+g} m {a.pose_offset[1]:+g} deg" if isinstance(det, PoseOffset) else ""
     print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}{shift}, lanes {a.lanes}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] | "
-          "bend frames | outward in bends [m] | identity flips |\n|---|---|---|---|---|---|---|---|---|---|")
+          f"jumps > {JUMP_M:g} m | jitter of the rest [m] | bend frames | outward in bends [m] | identity flips |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         left = " (the oracle left the road: a shorter drive)" if r["oracle_left_road"] else ""
         print(f"| {r['scenario']}{left} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
-              f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} | {r['bend_frames']} | {r['bend_outward_m']:+.3f} | "
+              f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} | {100 * r['jump_rate']:.2f} % | {r['jitter_smooth_m']:.4f} | "
+              f"{r['bend_frames']} | {r['bend_outward_m']:+.3f} | "
               f"{r['identity_flips']} |")
     allerr = np.concatenate([r["abs_errors"] for r in rows]) if rows else np.zeros(0)
     print(f"\nall frames: mean |error| {allerr.mean():.3f} m over {allerr.size} frames "

@@ -10,6 +10,12 @@ steer the car. Per episode, over every frame and per frame class:
   from the lanes (:func:`perception.centreline.ego_centreline`, lanes of p >= 0.5) against the
   true centre, at 8 m and at pure pursuit's lookahead (0.6 s x speed, 8-25 m);
 * ``centre_jitter_8m``: the standard deviation of that error's change between frames [m];
+  ``centre_jump_rate``: the share of those changes over :data:`JUMP_M` (a frame whose lines all
+  moved, or where a ghost became the agent's left or right: the true centre moves a few cm a frame),
+  and ``centre_jitter_smooth_8m``: the jitter of the other changes. A few jumps make most of a
+  jitter (CLGo's raw lanes along the oracle's path on hard/tight_curves: 0.127 m, 0.031 m without
+  its 4 jumps in 799 changes), and a lane tracker's gate takes them out where smoothing the rest
+  would lag the bends;
 * ``bend_outward_8m`` / ``bend_outward_la``: over the bend frames, the mean *signed* centre error
   towards the bend's outside [m] (negative: towards its inside). A detector that draws a bend's
   near part too straight or too tight moves the agents' target sideways in every frame of the bend,
@@ -53,6 +59,21 @@ CLASSES = ("straight", "bend", "crest_dip")
 BEND_AHEAD_M = 10.0  # a frame's class is the road's this far ahead of the car
 CREST_GRADE_RATE = 5e-4  # [1/m]
 MIN_PROB = 0.5
+JUMP_M = 0.25  # [m] a centre error's change between frames above this is a jump, not jitter
+
+
+def jitter_split(errors, jump_m: float = JUMP_M) -> dict:
+    """The jitter of consecutive centre ``errors`` (NaN breaks the sequence) split into its jumps
+    (changes over ``jump_m``) and the rest: ``jitter`` (std of every change), ``jump_rate`` (the
+    share of changes that are jumps), ``jitter_smooth`` (std of the others). None where fewer than
+    two changes exist."""
+    d = np.diff(np.asarray(errors, float))
+    d = d[np.isfinite(d)]
+    if len(d) < 2:
+        return {"jitter": None, "jump_rate": None, "jitter_smooth": None}
+    small = np.abs(d) <= jump_m
+    return {"jitter": float(np.std(d)), "jump_rate": float(np.mean(~small)),
+            "jitter_smooth": float(np.std(d[small])) if small.sum() >= 2 else None}
 
 
 def lookahead_m(speed: float) -> float:
@@ -188,10 +209,10 @@ class ClosedLoopMeasures:
 
         e = e8.copy()
         e[~m] = np.nan
-        d = np.diff(e)  # consecutive frames of the class only
-        d = d[np.isfinite(d)]
+        jit = jitter_split(e)  # consecutive frames of the class only
         return {"frames": int(m.sum()), "centre_err_8m": mean_abs(e8), "centre_err_la": mean_abs(ela),
-                "centre_jitter_8m": float(np.std(d)) if len(d) >= 2 else None,
+                "centre_jitter_8m": jit["jitter"], "centre_jump_rate": jit["jump_rate"],
+                "centre_jitter_smooth_8m": jit["jitter_smooth"],
                 "bend_outward_8m": mean_outward(e8), "bend_outward_la": mean_outward(ela),
                 "ghost_rate": float(ghost[m].mean()) if m.any() else None,
                 "missing": float(np.mean(~np.isfinite(e8[m]))) if m.any() else None}

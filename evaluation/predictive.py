@@ -53,6 +53,8 @@ MEASURES = (
     ("centre_err_8m", lambda e: _pre(e, "centre_err_8m"), False),
     ("centre_err_la", lambda e: _pre(e, "centre_err_la"), False),
     ("centre_jitter_8m", lambda e: _pre(e, "centre_jitter_8m"), False),
+    ("centre_jump_rate", lambda e: _pre(e, "centre_jump_rate"), False),
+    ("centre_jitter_smooth_8m", lambda e: _pre(e, "centre_jitter_smooth_8m"), False),
     ("bend_centre_err_8m", lambda e: _bend(e, "centre_err_8m"), False),
     ("bend_outward_la_abs", lambda e: _abs(_bend(e, "bend_outward_la")), False),
     ("ghost_rate", lambda e: _pre(e, "ghost_rate"), False),

@@ -170,6 +170,26 @@ def test_closed_loop_measures_count_ghosts_flips_and_centre_errors():
     assert shifted["centre_err_8m"] == pytest.approx(0.2, abs=1e-6) and shifted["centre_jitter_8m"] < 1e-9
 
 
+def test_the_centre_jitter_is_split_into_its_jumps_and_the_rest():
+    """A centre error of 2 cm noise with one frame 1.5 m off (a frame whose lines all moved): the
+    jitter is mostly that frame's two changes, which the jump rate counts, and the jitter of the
+    rest is the noise's own; a missing frame (NaN) breaks the sequence instead of making a change."""
+    from evaluation.perception_measures import jitter_split
+
+    rng = np.random.default_rng(3)
+    e = 0.02 * rng.standard_normal(400)
+    noise = float(np.std(np.diff(e)))
+    e[200] += 1.5
+    s = jitter_split(e)
+    assert s["jitter"] > 3 * noise
+    assert s["jump_rate"] == pytest.approx(2 / 399)
+    assert s["jitter_smooth"] == pytest.approx(noise, rel=0.05)
+    e[200] = np.nan
+    gap = jitter_split(e)
+    assert gap["jump_rate"] == 0 and gap["jitter"] == pytest.approx(noise, rel=0.05)
+    assert jitter_split([0.1, np.nan, 0.2]) == {"jitter": None, "jump_rate": None, "jitter_smooth": None}
+
+
 def test_closed_loop_measures_tell_a_bend_cut_from_one_run_wide():
     """Lanes drawn 0.2 m to the right of the truth are 0.2 m towards the outside of a left bend and
     0.2 m towards the inside of a right one (hard/tight_curves: left at s = 206 m, right at 435 m);
