@@ -51,6 +51,20 @@ def simulate(names, detector, every: int):
     return traces, np.array(errors)
 
 
+def regression_rows(traces, axis: int, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The deviation model's regression over every trace, for ``axis`` (0 height, 1 pitch):
+    ``Y = dev_{k+1}`` against ``X`` = ``[dev_k, u_{k+1}]`` (``order`` 1) or ``[dev_k, dev_{k-1},
+    u_{k+1}, u_k]`` (``order`` 2); rows never span two traces."""
+    X, Y = [], []
+    for rows, _ in traces:
+        e, u = rows[:, axis], rows[:, 2]
+        n = len(e)
+        lag = [e[order - 1 - j: n - 1 - j] for j in range(order)] + [u[order - j: n - j] for j in range(order)]
+        X.append(np.column_stack(lag))
+        Y.append(e[order:])
+    return np.vstack(X), np.concatenate(Y)
+
+
 def fit(traces, level_std=(0.002, math.radians(0.05))):
     """Per axis ``dev_{k+1} = a dev_k + b u_k + w`` by least squares; ``Q`` from the residuals.
 
@@ -59,12 +73,7 @@ def fit(traces, level_std=(0.002, math.radians(0.05))):
     dt = traces[0][1]
     F, B, q = np.eye(4), np.zeros((4, 1)), np.zeros(4)
     for axis in (0, 1):
-        X, Y = [], []
-        for rows, _ in traces:
-            e, u = rows[:, axis], rows[:, 2]
-            X.append(np.column_stack([e[:-1], u[1:]]))
-            Y.append(e[1:])
-        X, Y = np.vstack(X), np.concatenate(Y)
+        X, Y = regression_rows(traces, axis, order=1)
         (a, b), *_ = np.linalg.lstsq(X, Y, rcond=None)
         F[2 * axis + 1, 2 * axis + 1] = a
         B[2 * axis + 1, 0] = b
@@ -89,12 +98,7 @@ def fit_order2(traces) -> dict:
 
     a, b, q = [], [], []
     for axis in (0, 1):
-        X, Y = [], []
-        for rows, _ in traces:
-            e, u = rows[:, axis], rows[:, 2]
-            X.append(np.column_stack([e[1:-1], e[:-2], u[2:], u[1:-1]]))
-            Y.append(e[2:])
-        X, Y = np.vstack(X), np.concatenate(Y)
+        X, Y = regression_rows(traces, axis, order=2)
         c, *_ = np.linalg.lstsq(X, Y, rcond=None)
         scale = max(1.4826 * float(np.median(np.abs(Y - X @ c))), 1e-12)
         c = least_squares(lambda c: (Y - X @ c) / scale, c, loss="huber", f_scale=1.345).x
