@@ -2,6 +2,7 @@
 
     python -m evaluation.tracker_replay RUN [RUN ...] [--pose predicted] [--json out.json]
     python -m evaluation.tracker_replay RUN --imu-param q_road_rate=0.03 --imu-param bump_gain=30
+    python -m evaluation.tracker_replay RUN --mode smooth_dev=0.03
 
 Every episode's trace holds what the pose trackers are given each frame: the detector's raw pose
 estimate (``pitch_est``, ``height_est``), the acceleration the tyres achieved (``accel``) and the
@@ -97,10 +98,11 @@ def oracle_model_rms(truth: np.ndarray, raw: np.ndarray, order: int = 2) -> floa
     return math.degrees(float(np.sqrt(np.mean((out - x) ** 2))))
 
 
-def replay(episode: dict, mount: tuple[float, float], models=None, imu_params=None) -> dict | None:
+def replay(episode: dict, mount: tuple[float, float], models=None, imu_params=None, modes=None) -> dict | None:
     """Pitch RMS errors [deg] of the raw estimate and both trackers on one episode (None: no inputs).
     ``mount``: the calibration the trackers relax to (:func:`calibration`); ``models``: :func:`noise_models`'s answer for the episode's detector (made here when None);
-    ``imu_params``: the ``tracked-imu`` filter's :class:`perception.imu_tracker.ImuTrackerParams` (None: its defaults)."""
+    ``imu_params``: the ``tracked-imu`` filter's :class:`perception.imu_tracker.ImuTrackerParams` (None: its defaults);
+    ``modes``: the ``tracked`` filter's :class:`perception.tracker.Modes` (None: its defaults)."""
     from perception.imu_tracker import ImuPoseTracker, ImuTrackerParams
     from perception.ride_height_tracker import RideHeightPoseTracker
     from perception.tracker import PoseTracker
@@ -113,7 +115,7 @@ def replay(episode: dict, mount: tuple[float, float], models=None, imu_params=No
     truth = lagged(np.asarray(tr["pitch_true"], float), first)
     raw = np.asarray(tr["pitch_est"], float)
     params, imu_noise = models or noise_models(episode)
-    vision = PoseTracker(params)
+    vision = PoseTracker(params) if modes is None else PoseTracker(params, modes=modes)
     imu = ImuPoseTracker(imu_params or ImuTrackerParams(), fitted_noise=imu_noise)
     rh = RideHeightPoseTracker(fitted_noise=imu_noise) if "rh_pitch" in tr and "rh_height" in tr else None
     for f in (vision, imu, rh):
@@ -161,7 +163,7 @@ def traced_episodes(run: str, pose: str):
             continue  # set aside or unreadable: the run's resume deals with it, not a replay
 
 
-def report(episodes, pose: str = "predicted", imu_params=None) -> list[dict]:
+def report(episodes, pose: str = "predicted", imu_params=None, modes=None) -> list[dict]:
     per = defaultdict(list)
     cal, models = {}, {}
     for e in episodes:
@@ -174,7 +176,7 @@ def report(episodes, pose: str = "predicted", imu_params=None) -> list[dict]:
         det = json.dumps([e["detector"], (e.get("config") or {}).get("detector_args")], sort_keys=True)
         if det not in models:
             models[det] = noise_models(e)
-        r = replay(e, cal[where], models[det], imu_params)
+        r = replay(e, cal[where], models[det], imu_params, modes)
         if r is not None:
             per[sc].append(r)
     rows = []
@@ -210,28 +212,43 @@ def text(name: str, rows: list[dict]) -> str:
 def imu_params_from(items: list[str]):
     """``["q_road_rate=0.03", "stay=0.98,0.8,0.8"]`` -> the default ImuTrackerParams with those fields
     (None for no items); an unknown field or a value that is not a number is a ValueError naming it."""
-    import dataclasses
-
     from perception.imu_tracker import ImuTrackerParams
+
+    return fields_from(ImuTrackerParams, items, "--imu-param")
+
+
+def modes_from(items: list[str]):
+    """``["smooth_dev=0.03"]`` -> ``tracked``'s default :class:`perception.tracker.Modes` with those
+    fields (None for no items), refused as :func:`imu_params_from` refuses."""
+    from perception.tracker import Modes
+
+    return fields_from(Modes, items, "--mode")
+
+
+def fields_from(cls, items: list[str], flag: str):
+    """The dataclass ``cls``'s defaults with the ``NAME=VALUE`` ``items`` changed (None for none);
+    a ValueError naming ``flag`` and the item for an unknown field, a value that is not a finite
+    number, or a tuple of the wrong length."""
+    import dataclasses
 
     if not items:
         return None
-    defaults = ImuTrackerParams()
-    fields = {f.name for f in dataclasses.fields(ImuTrackerParams)}
+    defaults = cls()
+    fields = {f.name for f in dataclasses.fields(cls)}
     changes = {}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep or name not in fields:
-            raise ValueError(f"--imu-param {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(fields))}")
+            raise ValueError(f"{flag} {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(fields))}")
         try:
             parts = [float(v) for v in value.split(",")]
         except ValueError:
-            raise ValueError(f"--imu-param {item!r}: the value must be a number (a tuple as comma-separated numbers)") from None
+            raise ValueError(f"{flag} {item!r}: the value must be a number (a tuple as comma-separated numbers)") from None
         old = getattr(defaults, name)
         if isinstance(old, tuple) != (len(parts) > 1) or (isinstance(old, tuple) and len(parts) != len(old)):
-            raise ValueError(f"--imu-param {item!r}: {name} is {'a tuple of ' + str(len(old)) if isinstance(old, tuple) else 'one number'}")
+            raise ValueError(f"{flag} {item!r}: {name} is {'a tuple of ' + str(len(old)) if isinstance(old, tuple) else 'one number'}")
         if not all(math.isfinite(v) for v in parts):
-            raise ValueError(f"--imu-param {item!r}: the value must be finite")
+            raise ValueError(f"{flag} {item!r}: the value must be finite")
         changes[name] = tuple(parts) if isinstance(old, tuple) else (int(parts[0]) if isinstance(old, int) else parts[0])
     return dataclasses.replace(defaults, **changes)
 
@@ -249,12 +266,16 @@ def _main(argv=None) -> int:
     p.add_argument("--imu-param", action="append", default=[], metavar="NAME=VALUE",
                    help="replay tracked-imu with this ImuTrackerParams field changed (repeatable; a tuple "
                         "as comma-separated numbers)")
+    p.add_argument("--mode", action="append", default=[], metavar="NAME=VALUE",
+                   help="replay tracked with this field of its motion modes (perception.tracker.Modes) changed "
+                        "(repeatable), e.g. smooth_dev=0.03")
     a = p.parse_args(argv)
     try:
         imu_params = imu_params_from(a.imu_param)
+        modes = modes_from(a.mode)
     except ValueError as e:
         p.error(str(e))
-    return per_run(a.runs, lambda run: report(traced_episodes(run, a.pose), a.pose, imu_params), text, a.json,
+    return per_run(a.runs, lambda run: report(traced_episodes(run, a.pose), a.pose, imu_params, modes), text, a.json,
                    f"no {a.pose} episodes with the trackers' inputs in their traces in the runs given (runs "
                    f"recorded before the trace carried {', '.join(NEEDS[:4])} cannot be replayed)")
 

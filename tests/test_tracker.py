@@ -302,6 +302,29 @@ def test_a_replay_takes_the_imu_filters_parameters_from_the_command_line(capsys)
         assert e.value.code == 2 and says in capsys.readouterr().err
 
 
+def test_a_replay_takes_the_vision_filters_modes_from_the_command_line(capsys):
+    """``--mode NAME=VALUE`` replays ``tracked`` with that field of its motion modes changed: a
+    smooth mode as loose as the rough one follows the raw estimate more closely than the fitted
+    one; ``tracked-imu`` is untouched. A bad field or value is refused in one line, exit 2."""
+    from evaluation.episode import run_episode
+    from evaluation.jobs import Job
+    from evaluation.tracker_replay import calibration, main, modes_from, noise_models, replay
+
+    m = modes_from(["smooth_dev=0.03", "stay=0.98,0.8,0.8"])
+    assert (m.smooth_dev, m.stay, m.rough_dev) == (0.03, (0.98, 0.8, 0.8), 30.0) and modes_from([]) is None
+    res = run_episode(Job("flat_straight", "oracle-2d", "predicted", 0, 0, detector_args=(("pose_noise_pitch_deg", 0.2),),
+                          max_steps=120), image_size=(48, 64))
+    models = noise_models(res)
+    plain = replay(res, calibration(res), models)
+    loose = replay(res, calibration(res), models, modes=modes_from(["smooth_dev=30", "stay=0.5,0.5,0.5"]))
+    assert abs(loose["tracked"] - loose["raw"]) < abs(plain["tracked"] - plain["raw"])
+    assert loose["tracked-imu"] == plain["tracked-imu"]
+    for bad, says in (("nope=1", "NAME one of"), ("smooth_dev=inf", "finite")):
+        with pytest.raises(SystemExit) as e:
+            main(["results/none", "--mode", bad])
+        assert e.value.code == 2 and says in capsys.readouterr().err
+
+
 def _spring_pitch(u, dt=0.05, f_hz=1.2, zeta=0.4, gain=(0.004, math.radians(0.4)), sub=20):
     """A damped spring's deviation (height m, pitch rad) answering the acceleration ``u`` [m/s^2]
     per frame, as the car's suspension does (``gain``: the static deviation per m/s^2)."""
