@@ -70,7 +70,7 @@ class CurveSpeedAgent(PurePursuitAgent):
     def __init__(self, scenario=None, dt: float = 0.05, a_lat_max: float = 2.5, preview_min_m: float = 20.0,
                  preview_max_m: float = 80.0, decel_mps2: float = 2.5, min_speed_mps: float = 5.0,
                  hold_s: float = 2.0, window_m: float = 24.0, offset_integral_gain: float = 0.03,
-                 turn_margin: float = 0.9, **kw):
+                 turn_margin: float = 0.9, offset_integral_leak_s: float = 4.0, **kw):
         if not 0 < a_lat_max <= 10 or not 0 < decel_mps2 <= 8:
             raise ValueError(f"curve-speed: a_lat_max must be in (0, 10] and decel_mps2 in (0, 8], "
                              f"got {a_lat_max}, {decel_mps2}")
@@ -82,7 +82,10 @@ class CurveSpeedAgent(PurePursuitAgent):
         self.min_speed, self.cap_hold_s, self.half_window = min_speed_mps, hold_s, window_m / 2
         if not (math.isfinite(turn_margin) and 0 < turn_margin <= 1.5):
             raise ValueError(f"curve-speed: turn_margin must be in (0, 1.5], got {turn_margin}")
+        if not offset_integral_leak_s > 0:  # inf: a pure integral
+            raise ValueError(f"curve-speed: offset_integral_leak_s must be > 0 (inf: no leak), got {offset_integral_leak_s}")
         self.k_int, self.turn_margin = offset_integral_gain, turn_margin
+        self.int_keep = math.exp(-dt / offset_integral_leak_s)  # the integral's share kept over a frame
         super().__init__(scenario, dt, **kw)
 
     def reset(self) -> None:
@@ -158,11 +161,14 @@ class CurveSpeedAgent(PurePursuitAgent):
 
     def steering(self, c, speed: float) -> float:
         # pure pursuit, plus an integral of the centreline's offset beside the centre of gravity: at
-        # speed in a tight bend the tyres' slip carries the car outwards by a steady 0.1-0.2 m
+        # speed in a tight bend the tyres' slip carries the car outwards by a steady 0.1-0.2 m. It
+        # leaks (time constant offset_integral_leak_s): a pure integral of a detector's few cm of
+        # near-field bias through a 20 s bend winds up and carries the car off centre for seconds
+        # after the bend's exit
         delta = super().steering(c, speed)
         q = c.near_quadratic  # a quadratic: a line would read the bend itself as an offset
         cg_offset = float(np.polyval(q, -self.vehicle.camera_x_m)) if q is not None else float(c.x[0])
-        self.offset_integral = float(np.clip(self.offset_integral + cg_offset * self.dt, -2.0, 2.0))
+        self.offset_integral = float(np.clip(self.int_keep * self.offset_integral + cg_offset * self.dt, -2.0, 2.0))
         return delta - self.k_int * self.speed_schedule(speed) * self.offset_integral
 
     def saturation_cap(self) -> float:

@@ -129,6 +129,35 @@ def test_curve_speed_caps_the_speed_by_the_turn_its_wheels_are_making():
         agents.create("curve-speed", turn_margin=0.0)
 
 
+def test_curve_speed_s_offset_integral_forgets_a_bend_within_its_leak_time():
+    """The integral of the offset beside the centre of gravity leaks with its time constant: a
+    steady perceived offset of 0.1 m settles at 0.1 m x the time constant instead of winding up,
+    and once the offset is gone it decays by e in one time constant (a pure integral, ``inf``,
+    would keep it); a time constant that is not positive is refused."""
+    import agents
+    from perception.centreline import Y_GRID, Centreline
+
+    def drive(a, offset, frames):
+        c = Centreline(Y_GRID, np.full(len(Y_GRID), offset), 3.5)
+        for _ in range(frames):
+            a.steering(c, 20.0)
+        return a.offset_integral
+
+    a = agents.create("curve-speed", scenario=scenarios.load("hard/tight_curves"), dt=0.05)
+    a.reset()
+    keep = math.exp(-0.05 / 4.0)
+    assert drive(a, 0.1, 400) == pytest.approx(0.1 * 0.05 * (1 - keep ** 400) / (1 - keep), rel=1e-9)  # ~0.4 m s
+    settled = a.offset_integral
+    assert drive(a, 0.0, 80) == pytest.approx(settled * math.exp(-1.0), rel=1e-6)  # 4 s later
+    pure = agents.create("curve-speed", scenario=scenarios.load("hard/tight_curves"), dt=0.05,
+                         offset_integral_leak_s=math.inf)
+    pure.reset()
+    assert drive(pure, 0.1, 400) == pytest.approx(2.0)  # wound up to its clip
+    assert drive(pure, 0.0, 80) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="offset_integral_leak_s"):
+        agents.create("curve-speed", offset_integral_leak_s=0.0)
+
+
 def bend_job(tmp_path, name: str, duration_s: float, straight_m: float, start_s_m: float, speed_profile) -> "run_eval.Job":
     """An oracle-driven curve-speed episode on a two-lane road: ``straight_m`` of straight, then a
     600 m bend of 100 m radius; the car starts at ``start_s_m`` with ``speed_profile``."""
