@@ -12,7 +12,8 @@ the detector runs with the true camera pose (``--pose``: another source; the fra
 so two sources' rows differ by the pose alone), and the ego-lane centreline that the agents steer by
 (:func:`perception.centreline.ego_centreline`, from the lanes of probability >= 0.5, as the agents take
 them) is compared with the true centre of the ego lane (``info["ego_centre"]``). The error is their
-lateral difference at ``Y = 8 m`` (``--y``: another distance, e.g. pure pursuit's lookahead;
+lateral difference at ``Y = 8 m`` (``--y``: another distance, or ``lookahead``: pure pursuit's
+lookahead at each frame's speed, where the default suite's agent aims;
 ``--pose-offset DH_M DPITCH_DEG`` adds a constant error to the pose given, to see how the lanes
 move with it); a frame where the detector gives no centreline counts as missing. Prints one row per scenario (mean and 95th percentile of
 ``|error|`` [m], missing frames, the mean signed error, the jitter: the standard deviation of
@@ -41,6 +42,27 @@ from perception.types import LANE_MODES
 
 Y_EVAL = 8.0  # [m]
 MIN_PROB = 0.5  # the agents steer by the lanes of at least this probability (agents.base.LaneAgent)
+
+
+def pursuit_lookahead(speed: float) -> float:
+    """Pure pursuit's lookahead [m] ahead of the camera at ``speed`` [m/s], with its default
+    arguments (``agents.pure_pursuit.PurePursuitAgent``): the distance the default suite's agent steers by."""
+    import inspect
+
+    from agents.pure_pursuit import PurePursuitAgent
+
+    d = {k: v.default for k, v in inspect.signature(PurePursuitAgent.__init__).parameters.items()}
+    return min(max(d["lookahead_gain"] * speed, d["min_lookahead"]), d["max_lookahead"])
+
+
+def parse_y(text: str) -> float | None:
+    """``--y``: a distance [m], or ``lookahead`` (None: pure pursuit's lookahead at each frame's speed)."""
+    if text == "lookahead":
+        return None
+    y = float(text)
+    if not (math.isfinite(y) and y > 0):
+        raise argparse.ArgumentTypeError(f"--y must be a positive distance [m] or 'lookahead', got {text!r}")
+    return y
 
 
 def true_centre_x(info: dict, y: float = Y_EVAL) -> float:
@@ -79,7 +101,7 @@ class PoseOffset:
         return self._detector.detect(frame, pose)
 
 
-def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = Y_EVAL, pose: str = "gt",
+def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | None = Y_EVAL, pose: str = "gt",
                     agent: str | None = None, lanes: str = "raw") -> dict:
     import agents
     from perception.centreline import ego_centreline
@@ -103,7 +125,8 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
     def act(obs, info):
         nonlocal missing, k
         compare = k % every == 0
-        truth = true_centre_x(info, y_eval) if compare else math.nan
+        y = pursuit_lookahead(float(info["speed"])) if y_eval is None else y_eval
+        truth = true_centre_x(info, y) if compare else math.nan
         if np.isfinite(truth) or tracked:
             det = pipe(obs, info)  # a lane tracker must see every frame
             if np.isfinite(truth):
@@ -113,7 +136,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
                     missing += 1
                     seq.append(math.nan)
                 else:
-                    errors.append(c.x_at(y_eval) - truth)
+                    errors.append(c.x_at(y) - truth)
                     seq.append(errors[-1])
                     outward_sign = bend_sign(env.road, float(info["s"]))
                     if outward_sign:
@@ -134,7 +157,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float = 
             "jitter_m": _or_nan(jit["jitter"]), "jump_rate": _or_nan(jit["jump_rate"]),
             "jitter_smooth_m": _or_nan(jit["jitter_smooth"]),
             "bend_frames": len(outward), "bend_outward_m": float(np.mean(outward)) if outward else float("nan"),
-            "identity_flips": count_flips(sides), "abs_errors": e.tolist()}
+            "identity_flips": count_flips(sides), "abs_errors": e.tolist(), "signed_errors": [float(v) for v in seq]}
 
 
 def _or_nan(v) -> float:
@@ -155,7 +178,9 @@ def main(argv=None) -> int:
     p.add_argument("--scenarios", nargs="+", default=list_scenarios())
     p.add_argument("--every", type=int, default=2, help="evaluate every N-th camera frame")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--y", type=float, default=Y_EVAL, help="the distance ahead [m] at which the centre is compared")
+    p.add_argument("--y", type=parse_y, default=Y_EVAL,
+                   help="the distance ahead [m] at which the centre is compared, or 'lookahead': pure pursuit's "
+                        "lookahead at each frame's speed (0.6 s of travel, 8-25 m), where the default suite's agent aims")
     p.add_argument("--pose", default="gt", choices=POSE_SOURCES,
                    help="the pose the detector is given (the car is driven by the oracle whatever it is)")
     p.add_argument("--agent", choices=("oracle", "oracle-curve-speed"),
@@ -178,7 +203,8 @@ def main(argv=None) -> int:
     rows = [scenario_errors(s, det, a.every, a.seed, a.y, a.pose, a.agent, a.lanes)
             for s in tqdm(a.scenarios, desc="scenarios")]
     shift = f" {a.pose_offset[0]:+g} m {a.pose_offset[1]:+g} deg" if isinstance(det, PoseOffset) else ""
-    print(f"ego-lane centre error at Y = {a.y:g} m, detector {a.detector}, pose {a.pose}{shift}, lanes {a.lanes}\n")
+    where = "pure pursuit's lookahead" if a.y is None else f"Y = {a.y:g} m"
+    print(f"ego-lane centre error at {where}, detector {a.detector}, pose {a.pose}{shift}, lanes {a.lanes}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] | "
           f"jumps > {JUMP_M:g} m | jitter of the rest [m] | bend frames | outward in bends [m] | identity flips |\n"
           "|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -194,7 +220,7 @@ def main(argv=None) -> int:
     if a.json:
         from pathlib import Path
 
-        Path(a.json).write_text(json.dumps([{k: v for k, v in r.items() if k != "abs_errors"} for r in rows], indent=1))
+        Path(a.json).write_text(json.dumps([{k: v for k, v in r.items() if k not in ("abs_errors", "signed_errors")} for r in rows], indent=1))
     return 0
 
 

@@ -298,3 +298,103 @@ def test_centre_error_counts_identity_flips_along_the_oracles_path():
     flipped = scenario_errors("flat_straight", dropping, every=10, seed=0)
     assert clean["identity_flips"] == 0
     assert flipped["identity_flips"] == dropping.calls - 1
+
+
+def test_centre_error_y_is_a_distance_or_pure_pursuits_lookahead():
+    """``--y lookahead`` compares at pure pursuit's lookahead (0.6 s of travel, 8-25 m); a distance
+    must be positive and finite."""
+    import argparse
+
+    import pytest
+
+    from evaluation.centre_error import parse_y, pursuit_lookahead
+
+    assert parse_y("lookahead") is None and parse_y("15") == 15.0
+    assert (pursuit_lookahead(5.0), pursuit_lookahead(25.0), pursuit_lookahead(60.0)) == (8.0, 15.0, 25.0)
+    for bad in ("-1", "0", "nan", "inf"):
+        with pytest.raises(argparse.ArgumentTypeError, match="--y"):
+            parse_y(bad)
+
+
+def test_gate_flags_a_candidate_whose_centre_moves_and_passes_equal_weights(tmp_path):
+    """``evaluation.gate``: a candidate whose lane centre sits 1 cm further from the truth on every
+    frame is a predicted loss with an interval that excludes 0, and so is one that loses frames;
+    the shipped weights against themselves differ by exactly 0 and pass (exit 0)."""
+    import json
+
+    from evaluation.gate import block_bootstrap, main, paired_row
+
+    rng = np.random.default_rng(0)
+    base = np.cumsum(rng.normal(0, 0.003, 400)) * 0.2 + 0.02  # correlated, positive
+    worse = paired_row("s", "gt", {"signed_errors": base}, {"signed_errors": base + 0.01}, 20.0, 1, 0.003)
+    assert worse["loss"] and abs(worse["delta_abs_m"] - 0.01) < 1e-9 and worse["interval_m"][0] > 0
+    same = paired_row("s", "gt", {"signed_errors": base}, {"signed_errors": base.copy()}, 20.0, 1, 0.003)
+    assert not same["loss"] and same["delta_abs_m"] == 0.0
+    lost = base.copy()
+    lost[::10] = np.nan
+    assert paired_row("s", "gt", {"signed_errors": base}, {"signed_errors": lost}, 20.0, 1, 0.003)["loss"]
+    # blocks carry the series' correlation: a random walk's interval is wider with 2 s blocks than with single frames
+    walk = np.cumsum(rng.normal(0, 0.01, 400))
+    lo1, hi1 = block_bootstrap(walk, 1)
+    lo40, hi40 = block_bootstrap(walk, 40)
+    assert hi40 - lo40 > 2 * (hi1 - lo1) and lo40 < walk.mean() < hi40
+
+    out = tmp_path / "gate.json"
+    shipped = "perception/clgo/weights/clgo.pt"
+    assert main([shipped, "--base", shipped, "--scenarios", "flat_straight", "--pose", "gt", "--every", "40",
+                 "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["delta_abs_m"] == 0.0 and row["paired"] == row["frames"] > 0
+
+
+def test_gate_refuses_bad_input_in_one_line_before_any_drive(tmp_path, capsys):
+    """``evaluation.gate``: a missing weights file, ``--every 0``, a negative tolerance, ``--json``
+    naming a directory, a ``weights=`` detector argument and ``--y -1`` exit 2 with one line that
+    names what was wrong, before any scenario is driven."""
+    from evaluation.gate import main
+
+    shipped = "perception/clgo/weights/clgo.pt"
+    cases = [([str(tmp_path / "nope.pt")], "nope.pt"), ([shipped, "--every", "0"], "--every"),
+             ([shipped, "--tolerance-cm", "-1"], "--tolerance-cm"), ([shipped, "--json", str(tmp_path)], "--json"),
+             ([shipped, "--detector-arg", "weights=x.pt"], "weights"), ([shipped, "--y", "-1"], "--y")]
+    for argv, needle in cases:
+        try:
+            rc = main(argv + ["--scenarios", "flat_straight"])
+        except SystemExit as e:  # argparse's own errors
+            rc = e.code
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and needle in err[-1], (argv, err)
+        assert not any("scenarios:" in line for line in err), argv
+
+
+def test_gate_check_pairs_the_gates_rows_with_the_closed_loops_ab(tmp_path):
+    """``evaluation.gate_check``: each gate row meets the closed loop's paired composite difference
+    of its scenario and pose; a gate whose error changes order the loop's losses exactly has
+    Kendall's tau 1, and a Holm-significant loss the gate flagged is counted as caught."""
+    import json
+
+    from evaluation.gate_check import main, pair_rows, summary
+
+    def run(name, shift):
+        eps = [{"scenario": s, "pose": "gt", "agent": "pure-pursuit", "sweep": None, "seed": k,
+                "composite": 95.0 + shift.get(s, 0.0) + 0.01 * k} for s in ("a", "b", "c") for k in range(3)]
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps({"episodes": eps}))
+        return str(tmp_path / name)
+
+    base, cand = run("base", {}), run("cand", {"a": -2.0, "b": -0.5, "c": +0.3})
+    gate = tmp_path / "gate.json"
+    gate.write_text(json.dumps({"base": "w0.pt", "candidate": "w1.pt", "rows": [
+        {"scenario": "a", "pose": "gt", "delta_abs_m": 0.012, "loss": True},
+        {"scenario": "b", "pose": "gt", "delta_abs_m": 0.002, "loss": False},
+        {"scenario": "c", "pose": "gt", "delta_abs_m": -0.004, "loss": False}]}))
+    rows = pair_rows(base, str(gate), cand)
+    assert [round(r["loop_diff"], 6) for r in rows] == [-2.0, -0.5, 0.3]
+    assert [r["loop_loss_holm"] for r in rows] == [True, True, False]  # constant differences: p = 0
+    s = summary(rows)
+    assert s["tau"] == 1.0 and s["loop_losses"] == 2 and s["loop_losses_flagged"] == 1
+    assert s["gate_flags"] == 1 and s["gate_flags_without_loss"] == 0
+    out = tmp_path / "check.json"
+    assert main([base, f"{gate}={cand}", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["summary"]["tau"] == 1.0
+    assert main([base, f"{gate}"]) == 2  # no '=RUN'
