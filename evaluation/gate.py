@@ -2,7 +2,7 @@
 
     python -m evaluation.gate CANDIDATE [--base perception/clgo/weights/clgo.pt] [--detector clgo]
                               [--scenarios NAME ...] [--pose gt predicted] [--every 2] [--y lookahead]
-                              [--tolerance-cm 0.3] [--json gate.json]
+                              [--tolerance-cm 0.1] [--json gate.json]
 
 Each scenario (the default suite by default) is driven once by its oracle (ground truth steering:
 :func:`evaluation.centre_error.oracle_for`), and on every ``--every``-th frame both weights files
@@ -11,8 +11,11 @@ is compared with the true one at pure pursuit's lookahead (``--y``; or a fixed d
 pair the two weights frame by frame: the mean ``|error|`` of each, their difference (candidate minus
 base) with a 95 % moving-block bootstrap interval over the frames (blocks of 2 s, the errors are
 correlated over about that), and the signed means. A row whose difference exceeds
-``--tolerance-cm`` is a predicted loss in the closed loop; the exit status is 1 if any row is one,
-0 otherwise (2 on bad input).
+``--tolerance-cm`` (0.1 cm: at it the gate flagged 9 of the 11 Holm-significant losses of five
+closed-loop A/Bs, docs/training.md round 26) is a predicted loss in the closed loop; the exit
+status is 1 if any row is one, 0 otherwise (2 on bad input). A screen, not a verdict: it ranks a
+candidate's rows well, but a candidate can lose a few tenths everywhere in the loop without its
+centre moving (round 26's f3).
 
 Why this predicts the loop: the default suite's score falls with the closed loop's RMS offset from
 the lane centre, and with pure pursuit the car settles where the detected centre at the lookahead
@@ -92,8 +95,8 @@ def main(argv=None) -> int:
     p.add_argument("--every", type=int, default=2, help="compare every N-th camera frame")
     p.add_argument("--y", type=parse_y, default=None,
                    help="where the centres are compared: 'lookahead' (default) or a distance [m]")
-    p.add_argument("--tolerance-cm", type=float, default=0.3,
-                   help="a row whose mean |error| grows by more than this is a predicted loss (default 0.3 cm)")
+    p.add_argument("--tolerance-cm", type=float, default=0.1,
+                   help="a row whose mean |error| grows by more than this is a predicted loss (default 0.1 cm)")
     p.add_argument("--json", help="write the rows here")
     a = p.parse_args(argv)
     if a.every < 1:

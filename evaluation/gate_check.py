@@ -11,7 +11,8 @@ source). Then, over all rows: Kendall's tau (tau-b, ties counted) of the gate's 
 the closed loop's, signed so that 1 means a larger error always came with a lower score, with a
 95 % bootstrap interval over the rows; and how many of the closed loop's Holm-significant losses
 the gate flagged, and how many of its flags were not losses at all (the closed loop's difference
->= 0).
+>= 0). ``--tolerances-cm T ...`` recounts the flags as if the gate had been run with each
+``--tolerance-cm`` (its rows keep the differences): where to set the gate's threshold.
 """
 from __future__ import annotations
 
@@ -46,11 +47,14 @@ def pair_rows(base_run: str, gate_json: str, cand_run: str) -> list[dict]:
     return out
 
 
-def summary(rows: list[dict], boot: int = 2000, seed: int = 0) -> dict:
+def summary(rows: list[dict], boot: int = 2000, seed: int = 0, tolerance_m: float | None = None) -> dict:
     """Kendall's tau of ``-gate difference`` against the loop's difference (with a bootstrap
-    interval over the rows), and the gate's hits and false alarms on the loop's losses."""
+    interval over the rows), and the gate's hits and false alarms on the loop's losses (its flags
+    as recorded, or recounted at ``tolerance_m``)."""
     from scipy import stats
 
+    if tolerance_m is not None:
+        rows = [{**r, "gate_loss": r["gate_delta_abs_m"] > tolerance_m} for r in rows]
     x = -np.array([r["gate_delta_abs_m"] for r in rows], float)
     y = np.array([r["loop_diff"] for r in rows], float)
     tau = float(stats.kendalltau(x, y).statistic) if len(rows) >= 2 else math.nan
@@ -73,6 +77,8 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("base_run", help="run_eval.py --out directory of the gate's base weights")
     p.add_argument("pairs", nargs="+", metavar="GATE.json=RUN", help="a gate's JSON and its candidate's run")
+    p.add_argument("--tolerances-cm", type=float, nargs="+", default=[],
+                   help="also count the flags at these gate tolerances [cm]")
     p.add_argument("--json", help="write the rows and the summary here")
     a = p.parse_args(argv)
     rows = []
@@ -95,6 +101,11 @@ def main(argv=None) -> int:
           f"[{s['tau_ci95'][0]:+.2f}, {s['tau_ci95'][1]:+.2f}]; the closed loop's {s['loop_losses']} Holm-significant "
           f"losses: {s['loop_losses_flagged']} flagged by the gate; its {s['gate_flags']} flags: "
           f"{s['gate_flags_without_loss']} where the closed loop did not lose at all")
+    if a.tolerances_cm:
+        print("\n| tolerance [cm] | loop losses flagged | gate flags | flags where the loop did not lose |\n|---|---|---|---|")
+        for t in a.tolerances_cm:
+            st = summary(rows, boot=0, tolerance_m=t / 100)
+            print(f"| {t:g} | {st['loop_losses_flagged']} of {st['loop_losses']} | {st['gate_flags']} | {st['gate_flags_without_loss']} |")
     if a.json:
         from clgo_env.atomic import atomic_write_text
 

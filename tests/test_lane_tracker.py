@@ -394,6 +394,8 @@ def test_gate_check_pairs_the_gates_rows_with_the_closed_loops_ab(tmp_path):
     s = summary(rows)
     assert s["tau"] == 1.0 and s["loop_losses"] == 2 and s["loop_losses_flagged"] == 1
     assert s["gate_flags"] == 1 and s["gate_flags_without_loss"] == 0
+    strict = summary(rows, boot=0, tolerance_m=0.001)  # recounted as if the gate had been run at 0.1 cm
+    assert strict["loop_losses_flagged"] == 2 and strict["gate_flags"] == 2
     out = tmp_path / "check.json"
     assert main([base, f"{gate}={cand}", "--json", str(out)]) == 0
     assert json.loads(out.read_text())["summary"]["tau"] == 1.0
