@@ -44,17 +44,6 @@ Y_EVAL = 8.0  # [m]
 MIN_PROB = 0.5  # the agents steer by the lanes of at least this probability (agents.base.LaneAgent)
 
 
-def pursuit_lookahead(speed: float) -> float:
-    """Pure pursuit's lookahead [m] ahead of the camera at ``speed`` [m/s], with its default
-    arguments (``agents.pure_pursuit.PurePursuitAgent``): the distance the default suite's agent steers by."""
-    import inspect
-
-    from agents.pure_pursuit import PurePursuitAgent
-
-    d = {k: v.default for k, v in inspect.signature(PurePursuitAgent.__init__).parameters.items()}
-    return min(max(d["lookahead_gain"] * speed, d["min_lookahead"]), d["max_lookahead"])
-
-
 def parse_y(text: str) -> float | None:
     """``--y``: a distance [m], or ``lookahead`` (None: pure pursuit's lookahead at each frame's speed)."""
     if text == "lookahead":
@@ -117,7 +106,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | 
     agent = agents.create(agent or oracle_for(name), scenario=sc, dt=1.0 / sc.policy_hz)
     pipe.reset()
     agent.reset()
-    from .perception_measures import ClosedLoopMeasures, bend_sign, count_flips, jitter_split
+    from .perception_measures import ClosedLoopMeasures, bend_sign, count_flips, jitter_split, lookahead_m
 
     errors, seq, outward, sides, missing, k = [], [], [], [], 0, 0
     tracked = lanes == "tracked"
@@ -125,7 +114,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | 
     def act(obs, info):
         nonlocal missing, k
         compare = k % every == 0
-        y = pursuit_lookahead(float(info["speed"])) if y_eval is None else y_eval
+        y = lookahead_m(float(info["speed"])) if y_eval is None else y_eval
         truth = true_centre_x(info, y) if compare else math.nan
         if np.isfinite(truth) or tracked:
             det = pipe(obs, info)  # a lane tracker must see every frame

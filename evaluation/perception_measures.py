@@ -77,6 +77,8 @@ def jitter_split(errors, jump_m: float = JUMP_M) -> dict:
 
 
 def lookahead_m(speed: float) -> float:
+    """Pure pursuit's lookahead [m] ahead of the camera at ``speed`` [m/s] with its default
+    arguments (0.6 s of travel, 8-25 m; ``agents.pure_pursuit``): where the default suite's agent aims."""
     return float(np.clip(0.6 * speed, 8.0, 25.0))
 
 

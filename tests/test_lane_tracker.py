@@ -307,10 +307,14 @@ def test_centre_error_y_is_a_distance_or_pure_pursuits_lookahead():
 
     import pytest
 
-    from evaluation.centre_error import parse_y, pursuit_lookahead
+    from agents.pure_pursuit import PurePursuitAgent
+    from evaluation.centre_error import parse_y
+    from evaluation.perception_measures import lookahead_m
 
     assert parse_y("lookahead") is None and parse_y("15") == 15.0
-    assert (pursuit_lookahead(5.0), pursuit_lookahead(25.0), pursuit_lookahead(60.0)) == (8.0, 15.0, 25.0)
+    assert (lookahead_m(5.0), lookahead_m(25.0), lookahead_m(60.0)) == (8.0, 15.0, 25.0)
+    agent = PurePursuitAgent()  # the same lookahead as the agent's own defaults
+    assert (agent.gain, agent.lmin, agent.lmax) == (0.6, 8.0, 25.0)
     for bad in ("-1", "0", "nan", "inf"):
         with pytest.raises(argparse.ArgumentTypeError, match="--y"):
             parse_y(bad)
