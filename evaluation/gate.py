@@ -10,7 +10,8 @@ see the same frame with each pose source: the ego-lane centre they give (what th
 is compared with the true one at pure pursuit's lookahead (``--y``; or a fixed distance). The rows
 pair the two weights frame by frame: the mean ``|error|`` of each, their difference (candidate minus
 base) with a 95 % moving-block bootstrap interval over the frames (blocks of 2 s, the errors are
-correlated over about that), and the signed means. A row whose difference exceeds
+correlated over about that), the signed means, and each one's jitter (the standard deviation of the
+error's change between compared frames; shown, not part of the verdict). A row whose difference exceeds
 ``--tolerance-cm`` (0.1 cm: at it the gate flagged 9 of the 11 Holm-significant losses of five
 closed-loop A/Bs, docs/training.md round 26) is a predicted loss in the closed loop; the exit
 status is 1 if any row is one, 0 otherwise (2 on bad input). A screen, not a verdict: it ranks a
@@ -35,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .centre_error import parse_y
+from .perception_measures import jitter_split
 
 BLOCK_S = 2.0  # [s] moving-block length of the bootstrap
 N_BOOT = 2000
@@ -64,6 +66,7 @@ def paired_row(name: str, pose: str, base: dict, cand: dict, hz: float, every: i
     d = np.abs(ec[both]) - np.abs(eb[both])
     lo, hi = block_bootstrap(d, int(round(BLOCK_S * hz / every)))
     delta = float(d.mean()) if d.size else math.nan
+    jb, jc = jitter_split(eb)["jitter"], jitter_split(ec)["jitter"]
     return {"scenario": name, "pose": pose, "frames": int(eb.size), "paired": int(both.sum()),
             "missing_base": int((~np.isfinite(eb)).sum()), "missing_candidate": int((~np.isfinite(ec)).sum()),
             "base_abs_m": float(np.abs(eb[both]).mean()) if both.any() else math.nan,
@@ -71,6 +74,7 @@ def paired_row(name: str, pose: str, base: dict, cand: dict, hz: float, every: i
             "delta_abs_m": delta, "interval_m": [lo, hi],
             "base_signed_m": float(eb[both].mean()) if both.any() else math.nan,
             "candidate_signed_m": float(ec[both].mean()) if both.any() else math.nan,
+            "base_jitter_m": math.nan if jb is None else jb, "candidate_jitter_m": math.nan if jc is None else jc,
             "loss": bool(delta > tol_m) or int((~np.isfinite(ec)).sum()) > int((~np.isfinite(eb)).sum())}
 
 
@@ -123,12 +127,14 @@ def main(argv=None) -> int:
     where = "pure pursuit's lookahead" if a.y is None else f"Y = {a.y:g} m"
     print(f"ego-lane centre error at {where} along the oracle's path: {a.candidate} against {a.base}\n")
     print("| scenario | pose | frames | base mean abs [cm] | candidate [cm] | difference [cm] | 95 % interval | "
-          "base signed [cm] | candidate signed [cm] | verdict |\n|---|---|---|---|---|---|---|---|---|---|")
+          "base signed [cm] | candidate signed [cm] | jitter base / candidate [cm] | verdict |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         lo, hi = r["interval_m"]
         print(f"| {r['scenario']} | {r['pose']} | {r['paired']} | {100 * r['base_abs_m']:.2f} | {100 * r['candidate_abs_m']:.2f} | "
               f"{100 * r['delta_abs_m']:+.2f} | [{100 * lo:+.2f}, {100 * hi:+.2f}] | {100 * r['base_signed_m']:+.2f} | "
-              f"{100 * r['candidate_signed_m']:+.2f} | {'LOSS' if r['loss'] else 'ok'} |")
+              f"{100 * r['candidate_signed_m']:+.2f} | {100 * r['base_jitter_m']:.2f} / {100 * r['candidate_jitter_m']:.2f} | "
+              f"{'LOSS' if r['loss'] else 'ok'} |")
     losses = [f"{r['scenario']} ({r['pose']})" for r in rows if r["loss"]]
     print(f"\n{len(losses)} of {len(rows)} rows predict a loss of more than {a.tolerance_cm:g} cm"
           + (f": {', '.join(losses)}" if losses else ""))
