@@ -21,8 +21,8 @@ centre moving (round 26's f3).
 Why this predicts the loop: the default suite's score falls with the closed loop's RMS offset from
 the lane centre, and with pure pursuit the car settles where the detected centre at the lookahead
 says the centre is, so a weights file that moves that centre by a centimetre moves the car by about
-as much. Validated against three paired closed-loop A/Bs of the default suite (docs/training.md,
-"A gate along the oracle's path"). It sees only the lane centre: a candidate must still pass the
+as much. Checked against five paired closed-loop A/Bs of the default suite with
+``evaluation.gate_check`` (docs/training.md, rounds 25 and 26). It sees only the lane centre: a candidate must still pass the
 fixed validation set and the closed loop before it ships.
 """
 from __future__ import annotations
@@ -81,6 +81,7 @@ def paired_row(name: str, pose: str, base: dict, cand: dict, hz: float, every: i
 def main(argv=None) -> int:
     from tqdm import tqdm
 
+    from perception.cli import check_output_file
     from perception.detector import create
     from perception.plugins import parse_kwargs
     from scenarios import load, suite_scenarios
@@ -107,12 +108,11 @@ def main(argv=None) -> int:
         p.error(f"--every must be >= 1, got {a.every}")
     if not (math.isfinite(a.tolerance_cm) and a.tolerance_cm >= 0):
         p.error(f"--tolerance-cm must be a non-negative number, got {a.tolerance_cm}")
-    if a.json and Path(a.json).is_dir():
-        p.error(f"--json {a.json} is a directory; give a file name")
     kw = parse_kwargs(a.detector_arg)
     if "weights" in kw:
         p.error("give the weights as CANDIDATE and --base, not as --detector-arg weights=...")
     try:
+        check_output_file(a.json)
         scenarios = a.scenarios or suite_scenarios("default")
         dets = {w: create(a.detector, weights=w, **kw) for w in (a.base, a.candidate)}
         hz = {s: load(s).policy_hz for s in scenarios}

@@ -73,6 +73,8 @@ def summary(rows: list[dict], boot: int = 2000, seed: int = 0, tolerance_m: floa
 
 
 def main(argv=None) -> int:
+    from perception.cli import check_output_file
+
     p = argparse.ArgumentParser(prog="python -m evaluation.gate_check", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("base_run", help="run_eval.py --out directory of the gate's base weights")
@@ -83,6 +85,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     rows = []
     try:
+        check_output_file(a.json)
         for spec in a.pairs:
             gate_json, sep, run = spec.partition("=")
             if not sep or not gate_json or not run:

@@ -404,3 +404,4 @@ def test_gate_check_pairs_the_gates_rows_with_the_closed_loops_ab(tmp_path):
     assert main([base, f"{gate}={cand}", "--json", str(out)]) == 0
     assert json.loads(out.read_text())["summary"]["tau"] == 1.0
     assert main([base, f"{gate}"]) == 2  # no '=RUN'
+    assert main([base, f"{gate}={cand}", "--json", str(tmp_path)]) == 2  # a directory, refused before any work
