@@ -1,6 +1,10 @@
 """Score Apollo-format predictions against ground truth with the standard 3D-lane metric.
 
-    python -m perception.evaluate GT.json PRED.json [--json OUT]
+    python -m perception.evaluate GT.json PRED.json [--json OUT] [--breakdown]
+
+``--breakdown`` says what became of every true line and every prediction at the best threshold
+(matched; assigned but failing the 75 % test; unassigned; a true line outside the lateral range)
+and where the partly matched predictions' samples lie (docs/metric.md, "What a split's F loses").
 """
 from __future__ import annotations
 
@@ -31,20 +35,44 @@ def table(result: dict) -> str:
     return "\n".join(rows)
 
 
+def breakdown_table(b: dict) -> str:
+    n_gt = b["gt_matched"] + b["gt_partial"] + b["gt_missed"] + b["gt_outside"]
+    n_pred = b["pred_matched"] + b["pred_partial"] + b["pred_unassigned"]
+    n_smp = b["partial_close"] + b["partial_off"] + b["partial_past_end"] + b["partial_out_of_range"]
+
+    def share(k, n):
+        return f"{b[k]:>6}  {100 * b[k] / n if n else float('nan'):5.1f} %"
+
+    rows = [f"at threshold {b['threshold']:.2f}",
+            f"true lines {n_gt}:  matched {share('gt_matched', n_gt)}   partly {share('gt_partial', n_gt)}   "
+            f"missed {share('gt_missed', n_gt)}   outside |x|<=10 {share('gt_outside', n_gt)}",
+            f"predictions {n_pred}:  matched {share('pred_matched', n_pred)}   partly {share('pred_partial', n_pred)}   "
+            f"unassigned {share('pred_unassigned', n_pred)}",
+            f"partly matched predictions' samples {n_smp}:  within 1.5 m {share('partial_close', n_smp)}   "
+            f"off {share('partial_off', n_smp)}   past the true line's end {share('partial_past_end', n_smp)}   "
+            f"true line out of |x|<=10 {share('partial_out_of_range', n_smp)}",
+            f"F if every assigned pair passed the 75 % tests: {100 * b['f_if_partial_matched']:.2f}"]
+    return "\n".join(rows)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.evaluate", description=__doc__)
     p.add_argument("gt", type=Path)
     p.add_argument("pred", type=Path)
     p.add_argument("--json", type=Path, help="write the figures as JSON here")
+    p.add_argument("--breakdown", action="store_true",
+                   help="what became of each true line and prediction at the best threshold")
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     args = p.parse_args(argv)
     try:
         with input_errors(args.debug, (ValueError, OSError)):
             check_output_file(args.json)
-            result = evaluate_files(args.gt, args.pred)
+            result = evaluate_files(args.gt, args.pred, breakdown=args.breakdown)
     except InputError as e:
         return e.status
     print(table(result))
+    if args.breakdown:
+        print(breakdown_table(result["laneLines"]["breakdown"]))
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=2))
     return 0

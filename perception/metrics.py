@@ -192,6 +192,57 @@ class Accumulator:
         return summarise(self.counts, self.errors)
 
 
+#: what :func:`frame_breakdown` counts. True lines: ``gt_matched`` (recalled), ``gt_partial`` (a
+#: prediction was assigned but under 75 % of the line's samples lie within 1.5 m of it),
+#: ``gt_missed`` (no prediction assigned), ``gt_outside`` (no sample inside the lateral range: counted
+#: in nGT, never matchable, a quirk of the reference). Predictions: ``pred_matched``, ``pred_partial``
+#: (assigned, but under 75 % of its own samples within 1.5 m), ``pred_unassigned`` (a line where there
+#: is none, or one too many). The partial predictions' visible samples: ``partial_close`` (within
+#: 1.5 m of their true line), ``partial_off`` (1.5 m or more), ``partial_past_end`` (beyond the true
+#: line's own depth range) and ``partial_out_of_range`` (where the true line has left |x| <= 10 m: a
+#: bend's line that curves out of the range while the prediction runs on inside it)
+BREAKDOWN_KEYS = ("gt_matched", "gt_partial", "gt_missed", "gt_outside", "pred_matched", "pred_partial",
+                  "pred_unassigned", "partial_close", "partial_off", "partial_past_end", "partial_out_of_range")
+
+
+def frame_breakdown(pred_lanes, pred_prob, gt_lanes, gt_visibility=None, threshold: float = 0.5) -> dict:
+    """Why one frame's lines did or did not match at ``threshold`` (:data:`BREAKDOWN_KEYS`): the
+    same assignment and tests as :func:`frame_result`, each failure told by its kind."""
+    out = dict.fromkeys(BREAKDOWN_KEYS, 0)
+    keep = np.asarray(pred_prob, float) > threshold
+    stats = frame_pair_stats(pred_lanes, gt_lanes, gt_visibility)
+    pairs = dict(matched_pairs(stats, keep))
+    gts = prepare_gt(gt_lanes, gt_visibility)
+    for i in range(stats.n_gt):
+        if stats.gt_vis_count[i] == 0:
+            out["gt_outside"] += 1
+        elif i not in pairs:
+            out["gt_missed"] += 1
+        else:
+            out["gt_matched" if stats.n_match[i, pairs[i]] / stats.gt_vis_count[i] >= RATIO_TH else "gt_partial"] += 1
+    assigned = {j: i for i, j in pairs.items()}
+    for j in np.flatnonzero(keep):
+        if j not in assigned:
+            out["pred_unassigned"] += 1
+            continue
+        i = assigned[j]
+        if stats.pred_vis_count[j] and stats.n_match[i, j] / stats.pred_vis_count[j] >= RATIO_TH:
+            out["pred_matched"] += 1
+            continue
+        out["pred_partial"] += 1
+        gx, gz, gv = resample_lane(gts[i])
+        px, pz, pv = resample_lane(np.asarray(pred_lanes[j], float))
+        lane_y = gts[i][:, 1]
+        in_depth = (Y_SAMPLES >= lane_y.min()) & (Y_SAMPLES <= lane_y.max())
+        with np.errstate(invalid="ignore"):
+            close = np.hypot(gx - px, gz - pz) < DIST_TH
+        out["partial_close"] += int(np.sum(pv & gv & close))
+        out["partial_off"] += int(np.sum(pv & gv & ~close))
+        out["partial_past_end"] += int(np.sum(pv & ~in_depth))
+        out["partial_out_of_range"] += int(np.sum(pv & in_depth & ~gv))
+    return out
+
+
 def frame_f(counts: np.ndarray, threshold: float = 0.5) -> float:
     """One frame's F-score at the probability ``threshold`` (from :meth:`Accumulator.add`'s counts;
     NaN for a frame without true lanes or predictions)."""
@@ -285,8 +336,11 @@ def _raw_file(where: str, v) -> str:
 
 
 def evaluate_records(gt_records: list[dict], pred_records: list[dict], source: str = "predictions",
-                     gt_source: str = "ground truth") -> dict:
-    """Apollo-format records -> ``{"laneLines": {...}, "centerLines": {...}?, "pose": {...}}``."""
+                     gt_source: str = "ground truth", breakdown: bool = False) -> dict:
+    """Apollo-format records -> ``{"laneLines": {...}, "centerLines": {...}?, "pose": {...}}``;
+    ``breakdown``: the lane lines' figures also hold ``"breakdown"``, :func:`frame_breakdown` summed
+    over the frames at the best threshold, with the F that the assigned pairs would give if every one
+    passed the 75 % tests (``f_if_partial_matched``: how much of the F the tests' near misses cost)."""
     if not gt_records:
         raise ValueError(f"{gt_source}: no frames (empty file)")
     gts = {}
@@ -344,17 +398,35 @@ def evaluate_records(gt_records: list[dict], pred_records: list[dict], source: s
             for lst, v in zip(pose, (g["cam_height"], g["cam_pitch"], p["cam_height"], p["cam_pitch"])):
                 lst.append(v)
     out = {"laneLines": lane_acc.summary(), "frames": len(gts), "pose": pose_errors(*pose)}
+    if breakdown:
+        out["laneLines"]["breakdown"] = _breakdown(gts, preds, out["laneLines"]["best_threshold"])
     if has_centre:  # at the lane lines' best threshold, as the reference evaluator reports them
         best = int(np.flatnonzero(np.isclose(THRESHOLDS, out["laneLines"]["best_threshold"]))[0])
         out["centerLines"] = summarise(centre_acc.counts, centre_acc.errors, best)
     return out
 
 
-def evaluate_files(gt_path, pred_path) -> dict:
+def _breakdown(gts: dict, preds: dict, threshold: float) -> dict:
+    total = dict.fromkeys(BREAKDOWN_KEYS, 0)
+    for raw, g in gts.items():
+        p = preds[raw]
+        for k, v in frame_breakdown(p["laneLines"], p["laneLines_prob"], g["laneLines"], g["laneLines_visibility"],
+                                    threshold).items():
+            total[k] += v
+    n_gt = sum(total[k] for k in ("gt_matched", "gt_partial", "gt_missed", "gt_outside"))
+    n_pred = sum(total[k] for k in ("pred_matched", "pred_partial", "pred_unassigned"))
+    r = (total["gt_matched"] + total["gt_partial"]) / (n_gt + 1e-6)
+    pr = (total["pred_matched"] + total["pred_partial"]) / (n_pred + 1e-6)
+    total["f_if_partial_matched"] = 2 * r * pr / (r + pr + 1e-6)
+    total["threshold"] = threshold
+    return total
+
+
+def evaluate_files(gt_path, pred_path, breakdown: bool = False) -> dict:
     from clgo_env.dataset import read_records
 
     return evaluate_records(read_records(gt_path), read_records_any(pred_path), source=str(pred_path),
-                            gt_source=str(gt_path))
+                            gt_source=str(gt_path), breakdown=breakdown)
 
 
 def read_records_any(path) -> list[dict]:

@@ -139,3 +139,31 @@ def test_precision_audit_sorts_false_positives_by_cause():
     acc = metrics.Accumulator()
     acc.add(cut, [0.9] * 4, gt, vis)
     assert acc.counts[0, 1] == 2  # the cut lane now counts as right; the off and unmatched ones do not
+
+
+def test_breakdown_tells_a_bend_line_that_runs_on_inside_the_range_from_a_ghost_and_an_unmatchable_line():
+    y = np.linspace(0, 110, 111)
+    bend = np.stack([2 + y ** 2 / 200, y, 0 * y], 1)  # R = 100 m: leaves x = 10 m at y = 40 m
+    bend = bend[bend[:, 0] < 29].tolist()
+    under = np.stack([2 + y ** 2 / 400, y, 0 * y], 1).tolist()  # half the curvature: inside the range to 56 m
+    gts = [lane(-1.8), bend, lane(15.0)]  # the last one never within |x| <= 10
+    preds = [lane(-1.8), under, lane(-6.0)]  # the last one a ghost
+    g, p = frame(gts, preds)
+    r = metrics.evaluate_records([g], [p], breakdown=True)["laneLines"]
+    b = r["breakdown"]
+    assert (b["gt_matched"], b["gt_partial"], b["gt_missed"], b["gt_outside"]) == (1, 1, 0, 1)
+    assert (b["pred_matched"], b["pred_partial"], b["pred_unassigned"]) == (1, 1, 1)
+    # the under-curved line: right to 24 m, off to 40 m, then to 56 m where the true line has left the range
+    assert b["partial_close"] == 22 and b["partial_off"] == 16 and b["partial_out_of_range"] == 16
+    assert b["partial_past_end"] == 0
+    assert r["f_score"] == pytest.approx(1 / 3, abs=1e-4)
+    assert b["f_if_partial_matched"] == pytest.approx(2 / 3, abs=1e-4)
+
+
+def test_breakdown_cli(tmp_path, capsys):
+    g, p = frame([lane(-1.8), lane(1.8)], [lane(-1.8)])
+    (tmp_path / "gt.json").write_text(json.dumps(g) + "\n")
+    (tmp_path / "pred.json").write_text(json.dumps(p) + "\n")
+    assert evaluate_main([str(tmp_path / "gt.json"), str(tmp_path / "pred.json"), "--breakdown"]) == 0
+    out = capsys.readouterr().out
+    assert "missed      1   50.0 %" in out and "F if every assigned pair passed the 75 % tests: 66.67" in out
