@@ -805,3 +805,19 @@ def test_soup_averages_runs_into_loadable_weights(tmp_path):
     with pytest.raises(ValueError, match="2 shares for 3"):
         soup.parse_shares("1,2", 3)
     assert soup.main([str(paths[0]), "--out", str(out)]) == 2  # one input: a one-line error
+
+
+def test_a_bend_line_ends_where_it_leaves_the_top_view_not_where_the_camera_stops_seeing_it():
+    """A line of a 150 m bend 1.8 m right of the camera curves out of |X| <= 10 m at about 50 m while
+    the camera sees it to 100 m: its far bound is the crossing (beyond it the metric ignores the
+    line and the top view shows nothing of it); an outer line that enters the range at 20 m starts there."""
+    from perception.clgo.data import lane_targets
+
+    y = np.arange(1.0, 100.5, 0.5)
+    bend = np.stack([1.8 + y ** 2 / 300, y, np.zeros_like(y)], -1)  # |X| = 10 at y = sqrt(8.2 * 300)
+    entering = np.stack([-12.0 + 0.1 * y, y, np.zeros_like(y)], -1)  # |X| = 10 at y = 20
+    _, valid, bounds, mask = lane_targets([bend, entering], [np.ones_like(y)] * 2)
+    assert mask[:2].all()
+    by_start = sorted(bounds[:2] * 100, key=lambda b: b[0])
+    assert by_start[0] == pytest.approx([1.0, math.sqrt(8.2 * 300)], abs=0.05)
+    assert by_start[1] == pytest.approx([20.0, 100.0], abs=0.05)

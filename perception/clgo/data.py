@@ -1,6 +1,8 @@
 """Training targets from ground truth, and the on-the-fly rendered training stream."""
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import torch
@@ -27,15 +29,40 @@ X_LIMIT_M = 10.0  # the top view's and the metric's lateral range
 FAR_END_M = 102.0
 
 
+def inside_span(p: np.ndarray, x_limit: float = X_LIMIT_M) -> tuple[float, float] | None:
+    """The Y range of the first stretch of the line ``p [N, >=2]`` (Y increasing) within
+    ``|X| <= x_limit``, its ends interpolated where the line crosses the limit; None if it never
+    is within."""
+    inside = np.abs(p[:, 0]) <= x_limit
+    if not inside.any():
+        return None
+    i0 = int(np.argmax(inside))
+    left = np.flatnonzero(~inside[i0:])
+    i1 = i0 + int(left[0]) - 1 if left.size else len(p) - 1
+
+    def crossing(a: int, b: int) -> float:  # a outside, b inside
+        lim = math.copysign(x_limit, p[a, 0])
+        t = (lim - p[a, 0]) / (p[b, 0] - p[a, 0])
+        return float(p[a, 1] + t * (p[b, 1] - p[a, 1]))
+
+    y0 = crossing(i0 - 1, i0) if i0 > 0 else float(p[0, 1])
+    y1 = crossing(i1 + 1, i1) if i1 < len(p) - 1 else float(p[-1, 1])
+    return y0, y1
+
+
 def lane_targets(lanes: list[np.ndarray], visibility: list[np.ndarray], y_steps=Y_STEPS, max_lanes=MAX_LANES,
                  x_limit: float = X_LIMIT_M):
     """Per GT lane: X, Z at ``y_steps`` (``xz [N, K, 2]``), ``valid [N, K]``, ``bounds [N, 2]`` (Y/100,
-    the first and last visible Y, the last at most :data:`FAR_END_M`).
+    where the lane's visible part enters and leaves the top view's ``|X| <= x_limit``, the far one
+    at most :data:`FAR_END_M`).
 
-    Only visible points count, and only samples with ``|X| <= x_limit`` (outside the top view
-    there is nothing to see, and the metric ignores them); a lane is cut where its Y stops
-    increasing; lanes with fewer than two visible points or no valid sample are dropped; at most
-    ``max_lanes`` lanes, those nearest the camera laterally."""
+    Only visible points count, and only the lane's first stretch within ``|X| <= x_limit``
+    (outside the top view there is nothing to see, and the metric ignores it): a bend's line that
+    curves out of the range at 50 m ends there, however far the camera still sees it, or the
+    bounds head learns to run the line on, unseen and too straight, inside the range where the
+    metric counts it against the line (docs/metric.md, "What a split's F loses"). A lane is cut
+    where its Y stops increasing; lanes with fewer than two visible points or no valid sample are
+    dropped; at most ``max_lanes`` lanes, those nearest the camera laterally."""
     y = np.asarray(y_steps)
     out = []
     for pts, vis in zip(lanes, visibility):
@@ -47,12 +74,15 @@ def lane_targets(lanes: list[np.ndarray], visibility: list[np.ndarray], y_steps=
             p = p[: inc[0] + 1]
         if len(p) < 2:
             continue
+        span = inside_span(p, x_limit)
+        if span is None:
+            continue
         x = np.interp(y, p[:, 1], p[:, 0])
         z = np.interp(y, p[:, 1], p[:, 2])
-        valid = (y >= p[0, 1]) & (y <= p[-1, 1]) & (np.abs(x) <= x_limit)
+        valid = (y >= span[0]) & (y <= span[1]) & (np.abs(x) <= x_limit)
         if not valid.any():
             continue
-        out.append((np.stack([x, z], -1), valid, np.minimum([p[0, 1], p[-1, 1]], FAR_END_M) / 100.0))
+        out.append((np.stack([x, z], -1), valid, np.minimum(span, FAR_END_M) / 100.0))
     out.sort(key=lambda t: abs(t[0][t[1]][0, 0]))
     out = out[:max_lanes]
     n, K = len(out), len(y)

@@ -380,7 +380,9 @@ def shifted_targets(batch: dict, x_shift: torch.Tensor, x_limit: float = X_LIMIT
     centre C, at ``X_g = X C_z / (C_z - Z)``; the shifted top view shows it at ``X_g - x_shift``,
     which is where the true camera sees the point ``X - x_shift (C_z - Z) / C_z`` at the same Y and Z.
     So the targets move by that much: exactly ``x_shift`` on flat ground, less up a hill. Samples
-    pushed beyond ``|X| <= x_limit`` stop counting, as :func:`data.lane_targets` drops them."""
+    pushed beyond ``|X| <= x_limit`` stop counting, as :func:`data.lane_targets` drops them; the
+    bounds stay the unshifted view's (a shift that moves where a line crosses the range does not
+    move its bound: ``--shift-m`` is off in every recipe since round 6)."""
     _, cz = geometry.camera_centre(batch["h"], batch["phi"])
     cz = cz[:, None, None]
     x, z = batch["xz"][..., 0], batch["xz"][..., 1]
