@@ -382,7 +382,7 @@ def shifted_targets(batch: dict, x_shift: torch.Tensor, x_limit: float = X_LIMIT
     So the targets move by that much: exactly ``x_shift`` on flat ground, less up a hill. Samples
     pushed beyond ``|X| <= x_limit`` stop counting, as :func:`data.lane_targets` drops them; the
     bounds stay the unshifted view's (a shift that moves where a line crosses the range does not
-    move its bound: ``--shift-m`` is off in every recipe since round 6)."""
+    move its bound; ``--shift-m`` was tried in round 6 and not adopted)."""
     _, cz = geometry.camera_centre(batch["h"], batch["phi"])
     cz = cz[:, None, None]
     x, z = batch["xz"][..., 0], batch["xz"][..., 1]
