@@ -12,7 +12,9 @@ own estimate) — writes the ground truth and one Apollo-format prediction file 
 ``--out``, and prints Height [cm], Pitch [deg], F-Score, AP [%], X/Z error near/far [m], and what
 one frame tells of the closed loop (the agents' ego-centre error at 8 m [m] and the share of frames
 with a ghost line in the ego corridor [%], docs/metric.md) per source plus the "decrease" row
-(predicted - gt). ``--predictions`` scores a file made elsewhere instead.
+(predicted - gt). ``--predictions`` scores a file made elsewhere instead. ``--breakdown`` adds,
+per source, what became of each true line and prediction at the best threshold (docs/metric.md,
+"What a split's F loses").
 """
 from __future__ import annotations
 
@@ -220,7 +222,7 @@ def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk
 
 def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), seed: int = 0, out: Path | None = None,
         data: Path | None = None, detector_args: dict | None = None, predictions: Path | None = None,
-        backend: str = "local") -> dict:
+        backend: str = "local", breakdown: bool = False) -> dict:
     for s in sources:
         if s not in SOURCES:
             raise ValueError(f"--pose: unknown pose source {s!r}; choose from {', '.join(SOURCES)}")
@@ -239,12 +241,18 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
     results = {}
     if predictions:
         ext = read_records_any(predictions)
-        results["external"] = figures(evaluate_records(gt_records, ext, str(predictions)))
+        ev = evaluate_records(gt_records, ext, str(predictions), breakdown=breakdown)
+        results["external"] = figures(ev)
+        if breakdown:
+            results["external"]["breakdown"] = ev["laneLines"]["breakdown"]
         by_file = {r["raw_file"]: r for r in ext}
         results["external"].update(agent_view(gt_records, [by_file.get(g["raw_file"], {}) for g in gt_records]))
     else:
         for s in sources:
-            results[s] = figures(evaluate_records(gt_records, preds[s], f"{s} predictions"))
+            ev = evaluate_records(gt_records, preds[s], f"{s} predictions", breakdown=breakdown)
+            results[s] = figures(ev)
+            if breakdown:
+                results[s]["breakdown"] = ev["laneLines"]["breakdown"]
             results[s].update(agent_view(gt_records, preds[s]))
             results[s]["detector_errors"] = errors[s]
         if "gt" in results and "predicted" in results:
@@ -283,6 +291,8 @@ def main(argv=None) -> int:
     p.add_argument("--detector-arg", action="append", help="key=value passed to the detector")
     p.add_argument("--backend", default="local", choices=("local", "ray"),
                    help="ray: split the frames across Ray tasks (same metrics for deterministic detectors)")
+    p.add_argument("--breakdown", action="store_true",
+                   help="per pose source, what became of each true line and prediction (docs/metric.md)")
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     a = p.parse_args(argv)
     if a.frames < 1:
@@ -291,10 +301,17 @@ def main(argv=None) -> int:
         with input_errors(a.debug):
             check_output_file(a.json)
             summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
-                          a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions, a.backend)
+                          a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions, a.backend,
+                          a.breakdown)
     except InputError as e:
         return e.status
     print(table(summary))
+    if a.breakdown:
+        from .evaluate import breakdown_table
+
+        for src, fig in summary["results"].items():
+            if "breakdown" in fig:
+                print(f"\n{src}: " + breakdown_table(fig["breakdown"]))
     if a.json:
         atomic_write_text(a.json, json.dumps(summary, indent=2))
     return 0

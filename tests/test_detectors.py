@@ -132,3 +132,15 @@ def test_oracle_2d_drops_what_it_cannot_lift_stably_by_the_same_rule_for_every_p
     up = run_detector(det, FrameInput(img, t), Pose(1.6, math.radians(3 - 0.8))).lanes[0].points
     assert up[:, 1].max() <= MAX_RANGE_M and np.all(np.diff(up[:, 1]) > 0)
     assert len(up) < len(exact)
+
+
+def test_benchmark_breakdown_counts_every_line_once_and_the_oracles_only_losses_are_lines_outside_the_range(capsys):
+    """--breakdown: the true lines' kinds add up to nGT and the predictions' to those kept; the
+    oracle with the true pose fails only where the metric cannot match (lines outside |x| <= 10 m)."""
+    assert benchmark.main(["--split", "curves", "--frames", "4", "--pose", "gt", "--breakdown"]) == 0
+    out = capsys.readouterr().out
+    assert "gt: at threshold" in out and "partly      0    0.0 %" in out
+    s = benchmark.run("oracle", "curves", 4, ("gt",), breakdown=True)
+    b = s["results"]["gt"]["breakdown"]
+    assert b["gt_partial"] == b["gt_missed"] == b["pred_partial"] == 0
+    assert b["f_if_partial_matched"] == pytest.approx(s["results"]["gt"]["f_score"] / 100, abs=1e-4)
