@@ -205,6 +205,31 @@ BREAKDOWN_KEYS = ("gt_matched", "gt_partial", "gt_missed", "gt_outside", "pred_m
                   "pred_unassigned", "partial_close", "partial_off", "partial_past_end", "partial_out_of_range")
 
 
+def judged_predictions(pred_lanes, stats: PairStats, gts: list[np.ndarray], keep: np.ndarray):
+    """Per prediction ``keep`` (index order): ``(j, g, passes, samples)``: the true line ``g`` the
+    assignment gave it (None: none), whether it passes the 75 % test, and for one that is assigned
+    but fails, where its visible samples lie: ``{"close", "off", "past_end", "out_of_range"}`` (within
+    1.5 m of the true line; off by more; beyond the true line's own depth range; where the true line
+    has left |x| <= 10 m), else None. ``gts``: :func:`prepare_gt`'s lines, as ``stats`` was made from."""
+    assigned = {j: g for g, j in matched_pairs(stats, keep)}
+    for j in np.flatnonzero(keep):
+        g = assigned.get(j)
+        if g is None:
+            yield j, None, False, None
+            continue
+        if stats.pred_vis_count[j] and stats.n_match[g, j] / stats.pred_vis_count[j] >= RATIO_TH:
+            yield j, g, True, None
+            continue
+        gx, gz, gv = resample_lane(gts[g])
+        px, pz, pv = resample_lane(np.asarray(pred_lanes[j], float))
+        lane_y = gts[g][:, 1]
+        in_depth = (Y_SAMPLES >= lane_y.min()) & (Y_SAMPLES <= lane_y.max())
+        with np.errstate(invalid="ignore"):
+            close = np.hypot(gx - px, gz - pz) < DIST_TH
+        yield j, g, False, {"close": int(np.sum(pv & gv & close)), "off": int(np.sum(pv & gv & ~close)),
+                            "past_end": int(np.sum(pv & ~in_depth)), "out_of_range": int(np.sum(pv & in_depth & ~gv))}
+
+
 def frame_breakdown(pred_lanes, pred_prob, gt_lanes, gt_visibility=None, threshold: float = 0.5) -> dict:
     """Why one frame's lines did or did not match at ``threshold`` (:data:`BREAKDOWN_KEYS`): the
     same assignment and tests as :func:`frame_result`, each failure told by its kind."""
@@ -212,7 +237,6 @@ def frame_breakdown(pred_lanes, pred_prob, gt_lanes, gt_visibility=None, thresho
     keep = np.asarray(pred_prob, float) > threshold
     stats = frame_pair_stats(pred_lanes, gt_lanes, gt_visibility)
     pairs = dict(matched_pairs(stats, keep))
-    gts = prepare_gt(gt_lanes, gt_visibility)
     for i in range(stats.n_gt):
         if stats.gt_vis_count[i] == 0:
             out["gt_outside"] += 1
@@ -220,26 +244,15 @@ def frame_breakdown(pred_lanes, pred_prob, gt_lanes, gt_visibility=None, thresho
             out["gt_missed"] += 1
         else:
             out["gt_matched" if stats.n_match[i, pairs[i]] / stats.gt_vis_count[i] >= RATIO_TH else "gt_partial"] += 1
-    assigned = {j: i for i, j in pairs.items()}
-    for j in np.flatnonzero(keep):
-        if j not in assigned:
+    for _, g, passes, samples in judged_predictions(pred_lanes, stats, prepare_gt(gt_lanes, gt_visibility), keep):
+        if g is None:
             out["pred_unassigned"] += 1
-            continue
-        i = assigned[j]
-        if stats.pred_vis_count[j] and stats.n_match[i, j] / stats.pred_vis_count[j] >= RATIO_TH:
+        elif passes:
             out["pred_matched"] += 1
-            continue
-        out["pred_partial"] += 1
-        gx, gz, gv = resample_lane(gts[i])
-        px, pz, pv = resample_lane(np.asarray(pred_lanes[j], float))
-        lane_y = gts[i][:, 1]
-        in_depth = (Y_SAMPLES >= lane_y.min()) & (Y_SAMPLES <= lane_y.max())
-        with np.errstate(invalid="ignore"):
-            close = np.hypot(gx - px, gz - pz) < DIST_TH
-        out["partial_close"] += int(np.sum(pv & gv & close))
-        out["partial_off"] += int(np.sum(pv & gv & ~close))
-        out["partial_past_end"] += int(np.sum(pv & ~in_depth))
-        out["partial_out_of_range"] += int(np.sum(pv & in_depth & ~gv))
+        else:
+            out["pred_partial"] += 1
+            for k, v in samples.items():
+                out[f"partial_{k}"] += v
     return out
 
 

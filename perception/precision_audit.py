@@ -39,22 +39,16 @@ def audit_frame(pred_lanes: list[np.ndarray], probs: np.ndarray, gt_lanes, gt_vi
         if inside.sum() >= 2:
             cut[j] = pred_lanes[j][inside]
     keep = probs > threshold
-    assigned = {j: g for g, j in M.matched_pairs(st, keep)}
     causes, ends = [], []
-    for j in np.flatnonzero(keep):
-        if j not in assigned:
+    for j, g, passes, samples in M.judged_predictions(pred_lanes, st, gts, keep):
+        if g is None:
             causes.append("unmatched")
             continue
-        g = assigned[j]
         ends.append((float(pred_lanes[j][:, 1].max()), float(gts[g][:, 1].max())))
-        if st.n_match[g, j] / st.pred_vis_count[j] >= M.RATIO_TH:
+        if passes:
             causes.append("right")
-            continue
-        gx, gz, gv = M.resample_lane(gts[g])
-        px, pz, pv = M.resample_lane(pred_lanes[j])
-        beyond = int((pv & ~gv).sum())
-        far = int((pv & gv & (np.hypot(gx - px, gz - pz) >= M.DIST_TH)).sum())
-        causes.append("too long" if beyond >= far else "off")
+        else:  # past the lane's visible part (its end, or out of the range), or off it
+            causes.append("too long" if samples["past_end"] + samples["out_of_range"] >= samples["off"] else "off")
     return causes, cut, ends
 
 
