@@ -114,8 +114,9 @@ class Args:
     bound_loss: str = "kl"
     """how lane bounds are scored: kl (no vanishing gradient at a saturated head) or l1 (the paper's)"""
     bound_target: str = "visible"
-    """what a lane's far bound is trained to: visible (the true line's end within the top view's range) or reach (nearer, where the
-    query's own line first leaves the true one by 1.5 m: the metric's test; round 18)"""
+    """what a lane's far bound is trained to: visible (the true line's end within the top view's
+    range) or reach (nearer, where the query's own line first leaves the true one by 1.5 m: the
+    metric's test; round 18)"""
     set: str = ""
     """CLGoConfig overrides for a new model, e.g. 'top_stride=16,dropout=0.1' (default: recommended())"""
     paper: bool = False
