@@ -170,7 +170,8 @@ def figures(result: dict) -> dict:
     return {"height_cm": p["height_error_m"] * 100, "pitch_deg": p["pitch_error_deg"],
             **{k: r[k] * (100 if k in ("f_score", "ap") else 1) for k in
                ("f_score", "ap", "x_error_near", "x_error_far", "z_error_near", "z_error_far")},
-            "recall": r["recall"] * 100, "precision": r["precision"] * 100}
+            "recall": r["recall"] * 100, "precision": r["precision"] * 100,
+            **({"breakdown": r["breakdown"]} if "breakdown" in r else {})}
 
 
 def detect(det, frames, sources, total: int | None = None, split: str = "") -> tuple[list, dict, dict]:
@@ -241,18 +242,12 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
     results = {}
     if predictions:
         ext = read_records_any(predictions)
-        ev = evaluate_records(gt_records, ext, str(predictions), breakdown=breakdown)
-        results["external"] = figures(ev)
-        if breakdown:
-            results["external"]["breakdown"] = ev["laneLines"]["breakdown"]
+        results["external"] = figures(evaluate_records(gt_records, ext, str(predictions), breakdown=breakdown))
         by_file = {r["raw_file"]: r for r in ext}
         results["external"].update(agent_view(gt_records, [by_file.get(g["raw_file"], {}) for g in gt_records]))
     else:
         for s in sources:
-            ev = evaluate_records(gt_records, preds[s], f"{s} predictions", breakdown=breakdown)
-            results[s] = figures(ev)
-            if breakdown:
-                results[s]["breakdown"] = ev["laneLines"]["breakdown"]
+            results[s] = figures(evaluate_records(gt_records, preds[s], f"{s} predictions", breakdown=breakdown))
             results[s].update(agent_view(gt_records, preds[s]))
             results[s]["detector_errors"] = errors[s]
         if "gt" in results and "predicted" in results:

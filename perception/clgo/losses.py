@@ -46,9 +46,10 @@ MIN_RAY_DEPTH = 0.5  # [m] points closer than this below the camera height are l
 
 BOUND_LOSSES = ("l1", "kl")
 #: what a lane's far bound is trained to (``--bound-target``): ``"visible"``, the true line's last
-#: visible Y within the top view's range (:func:`perception.clgo.data.lane_targets`); ``"reach"``, that or, where the query's own line (gradient stopped) first leaves the
-#: true one by :data:`REACH_M` or more beyond :data:`REACH_FROM_M`, the Y where it does
-#: (interpolated between samples), whichever is nearer. The standard metric counts a detected line
+#: visible Y within the top view's range (:func:`perception.clgo.data.lane_targets`); ``"reach"``,
+#: that or, where the query's own line (gradient stopped) first leaves the true one by
+#: :data:`REACH_M` or more beyond :data:`REACH_FROM_M`, the Y where it does (interpolated between
+#: samples), whichever is nearer. The standard metric counts a detected line
 #: only when 75 % of its samples lie within 1.5 m of the true one, so a line that runs on where it
 #: is wrong fails however good its near part (an oracle trim of the shipped weights' lines at that
 #: point, ``perception.clgo.compare``'s "F pred oracle ends", raises the fixed set's F pred
