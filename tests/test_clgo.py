@@ -763,6 +763,45 @@ def test_on_the_paper_points_grid_the_near_samples_count_in_the_near_cost_only()
         SetCriterion(cfg.intrinsics, points_grid="near")
 
 
+def test_on_the_depth_points_grid_a_sample_weighs_the_depth_it_stands_for():
+    """``points_grid="depth"`` (``--points-grid depth``): the points term weighs a line's samples as
+    the metric's evenly spaced ones do, whatever the grid: an error of 1 m on the far half (50-100 m)
+    of a fully visible line costs more than the same error over 3-20 m, where the paper's grid
+    (5 of its 11 samples within 3-20 m, 4 from 50 m) weighs them the other way; a uniform error
+    costs its size on every grid."""
+    from perception.clgo.data import NEAR_Y_STEPS
+    from perception.clgo.losses import depth_weights
+    from perception.clgo.model import lane_points
+
+    w = depth_weights(torch.tensor(Y_STEPS_PAPER))
+    assert float(w.sum()) == pytest.approx(Y_STEPS_PAPER[-1] - Y_STEPS_PAPER[0])
+    assert w.tolist()[:3] == pytest.approx([1.0, 3.5, 5.0])
+    cfg = CLGoConfig()
+    model = CLGo(cfg).eval()
+    frame = render_sample("balanced", "test", 0, 0)
+    batch = collate([frame_to_sample(frame, NEAR_Y_STEPS)])
+    with torch.no_grad():
+        out = model.stage2_from(batch["image"].float() / 255.0, None, batch["h"], batch["phi"])[0]
+    crit = {g: SetCriterion(cfg.intrinsics, points_grid=g) for g in ("paper", "depth")}
+    idx = crit["depth"].matcher(out, batch)
+    # the model's own lines as targets (a perfect fit), every sample visible: only the shift errs
+    X, Z = lane_points(out, batch["y"])
+    b, q, g = SetCriterion._gather(idx)
+    t = dict(batch)
+    t["valid"] = torch.ones_like(batch["valid"])
+    y = batch["y"].reshape(-1)
+
+    def pts(grid, where):
+        t["xz"] = batch["xz"].clone()
+        t["xz"][b, g, :, 0], t["xz"][b, g, :, 1] = X[b, q] + where.float(), Z[b, q]
+        return float(crit[grid].lane_losses(out, t, idx)["pts"])
+
+    near, far = (y >= 3) & (y <= 20), y >= 50
+    assert pts("depth", far) > pts("depth", near)
+    assert pts("paper", far) < pts("paper", near)
+    assert pts("depth", torch.ones_like(y, dtype=torch.bool)) == pytest.approx(1.0, abs=1e-4)
+
+
 def test_the_training_cli_refuses_an_unknown_y_grid_or_points_grid(capsys):
     from perception.clgo.train import parse_args
 

@@ -29,7 +29,7 @@ WEIGHTS = {"cls": A_CLS, "pts": A_PTS, "bnd": A_BND, "cam_h": 100.0, "cam_phi": 
 #: inside the ego corridor (|X| < GHOST_CORRIDOR_M) with no true line within GHOST_CLEAR_M pays
 #: -log(1 - p) on top of the classification term
 GHOST_CORRIDOR_M, GHOST_CLEAR_M = 1.3, 0.5
-POINTS_GRIDS = ("all", "paper")
+POINTS_GRIDS = ("all", "paper", "depth")
 GHOST_NEAR_M = (5.0, 30.0)  # the Y range [m] whose samples place a would-be line (the paper's grid: 5-30 m)
 #: the near-field cost (``--weights near=W``, off by default): the agents steer by the ego lane's
 #: centre 5-20 m ahead, where the points term weighs a sample no more than one 80 m away; this one
@@ -76,6 +76,16 @@ def reach(dist: torch.Tensor, valid: torch.Tensor, y: torch.Tensor, limit: float
     return torch.where(k >= 0, y_at, torch.full_like(y_at, float("inf")))
 
 
+def depth_weights(y: torch.Tensor) -> torch.Tensor:
+    """``[K]`` the depth [m] each of the ascending samples ``y [K]`` stands for: from the midpoint
+    with the sample before to the midpoint with the sample after (the first and last reach their
+    own Y). Averaged with these weights, an error along a line counts as the standard metric's
+    evenly spaced 1 m samples count it, whatever the grid: on the paper's grid (3, 5, 10, ... 100 m)
+    the 3-20 m stretch is 5 of 11 samples but 17 of the metric's 100."""
+    mid = (y[1:] + y[:-1]) / 2
+    return torch.cat([mid, y[-1:]]) - torch.cat([y[:1], mid])
+
+
 class SetCriterion(nn.Module):
     """``bound_loss``: how the lane bounds are scored. ``"kl"`` (the default, chosen by an equal-frames
     A/B in docs/training.md): the KL divergence between Bernoulli(t / BOUND_MAX) and Bernoulli(target / BOUND_MAX),
@@ -84,8 +94,9 @@ class SetCriterion(nn.Module):
     scaled by the sigmoid's slope and vanishes as the head saturates. ``"l1"``: |t - target| (the
     paper's L1). ``points_grid``: the Y samples the points term averages over: ``"all"`` of the
     targets' grid, or only the paper's (:data:`perception.clgo.data.Y_STEPS`), so that a denser
-    grid's extra samples count in the near-field cost alone. ``bound_target``: what the far bound is
-    trained to (:data:`BOUND_TARGETS`)."""
+    grid's extra samples count in the near-field cost alone, or ``"depth"``: every sample of the
+    grid, each weighted by the depth it stands for (:func:`depth_weights`). ``bound_target``: what
+    the far bound is trained to (:data:`BOUND_TARGETS`)."""
 
     def __init__(self, K: geometry.Intrinsics, matcher: HungarianMatcher | None = None, bound_loss: str = "kl",
                  points_grid: str = "all", bound_target: str = "visible"):
@@ -122,6 +133,8 @@ class SetCriterion(nn.Module):
         if self.points_grid == "paper":  # a denser grid's extra samples count in the near-field cost only
             y = targets["y"].reshape(-1)
             on_grid = valid * torch.isin(y, self.paper_y.to(y.dtype)).float()
+        elif self.points_grid == "depth":  # each sample weighs the depth it stands for, as the metric's 1 m samples
+            on_grid = valid * depth_weights(targets["y"].reshape(-1))
         dx = (X[b, q] - targets["xz"][b, g, :, 0]).abs()
         dz = (Z[b, q] - targets["xz"][b, g, :, 1]).abs()
         d = dx + dz

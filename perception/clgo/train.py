@@ -144,7 +144,8 @@ class Args:
     with 6-9 and 12.5 m: the near field the agents steer by; perception.clgo.data.Y_GRIDS)"""
     points_grid: str = "all"
     """the Y samples the points term averages over: 'all' of --y-grid's, or only the 'paper''s (the
-    near grid's extra samples then count in the near-field cost alone, --weights near=W)"""
+    near grid's extra samples then count in the near-field cost alone, --weights near=W), or 'depth':
+    every sample weighted by the depth it stands for, as the metric weighs a line's length"""
     states: str = ""
     """recorded closed-loop states (.npz of python -m perception.clgo.states) for a share of the
     views: DAgger for perception (round 8)"""
