@@ -52,6 +52,9 @@ def breakdown_table(b: dict) -> str:
             f"off {share('partial_off', n_smp)}   past the true line's end {share('partial_past_end', n_smp)}   "
             f"true line out of |x|<=10 {share('partial_out_of_range', n_smp)}",
             f"F if every assigned pair passed the 75 % tests: {100 * b['f_if_partial_matched']:.2f}"]
+    q = b.get("bend_ratio_quartiles")
+    rows.append(f"assigned pairs on a bend (R <= 1000 m) {b.get('bend_pairs', 0)}:  the prediction's curvature / the true "
+                "line's: " + (f"median {q[1]:.2f} (quartiles {q[0]:.2f}-{q[2]:.2f})" if q else "-"))
     return "\n".join(rows)
 
 

@@ -200,7 +200,8 @@ class Accumulator:
 #: is none, or one too many). The partial predictions' visible samples: ``partial_close`` (within
 #: 1.5 m of their true line), ``partial_off`` (1.5 m or more), ``partial_past_end`` (beyond the true
 #: line's own depth range) and ``partial_out_of_range`` (where the true line has left |x| <= 10 m: a
-#: bend's line that curves out of the range while the prediction runs on inside it)
+#: bend's line that curves out of the range while the prediction runs on inside it). Besides these
+#: counts, each frame lists ``bend_ratios``: :func:`bend_ratio` of its assigned pairs on bends
 BREAKDOWN_KEYS = ("gt_matched", "gt_partial", "gt_missed", "gt_outside", "pred_matched", "pred_partial",
                   "pred_unassigned", "partial_close", "partial_off", "partial_past_end", "partial_out_of_range")
 
@@ -230,6 +231,28 @@ def judged_predictions(pred_lanes, stats: PairStats, gts: list[np.ndarray], keep
                             "past_end": int(np.sum(pv & ~in_depth)), "out_of_range": int(np.sum(pv & in_depth & ~gv))}
 
 
+#: :func:`bend_ratio` reads a true line as bent where its fitted radius is at most this [m], and
+#: needs this many common visible samples
+BEND_MAX_RADIUS_M, BEND_MIN_SAMPLES = 1000.0, 10
+
+
+def bend_ratio(pred_lane, gt: np.ndarray) -> float | None:
+    """How much of a bent true line's curvature an assigned prediction carries: the ratio of their
+    fitted ``x = a y^2 + b y + c`` curvature terms ``a`` over the samples where both are visible
+    (``gt``: one of :func:`prepare_gt`'s lines); None where the true line is straighter than
+    :data:`BEND_MAX_RADIUS_M` or the common part is shorter than :data:`BEND_MIN_SAMPLES`. 1: the
+    bend as it is; below 1: too straight."""
+    gx, _, gv = resample_lane(gt)
+    px, _, pv = resample_lane(np.asarray(pred_lane, float))
+    both = gv & pv
+    if both.sum() < BEND_MIN_SAMPLES:
+        return None
+    a_true = np.polyfit(Y_SAMPLES[both], gx[both], 2)[0]
+    if 2 * abs(a_true) < 1 / BEND_MAX_RADIUS_M:
+        return None
+    return float(np.polyfit(Y_SAMPLES[both], px[both], 2)[0] / a_true)
+
+
 def frame_breakdown(pred_lanes, pred_prob, gt_lanes, gt_visibility=None, threshold: float = 0.5) -> dict:
     """Why one frame's lines did or did not match at ``threshold`` (:data:`BREAKDOWN_KEYS`): the
     same assignment and tests as :func:`frame_result`, each failure told by its kind."""
@@ -244,7 +267,13 @@ def frame_breakdown(pred_lanes, pred_prob, gt_lanes, gt_visibility=None, thresho
             out["gt_missed"] += 1
         else:
             out["gt_matched" if stats.n_match[i, pairs[i]] / stats.gt_vis_count[i] >= RATIO_TH else "gt_partial"] += 1
-    for _, g, passes, samples in judged_predictions(pred_lanes, stats, prepare_gt(gt_lanes, gt_visibility), keep):
+    gts = prepare_gt(gt_lanes, gt_visibility)
+    out["bend_ratios"] = []
+    for j, g, passes, samples in judged_predictions(pred_lanes, stats, gts, keep):
+        if g is not None:
+            ratio = bend_ratio(pred_lanes[j], gts[g])
+            if ratio is not None:
+                out["bend_ratios"].append(ratio)
         if g is None:
             out["pred_unassigned"] += 1
         elif passes:
@@ -353,7 +382,8 @@ def evaluate_records(gt_records: list[dict], pred_records: list[dict], source: s
     """Apollo-format records -> ``{"laneLines": {...}, "centerLines": {...}?, "pose": {...}}``;
     ``breakdown``: the lane lines' figures also hold ``"breakdown"``, :func:`frame_breakdown` summed
     over the frames at the best threshold, with the F that the assigned pairs would give if every one
-    passed the 75 % tests (``f_if_partial_matched``: how much of the F the tests' near misses cost)."""
+    passed the 75 % tests (``f_if_partial_matched``: how much of the F the tests' near misses cost),
+    and the quartiles of the assigned pairs' :func:`bend_ratio` (``bend_pairs``, ``bend_ratio_quartiles``)."""
     if not gt_records:
         raise ValueError(f"{gt_source}: no frames (empty file)")
     gts = {}
@@ -421,11 +451,16 @@ def evaluate_records(gt_records: list[dict], pred_records: list[dict], source: s
 
 def _breakdown(gts: dict, preds: dict, threshold: float) -> dict:
     total = dict.fromkeys(BREAKDOWN_KEYS, 0)
+    ratios = []
     for raw, g in gts.items():
         p = preds[raw]
-        for k, v in frame_breakdown(p["laneLines"], p["laneLines_prob"], g["laneLines"], g["laneLines_visibility"],
-                                    threshold).items():
+        frame = frame_breakdown(p["laneLines"], p["laneLines_prob"], g["laneLines"], g["laneLines_visibility"],
+                                threshold)
+        ratios += frame.pop("bend_ratios")
+        for k, v in frame.items():
             total[k] += v
+    total["bend_pairs"] = len(ratios)
+    total["bend_ratio_quartiles"] = np.percentile(ratios, [25, 50, 75]).tolist() if ratios else None
     n_gt = sum(total[k] for k in ("gt_matched", "gt_partial", "gt_missed", "gt_outside"))
     n_pred = sum(total[k] for k in ("pred_matched", "pred_partial", "pred_unassigned"))
     r = (total["gt_matched"] + total["gt_partial"]) / (n_gt + 1e-6)

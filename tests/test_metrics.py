@@ -158,6 +158,8 @@ def test_breakdown_tells_a_bend_line_that_runs_on_inside_the_range_from_a_ghost_
     assert b["partial_past_end"] == 0
     assert r["f_score"] == pytest.approx(1 / 3, abs=1e-4)
     assert b["f_if_partial_matched"] == pytest.approx(2 / 3, abs=1e-4)
+    # of the curvature, the under-curved line carries half (the straight pair is no bend)
+    assert b["bend_pairs"] == 1 and b["bend_ratio_quartiles"] == pytest.approx([0.5] * 3, abs=1e-6)
 
 
 def test_breakdown_cli(tmp_path, capsys):
@@ -167,3 +169,4 @@ def test_breakdown_cli(tmp_path, capsys):
     assert evaluate_main([str(tmp_path / "gt.json"), str(tmp_path / "pred.json"), "--breakdown"]) == 0
     out = capsys.readouterr().out
     assert "missed      1   50.0 %" in out and "F if every assigned pair passed the 75 % tests: 66.67" in out
+    assert "assigned pairs on a bend (R <= 1000 m) 0:" in out
