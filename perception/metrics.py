@@ -270,13 +270,12 @@ def frame_breakdown(pred_lanes, pred_prob, gt_lanes, gt_visibility=None, thresho
     gts = prepare_gt(gt_lanes, gt_visibility)
     out["bend_ratios"] = []
     for j, g, passes, samples in judged_predictions(pred_lanes, stats, gts, keep):
-        if g is not None:
-            ratio = bend_ratio(pred_lanes[j], gts[g])
-            if ratio is not None:
-                out["bend_ratios"].append(ratio)
         if g is None:
             out["pred_unassigned"] += 1
-        elif passes:
+            continue
+        if (ratio := bend_ratio(pred_lanes[j], gts[g])) is not None:
+            out["bend_ratios"].append(ratio)
+        if passes:
             out["pred_matched"] += 1
         else:
             out["pred_partial"] += 1
