@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: eval test setup preview clean report
+.PHONY: eval eval-hard test setup preview clean report
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,12 @@ setup: $(STAMP)
 eval: $(STAMP)
 	$(PY) run_eval.py --out results/default --workers 2
 	-$(PY) -m evaluation.reference results/default
+
+# the hard suite (7 scenarios x 6 pose sources x 3 seeds, about 20 minutes on 2 cores), compared the
+# same way against reference/hard.json
+eval-hard: $(STAMP)
+	$(PY) run_eval.py --suite hard --out results/hard --workers 2
+	-$(PY) -m evaluation.reference results/hard
 
 preview: $(STAMP)
 	$(PY) -m clgo_env.preview --out results/preview.png

@@ -27,3 +27,18 @@ def test_rows_agree_within_the_tolerance_and_differences_are_named(tmp_path, cap
     (run / "scorecard.json").write_text(ref.read_text())
     assert reference.main([str(run), str(ref)]) == 0
     assert reference.main([str(tmp_path / "nowhere"), str(ref)]) == 2
+
+
+def test_the_shipped_references_cover_every_row_their_make_target_produces():
+    """`make eval` and `make eval-hard` compare every row they write: a scenario or pose source added
+    to a suite without refreshing its reference would be a row no one checks."""
+    from evaluation.jobs import POSES
+    from scenarios import SUITES, suite_scenarios
+
+    for suite in ("default", "hard"):
+        doc = json.loads((reference.REFERENCE_DIR / f"{suite}.json").read_text())
+        rows = {(r["scenario"], r["pose"]): r for r in doc["rows"]}
+        names = [s.split("/")[-1] for s in suite_scenarios(suite)]
+        assert set(rows) == {(s, p) for s in names for p in POSES}, suite
+        for r in rows.values():
+            assert (r["detector"], r["agent"], r["n"]) == ("clgo", SUITES[suite].agent, SUITES[suite].seeds), (suite, r)
