@@ -734,18 +734,25 @@ def test_the_near_grid_supervises_the_lanes_where_the_agents_read_them():
         collate([paper, near])
 
 
+def _stage2_on_the_near_grid():
+    """An untrained model's stage-2 output on one balanced frame, with its targets on the near grid
+    (seeded, so that a failure reproduces)."""
+    from perception.clgo.data import NEAR_Y_STEPS
+
+    torch.manual_seed(0)
+    cfg = CLGoConfig()
+    model = CLGo(cfg).eval()
+    batch = collate([frame_to_sample(render_sample("balanced", "test", 0, 0), NEAR_Y_STEPS)])
+    with torch.no_grad():
+        out = model.stage2_from(batch["image"].float() / 255.0, None, batch["h"], batch["phi"])[0]
+    return cfg, batch, out
+
+
 def test_on_the_paper_points_grid_the_near_samples_count_in_the_near_cost_only():
     """``points_grid="paper"`` (``--points-grid paper``): with the near grid's targets, an error only
     at the extra samples (6-9, 12.5 m) leaves the points term as it is and moves the near-field cost;
     with ``"all"`` the points term sees it too."""
-    from perception.clgo.data import NEAR_Y_STEPS
-
-    cfg = CLGoConfig()
-    model = CLGo(cfg).eval()
-    frame = render_sample("balanced", "test", 0, 0)
-    batch = collate([frame_to_sample(frame, NEAR_Y_STEPS)])
-    with torch.no_grad():
-        out = model.stage2_from(batch["image"].float() / 255.0, None, batch["h"], batch["phi"])[0]
+    cfg, batch, out = _stage2_on_the_near_grid()
     extra = ~torch.isin(batch["y"], torch.tensor(Y_STEPS_PAPER))
     crit = {g: SetCriterion(cfg.intrinsics, points_grid=g) for g in ("all", "paper")}
     idx = crit["all"].matcher(out, batch)
@@ -756,9 +763,10 @@ def test_on_the_paper_points_grid_the_near_samples_count_in_the_near_cost_only()
         t["xz"][..., extra, 0] += shift
         return crit[g].lane_losses(out, t, idx)
 
-    assert terms("paper", 1.0)["pts"] == pytest.approx(float(terms("paper", 0.0)["pts"]), abs=1e-6)
-    assert terms("paper", 1.0)["near"] > terms("paper", 0.0)["near"]
-    assert terms("all", 1.0)["pts"] != pytest.approx(float(terms("all", 0.0)["pts"]), abs=1e-3)
+    # a shift far larger than the untrained model's errors, so that no sample's |error| can shrink
+    assert terms("paper", 50.0)["pts"] == pytest.approx(float(terms("paper", 0.0)["pts"]), abs=1e-6)
+    assert terms("paper", 50.0)["near"] > terms("paper", 0.0)["near"]
+    assert terms("all", 50.0)["pts"] > terms("all", 0.0)["pts"] + 1.0
     with pytest.raises(ValueError, match="points_grid"):
         SetCriterion(cfg.intrinsics, points_grid="near")
 
@@ -769,19 +777,13 @@ def test_on_the_depth_points_grid_a_sample_weighs_the_depth_it_stands_for():
     of a fully visible line costs more than the same error over 3-20 m, where the paper's grid
     (5 of its 11 samples within 3-20 m, 4 from 50 m) weighs them the other way; a uniform error
     costs its size on every grid."""
-    from perception.clgo.data import NEAR_Y_STEPS
     from perception.clgo.losses import depth_weights
     from perception.clgo.model import lane_points
 
     w = depth_weights(torch.tensor(Y_STEPS_PAPER))
     assert float(w.sum()) == pytest.approx(Y_STEPS_PAPER[-1] - Y_STEPS_PAPER[0])
     assert w.tolist()[:3] == pytest.approx([1.0, 3.5, 5.0])
-    cfg = CLGoConfig()
-    model = CLGo(cfg).eval()
-    frame = render_sample("balanced", "test", 0, 0)
-    batch = collate([frame_to_sample(frame, NEAR_Y_STEPS)])
-    with torch.no_grad():
-        out = model.stage2_from(batch["image"].float() / 255.0, None, batch["h"], batch["phi"])[0]
+    cfg, batch, out = _stage2_on_the_near_grid()
     crit = {g: SetCriterion(cfg.intrinsics, points_grid=g) for g in ("paper", "depth")}
     idx = crit["depth"].matcher(out, batch)
     # the model's own lines as targets (a perfect fit), every sample visible: only the shift errs
