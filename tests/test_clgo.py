@@ -862,3 +862,36 @@ def test_a_bend_line_ends_where_it_leaves_the_top_view_not_where_the_camera_stop
     by_start = sorted(bounds[:2] * 100, key=lambda b: b[0])
     assert by_start[0] == pytest.approx([1.0, math.sqrt(8.2 * 300)], abs=0.05)
     assert by_start[1] == pytest.approx([20.0, 100.0], abs=0.05)
+
+
+def test_a_mirrored_view_is_the_scene_seen_from_its_other_side():
+    """``--mirror-p``: the image flips about the principal point's column (a plain ``[:, ::-1]`` is
+    one pixel off, 1.6 cm at 8 m, the size of the biases mirroring is meant to remove), each line's
+    X flips sign, the pose stays; in the training stream a share of 1 mirrors every view and a share
+    of 0 draws the stream it always drew."""
+    from clgo_env import geometry
+    from perception.clgo.data import SceneStream, mirror
+
+    frame = render_sample("curves", "test", 0, 3)
+    m = mirror(frame)
+    h, w = frame.image.shape[:2]
+    two_cx = int(round(2 * geometry.Intrinsics.apollo(h, w).cx))
+    np.testing.assert_array_equal(m.image[:, 1:], frame.image[:, two_cx - 1:two_cx - w:-1])
+    assert not np.array_equal(m.image, frame.image[:, ::-1])
+    for a, b in zip(frame.lane_lines, m.lane_lines):
+        np.testing.assert_allclose(b, np.asarray(a) * [-1, 1, 1])
+    assert (m.cam_height, m.cam_pitch) == (frame.cam_height, frame.cam_pitch)
+    # the lines still lie on the painted marks: the same pixels, seen from the other side
+    K = geometry.Intrinsics.apollo(h, w)
+    for a, b in zip(frame.lane_lines, m.lane_lines):
+        uv, _ = geometry.project(np.asarray(a, float), frame.cam_height, frame.cam_pitch, K)
+        uv_m, _ = geometry.project(np.asarray(b, float), m.cam_height, m.cam_pitch, K)
+        np.testing.assert_allclose(uv_m[:, 0], 2 * K.cx - uv[:, 0], atol=1e-6)
+
+    kw = dict(seed=3, batch=2, views=1, mix=(("curves", 1.0),))
+    plain, mirrored = SceneStream(**kw).local_batch(0), SceneStream(**kw, mirror_p=1.0).local_batch(0)
+    again = SceneStream(**kw, mirror_p=0.0).local_batch(0)
+    np.testing.assert_array_equal(plain["image"].numpy(), again["image"].numpy())
+    np.testing.assert_allclose(mirrored["xz"][..., 0].numpy(), -plain["xz"][..., 0].numpy())
+    np.testing.assert_array_equal(mirrored["valid"].numpy(), plain["valid"].numpy())
+    assert not np.array_equal(mirrored["image"].numpy(), plain["image"].numpy())

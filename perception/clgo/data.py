@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import torch
 
+from clgo_env import geometry
 from clgo_env.dataset import Frame, render_sample, render_view, sample_scene
 from clgo_env.dataset.sampling import HEADING_STD_DEG, LANE_JITTER_M
 
@@ -108,6 +109,24 @@ def augment(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return cv2.LUT(image, lut.reshape(256, 1, 3))
 
 
+def mirror(frame: Frame) -> Frame:
+    """``frame`` seen in a mirror through the camera's optical axis: the image flipped about the
+    principal point's column (``u -> 2 cx - u``; a plain ``image[:, ::-1]`` mirrors about
+    ``(W - 1) / 2``, one pixel off at ``cx = W / 2``: 1.6 cm at 8 m, the size of the biases this
+    augmentation is there to remove), every line's X negated, the camera pose kept (it has no roll
+    and no yaw offset). The left-right augmentation of lane detectors: a model trained on both
+    sides of every scene has no reason to lean to one side (docs/training.md, round 30)."""
+    h, w = frame.image.shape[:2]
+    cx = geometry.Intrinsics.apollo(h, w).cx
+    flip = np.array([[-1.0, 0.0, 2.0 * cx], [0.0, 1.0, 0.0]])
+    image = cv2.warpAffine(frame.image, flip, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_REPLICATE)
+    neg = lambda lines: [np.asarray(p, float) * np.array([-1.0, 1.0, 1.0]) for p in lines]  # noqa: E731
+    return Frame(image, frame.cam_height, frame.cam_pitch, neg(frame.lane_lines),
+                 [np.asarray(v).copy() for v in frame.lane_visibility], neg(frame.centre_lines),
+                 [np.asarray(v).copy() for v in frame.centre_visibility], frame.raw_file)
+
+
 def frame_to_sample(frame: Frame, y_steps=Y_STEPS) -> dict:
     """A training sample: the image, the lanes' targets at ``y_steps`` (one of :data:`Y_GRIDS`),
     the camera pose."""
@@ -136,8 +155,8 @@ class SceneStream(torch.utils.data.IterableDataset):
     and every scene gives ``views`` frames (one per batch over ``views`` consecutive batches:
     another position, heading, pose, traffic and colour jitter; with ``states``, a share
     ``states_p`` of the views takes its offset, heading and camera pose from recorded closed-loop
-    drives instead), so that building a road and its
-    renderer (~35 ms) is paid once per ``views`` frames instead of once per frame.
+    drives instead; a share ``mirror_p`` is mirrored left-right, :func:`mirror`), so that building
+    a road and its renderer (~35 ms) is paid once per ``views`` frames instead of once per frame.
 
     Batch ``n`` is a pure function of ``(seed, n, workers)``: with ``W`` DataLoader workers, batch
     ``n`` comes from worker ``n % W`` (the DataLoader's round robin) as its local batch
@@ -147,8 +166,10 @@ class SceneStream(torch.utils.data.IterableDataset):
 
     def __init__(self, seed: int = 0, start: int = 0, batch: int = 8, views: int = 16,
                  mix=(("balanced", 0.7), ("rare", 0.3)), augment_p: float = 0.8, lane_jitter_m: float = LANE_JITTER_M,
-                 heading_std_deg: float = HEADING_STD_DEG, states=None, states_p: float = 0.0, y_steps=Y_STEPS):
+                 heading_std_deg: float = HEADING_STD_DEG, states=None, states_p: float = 0.0, y_steps=Y_STEPS,
+                 mirror_p: float = 0.0):
         self.seed, self.start, self.batch, self.views = seed, start, batch, views
+        self.mirror_p = mirror_p
         self.y_steps = tuple(y_steps)
         self.states, self.states_p = states, states_p  # recorded closed-loop states (perception.clgo.states)
         self.mix, self.augment_p = mix, augment_p
@@ -178,6 +199,10 @@ class SceneStream(torch.utils.data.IterableDataset):
                                 heading_std_deg=self.heading_std_deg, state=state)
             if rng.random() < self.augment_p:
                 frame.image = augment(frame.image, rng)
+            # its own generator: a run without mirroring draws the stream it always drew
+            if self.mirror_p > 0 and np.random.default_rng([self.seed, block * self.batch + b, view, 17]).random() \
+                    < self.mirror_p:
+                frame = mirror(frame)
             samples.append(frame_to_sample(frame, self.y_steps))
         return collate(samples)
 

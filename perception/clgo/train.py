@@ -136,6 +136,10 @@ class Args:
     lane_jitter_m: float = LANE_JITTER_M
     """the training views' lateral range around a lane's centre [m] (the test splits': 0.5). Wider
     views teach the detected centre to follow the car (round 6)"""
+    mirror_p: float = 0.0
+    """the share of training views mirrored left-right (image about the principal point, lines'
+    X negated; :func:`perception.clgo.data.mirror`): a model that sees both sides of every scene
+    has no side to lean to (round 30)"""
     heading_std_deg: float = HEADING_STD_DEG
     """the training views' heading spread off the road's [deg, standard deviation] (the test
     splits': 1.5); a car drifting in a bend is several degrees off"""
@@ -290,6 +294,8 @@ def parse_args(argv=None) -> Args:
         p.error(f"--bound-target must be one of {', '.join(BOUND_TARGETS)}, got {args.bound_target!r}")
     if not args.lane_jitter_m >= 0:
         p.error(f"--lane-jitter-m must be >= 0 (metres), got {args.lane_jitter_m}")
+    if not 0 <= args.mirror_p <= 1:
+        p.error(f"--mirror-p must be a share in [0, 1], got {args.mirror_p}")
     if not args.heading_std_deg >= 0:
         p.error(f"--heading-std-deg must be >= 0 (degrees), got {args.heading_std_deg}")
     if args.points_grid not in POINTS_GRIDS:
@@ -446,7 +452,7 @@ class Trainer:
             ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views, mix=a.scene_mix(),
                              lane_jitter_m=a.lane_jitter_m, heading_std_deg=a.heading_std_deg,
                              states=load_states(a.states) if a.states else None, states_p=a.states_p,
-                             y_steps=Y_GRIDS[a.y_grid])
+                             y_steps=Y_GRIDS[a.y_grid], mirror_p=a.mirror_p)
         return torch.utils.data.DataLoader(ds, batch_size=None, num_workers=a.workers,
                                            prefetch_factor=4 if a.workers else None,
                                            persistent_workers=False, pin_memory=self.device.type == "cuda",
