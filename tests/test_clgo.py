@@ -895,3 +895,25 @@ def test_a_mirrored_view_is_the_scene_seen_from_its_other_side():
     np.testing.assert_allclose(mirrored["xz"][..., 0].numpy(), -plain["xz"][..., 0].numpy())
     np.testing.assert_array_equal(mirrored["valid"].numpy(), plain["valid"].numpy())
     assert not np.array_equal(mirrored["image"].numpy(), plain["image"].numpy())
+
+
+def test_training_roads_can_draw_their_lane_width_from_a_range():
+    """``--lane-width-m LOW,HIGH``: every training road's lane width uniform in the range, in place
+    of the common splits' 3.6 +- 0.08 m (a stage 2 trained on those reads a 3.25 m lane as 3.56);
+    without it the split's own widths, the same roads as before; a bad range is refused by name."""
+    from clgo_env.dataset import frame_rng, sample_road
+    from perception.clgo.data import SceneStream
+    from perception.clgo.train import parse_args
+
+    widths = [sample_road(frame_rng("curves", "train", 0, i), "curves", (3.0, 3.4)).lane_width_m for i in range(30)]
+    assert min(widths) >= 3.0 and max(widths) <= 3.4 and np.std(widths) > 0.05
+    own = [sample_road(frame_rng("curves", "train", 0, i), "curves").lane_width_m for i in range(30)]
+    assert min(own) > 3.3 and own == [sample_road(frame_rng("curves", "train", 0, i), "curves", None).lane_width_m
+                                      for i in range(30)]
+    stream = SceneStream(seed=1, batch=2, views=1, mix=(("balanced", 1.0),), lane_width_m=(3.1, 3.2))
+    stream.local_batch(0)
+    assert all(3.1 <= s.road.config.lane_width_m <= 3.2 for s in stream._scenes[1])
+    assert parse_args(["--lane-width-m", "3.0,3.9"]).lane_widths() == (3.0, 3.9)
+    for bad in ("3.9,3.0", "2.0,3.0", "wide"):
+        with pytest.raises(SystemExit):
+            parse_args(["--lane-width-m", bad])

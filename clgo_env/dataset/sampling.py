@@ -108,7 +108,11 @@ P_DIVIDED = 0.25  # a divided road: double yellow on the left
 SHOULDER_M = (0.5, 3.0)
 
 
-def sample_road(rng: np.random.Generator, split: str) -> RoadConfig:
+def sample_road(rng: np.random.Generator, split: str,
+                lane_width_m: tuple[float, float] | None = None) -> RoadConfig:
+    """A random road of ``split``; ``lane_width_m`` (low, high), if given, draws the lane width
+    uniformly from it in place of the split's own draw (training: a model that only ever sees
+    standard widths learns the width and not the lines, docs/training.md round 30)."""
     r = ROADS[check_split(split)]
     n_lanes = int(rng.integers(*r.lanes))
     curved = r.p_curve >= 1.0 or rng.random() < r.p_curve
@@ -131,7 +135,9 @@ def sample_road(rng: np.random.Generator, split: str) -> RoadConfig:
         base = [Marking("double", "yellow", 0.12, wear=wear)]
         base += [Marking("dashed", "white", 0.15, wear=wear)] * (n_lanes - 1)
         markings = tuple(base + [Marking("solid", "white", 0.2, wear=wear)])
-    if r.normal_width:
+    if lane_width_m is not None:
+        width = float(rng.uniform(*lane_width_m))
+    elif r.normal_width:
         width = float(np.clip(rng.normal(*r.lane_width_m), 3.0, 4.0))
     else:
         width = float(rng.uniform(*r.lane_width_m))
@@ -155,9 +161,10 @@ class Scene:
     renderer: Renderer
 
 
-def sample_scene(rng: np.random.Generator, split: str, size: tuple[int, int] = geometry.DEFAULT_SIZE) -> Scene:
-    """A random road and appearance of ``split``."""
-    road = Road(sample_road(rng, split))
+def sample_scene(rng: np.random.Generator, split: str, size: tuple[int, int] = geometry.DEFAULT_SIZE,
+                 lane_width_m: tuple[float, float] | None = None) -> Scene:
+    """A random road and appearance of ``split`` (``lane_width_m``: as :func:`sample_road`'s)."""
+    road = Road(sample_road(rng, split, lane_width_m))
     renderer = Renderer(road, sample_appearance(rng, split), RenderConfig(*size), seed=int(rng.integers(2**31)))
     return Scene(split, road, renderer)
 

@@ -155,7 +155,8 @@ class SceneStream(torch.utils.data.IterableDataset):
     and every scene gives ``views`` frames (one per batch over ``views`` consecutive batches:
     another position, heading, pose, traffic and colour jitter; with ``states``, a share
     ``states_p`` of the views takes its offset, heading and camera pose from recorded closed-loop
-    drives instead; a share ``mirror_p`` is mirrored left-right, :func:`mirror`), so that building
+    drives instead; a share ``mirror_p`` is mirrored left-right, :func:`mirror`; ``lane_width_m``
+    (low, high) draws every road's lane width uniformly in place of its split's), so that building
     a road and its renderer (~35 ms) is paid once per ``views`` frames instead of once per frame.
 
     Batch ``n`` is a pure function of ``(seed, n, workers)``: with ``W`` DataLoader workers, batch
@@ -167,9 +168,9 @@ class SceneStream(torch.utils.data.IterableDataset):
     def __init__(self, seed: int = 0, start: int = 0, batch: int = 8, views: int = 16,
                  mix=(("balanced", 0.7), ("rare", 0.3)), augment_p: float = 0.8, lane_jitter_m: float = LANE_JITTER_M,
                  heading_std_deg: float = HEADING_STD_DEG, states=None, states_p: float = 0.0, y_steps=Y_STEPS,
-                 mirror_p: float = 0.0):
+                 mirror_p: float = 0.0, lane_width_m: tuple[float, float] | None = None):
         self.seed, self.start, self.batch, self.views = seed, start, batch, views
-        self.mirror_p = mirror_p
+        self.mirror_p, self.lane_width_m = mirror_p, lane_width_m
         self.y_steps = tuple(y_steps)
         self.states, self.states_p = states, states_p  # recorded closed-loop states (perception.clgo.states)
         self.mix, self.augment_p = mix, augment_p
@@ -181,7 +182,7 @@ class SceneStream(torch.utils.data.IterableDataset):
         rng = np.random.default_rng([self.seed, scene_id, 7])
         names, probs = zip(*self.mix)
         split = names[int(rng.choice(len(names), p=np.array(probs) / sum(probs)))]
-        return sample_scene(rng, split)
+        return sample_scene(rng, split, lane_width_m=self.lane_width_m)
 
     def local_batch(self, t: int, worker: int = 0, workers: int = 1) -> dict:
         block, view = (t // self.views) * workers + worker, t % self.views

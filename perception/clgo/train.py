@@ -140,6 +140,11 @@ class Args:
     """the share of training views mirrored left-right (image about the principal point, lines'
     X negated; :func:`perception.clgo.data.mirror`): a model that sees both sides of every scene
     has no side to lean to (round 30)"""
+    lane_width_m: str = ""
+    """'LOW,HIGH' [m]: every training road's lane width drawn uniformly from this range in place of
+    its split's (the common splits' are 3.6 +- 0.08 m, so that stage 1 can read the camera height
+    from them; a stage 2 trained on them reads a 3.25 m lane 0.31 m too wide: round 30). Empty:
+    the splits' own widths"""
     heading_std_deg: float = HEADING_STD_DEG
     """the training views' heading spread off the road's [deg, standard deviation] (the test
     splits': 1.5); a car drifting in a bend is several degrees off"""
@@ -193,6 +198,13 @@ class Args:
     @property
     def batch(self) -> int:
         return self.recipe.batch
+
+    def lane_widths(self) -> tuple[float, float] | None:
+        """``--lane-width-m`` as (low, high), None when empty."""
+        if not self.lane_width_m:
+            return None
+        lo, hi = (float(v) for v in self.lane_width_m.split(","))
+        return lo, hi
 
     def scene_mix(self) -> tuple[tuple[str, float], ...]:
         from clgo_env.dataset import check_split
@@ -294,6 +306,13 @@ def parse_args(argv=None) -> Args:
         p.error(f"--bound-target must be one of {', '.join(BOUND_TARGETS)}, got {args.bound_target!r}")
     if not args.lane_jitter_m >= 0:
         p.error(f"--lane-jitter-m must be >= 0 (metres), got {args.lane_jitter_m}")
+    if args.lane_width_m:
+        try:
+            lo, hi = args.lane_widths()
+        except ValueError:
+            p.error(f"--lane-width-m must be LOW,HIGH in metres, e.g. 2.9,3.9, got {args.lane_width_m!r}")
+        if not 3.0 <= lo <= hi <= 4.0:  # a road's bounds (clgo_env.road.RoadConfig.lane_width_m)
+            p.error(f"--lane-width-m must be LOW,HIGH with 3.0 <= LOW <= HIGH <= 4.0 m, got {args.lane_width_m!r}")
     if not 0 <= args.mirror_p <= 1:
         p.error(f"--mirror-p must be a share in [0, 1], got {args.mirror_p}")
     if not args.heading_std_deg >= 0:
@@ -452,7 +471,8 @@ class Trainer:
             ds = SceneStream(a.seed, start=self.step, batch=a.batch, views=a.views, mix=a.scene_mix(),
                              lane_jitter_m=a.lane_jitter_m, heading_std_deg=a.heading_std_deg,
                              states=load_states(a.states) if a.states else None, states_p=a.states_p,
-                             y_steps=Y_GRIDS[a.y_grid], mirror_p=a.mirror_p)
+                             y_steps=Y_GRIDS[a.y_grid], mirror_p=a.mirror_p,
+                             lane_width_m=a.lane_widths())
         return torch.utils.data.DataLoader(ds, batch_size=None, num_workers=a.workers,
                                            prefetch_factor=4 if a.workers else None,
                                            persistent_workers=False, pin_memory=self.device.type == "cuda",
