@@ -25,7 +25,11 @@ the bend frames (curvature above 1/300 1/m 10 m ahead) the mean signed error tow
 outside: negative, the detected centre lies towards the inside and the car cuts the bend by about
 that much), the identity flips over the compared frames (the true line nearest at 8 m to the detected
 line the agent takes as its left or right changes from one compared frame to the next while the car
-stays in its lane; :func:`evaluation.perception_measures.count_flips`) and the mean over all frames.
+stays in its lane; :func:`evaluation.perception_measures.count_flips`), the width error (the ego
+lane's width as the agents read it at 8 m, on the frames with both its lines, minus the road's: a
+detector that outputs the width it was trained on rather than the one it sees reads a narrow lane
+too wide, and how it splits the excess between the lines moves the centre) and the mean over all
+frames.
 """
 from __future__ import annotations
 
@@ -108,7 +112,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | 
     agent.reset()
     from .perception_measures import ClosedLoopMeasures, bend_sign, count_flips, jitter_split, lookahead_m
 
-    errors, seq, outward, sides, missing, k = [], [], [], [], 0, 0
+    errors, seq, outward, sides, widths, missing, k = [], [], [], [], [], 0, 0
     tracked = lanes == "tracked"
 
     def act(obs, info):
@@ -121,6 +125,8 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | 
             if np.isfinite(truth):
                 lines = [lane.points for lane in det.lanes if lane.prob >= MIN_PROB]
                 c = ego_centreline(lines) if not det.error else None
+                if c is not None and c.both:  # the ego lane's width as read at 8 m, both lines seen
+                    widths.append(c.width - env.road.lane_width)
                 if c is None:
                     missing += 1
                     seq.append(math.nan)
@@ -145,6 +151,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | 
             "mean_signed_m": float(np.mean(errors)) if errors else float("nan"),
             "jitter_m": _or_nan(jit["jitter"]), "jump_rate": _or_nan(jit["jump_rate"]),
             "jitter_smooth_m": _or_nan(jit["jitter_smooth"]),
+            "width_err_m": float(np.mean(widths)) if widths else float("nan"),
             "bend_frames": len(outward), "bend_outward_m": float(np.mean(outward)) if outward else float("nan"),
             "identity_flips": count_flips(sides), "abs_errors": e.tolist(), "signed_errors": [float(v) for v in seq]}
 
@@ -195,14 +202,14 @@ def main(argv=None) -> int:
     where = "pure pursuit's lookahead" if a.y is None else f"Y = {a.y:g} m"
     print(f"ego-lane centre error at {where}, detector {a.detector}, pose {a.pose}{shift}, lanes {a.lanes}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] | "
-          f"jumps > {JUMP_M:g} m | jitter of the rest [m] | bend frames | outward in bends [m] | identity flips |\n"
-          "|---|---|---|---|---|---|---|---|---|---|---|---|")
+          f"jumps > {JUMP_M:g} m | jitter of the rest [m] | bend frames | outward in bends [m] | identity flips | "
+          "width error [m] |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         left = " (the oracle left the road: a shorter drive)" if r["oracle_left_road"] else ""
         print(f"| {r['scenario']}{left} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
               f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} | {100 * r['jump_rate']:.2f} % | {r['jitter_smooth_m']:.4f} | "
               f"{r['bend_frames']} | {r['bend_outward_m']:+.3f} | "
-              f"{r['identity_flips']} |")
+              f"{r['identity_flips']} | {r['width_err_m']:+.3f} |")
     allerr = np.concatenate([r["abs_errors"] for r in rows]) if rows else np.zeros(0)
     print(f"\nall frames: mean |error| {allerr.mean():.3f} m over {allerr.size} frames "
           f"({sum(r['missing'] for r in rows)} missing)")

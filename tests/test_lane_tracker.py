@@ -405,3 +405,25 @@ def test_gate_check_pairs_the_gates_rows_with_the_closed_loops_ab(tmp_path):
     assert json.loads(out.read_text())["summary"]["tau"] == 1.0
     assert main([base, f"{gate}"]) == 2  # no '=RUN'
     assert main([base, f"{gate}={cand}", "--json", str(tmp_path)]) == 2  # a directory, refused before any work
+
+
+def test_the_drive_along_tool_reads_the_ego_lanes_width_as_the_agents_do():
+    """``evaluation.centre_error``'s width error: perfect lanes read the lane's own width; lines
+    each drawn 0.15 m outward read it 0.30 m too wide, while the centre stays put (the error the
+    F-score and the centre error both miss)."""
+    from evaluation.centre_error import scenario_errors
+    from perception.oracle import OracleDetector
+
+    class Wider(OracleDetector):
+        def detect(self, frame, pose):
+            out = []
+            for lane in super().detect(frame, pose):
+                side = np.sign(np.interp(8.0, lane.points[:, 1], lane.points[:, 0]))
+                out.append(Lane3D(lane.points + [0.15 * side, 0, 0], lane.prob))
+            return out
+
+    exact = scenario_errors("speed_bumps", OracleDetector(), every=20, seed=0)
+    wide = scenario_errors("speed_bumps", Wider(), every=20, seed=0)
+    assert abs(exact["width_err_m"]) < 0.02
+    assert wide["width_err_m"] == pytest.approx(0.30, abs=0.02)
+    assert abs(wide["mean_signed_m"] - exact["mean_signed_m"]) < 0.02
