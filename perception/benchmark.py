@@ -3,7 +3,7 @@
     python -m perception.benchmark --detector NAME --split balanced|rare|visual [--frames N]
                                    [--pose gt,predicted,fixed] [--seed 0] [--out DIR] [--json OUT]
                                    [--data APOLLO_DIR] [--predictions PRED.json]
-                                   [--detector-arg key=value ...]
+                                   [--detector-arg key=value ...] [--lane-width-m W]
 
 Renders test frames ``0..N-1`` of the split (or reads ``--data``, an Apollo-layout directory),
 runs the detector with each pose source — ``gt`` (the frame's true pose), ``fixed`` (the nominal
@@ -14,7 +14,9 @@ one frame tells of the closed loop (the agents' ego-centre error at 8 m [m] and 
 with a ghost line in the ego corridor [%], docs/metric.md) per source plus the "decrease" row
 (predicted - gt). ``--predictions`` scores a file made elsewhere instead. ``--breakdown`` adds,
 per source, what became of each true line and prediction at the best threshold (docs/metric.md,
-"What a split's F loses").
+"What a split's F loses"). ``--lane-width-m W`` renders the same roads with every lane W wide:
+how a detector's lines and pose follow a width its training may not have shown it (the common
+splits' lanes are 3.6 +- 0.08 m; docs/training.md, round 30).
 """
 from __future__ import annotations
 
@@ -49,8 +51,10 @@ def frame_count(split: str, frames: int, data: Path | None = None) -> int:
     return frames
 
 
-def load_frames(split: str, frames: int, seed: int = 0, data: Path | None = None, start: int = 0):
-    """Yields the test split's frames ``start .. frames - 1`` (with their ``raw_file``)."""
+def load_frames(split: str, frames: int, seed: int = 0, data: Path | None = None, start: int = 0,
+                lane_width_m: float | None = None):
+    """Yields the test split's frames ``start .. frames - 1`` (with their ``raw_file``); rendered
+    with every lane ``lane_width_m`` wide if given (the same roads otherwise)."""
     if data:
         from clgo_env.dataset import ApolloDataset
 
@@ -62,7 +66,7 @@ def load_frames(split: str, frames: int, seed: int = 0, data: Path | None = None
 
     check_split(split)
     for i in range(start, frames):
-        f = render_sample(split, "test", seed, i)
+        f = render_sample(split, "test", seed, i, lane_width_m=lane_width_m)
         f.raw_file = f"images/{split}_test/{i:06d}.jpg"
         yield f
 
@@ -194,14 +198,16 @@ def detect(det, frames, sources, total: int | None = None, split: str = "") -> t
     return gt_records, preds, errors
 
 
-def _chunk(detector, detector_args, split, seed, data, sources, start, stop, threads):
+def _chunk(detector, detector_args, split, seed, data, sources, start, stop, threads, lane_width_m=None):
     import torch
 
     torch.set_num_threads(threads)
-    return detect(create(detector, **detector_args), load_frames(split, stop, seed, data, start), sources)
+    return detect(create(detector, **detector_args), load_frames(split, stop, seed, data, start, lane_width_m),
+                  sources)
 
 
-def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk: int = 0, cpus_per_task: int = 1):
+def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk: int = 0, cpus_per_task: int = 1,
+                   lane_width_m: float | None = None):
     """:func:`detect` over chunks of frames, one Ray task each, concatenated in frame order. The
     metrics equal a serial run's for any detector whose output depends only on the frame (CLGo,
     ipm-classic, the noise-free oracle); a detector with its own random state draws per chunk."""
@@ -210,7 +216,8 @@ def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk
     ray = start_ray()
     size = chunk or max(1, -(-n // max(1, 2 * int(ray.available_resources().get("CPU", 1)))))
     task = ray.remote(num_cpus=cpus_per_task, max_retries=1, retry_exceptions=True)(_chunk)
-    refs = [task.remote(detector, detector_args, split, seed, data, sources, a, min(n, a + size), cpus_per_task)
+    refs = [task.remote(detector, detector_args, split, seed, data, sources, a, min(n, a + size), cpus_per_task,
+                        lane_width_m)
             for a in range(0, n, size)]
     gt_records, preds, errors = [], {s: [] for s in sources}, {s: 0 for s in sources}
     for g, p, e in tqdm((ray.get(r) for r in refs), total=len(refs), desc=f"benchmark {split} (ray)"):
@@ -223,7 +230,7 @@ def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk
 
 def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), seed: int = 0, out: Path | None = None,
         data: Path | None = None, detector_args: dict | None = None, predictions: Path | None = None,
-        backend: str = "local", breakdown: bool = False) -> dict:
+        backend: str = "local", breakdown: bool = False, lane_width_m: float | None = None) -> dict:
     for s in sources:
         if s not in SOURCES:
             raise ValueError(f"--pose: unknown pose source {s!r}; choose from {', '.join(SOURCES)}")
@@ -231,14 +238,25 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
         from clgo_env.dataset import check_split
 
         check_split(split)
+    if lane_width_m is not None:
+        from clgo_env.road import RoadConfig
+        from clgo_env.spec import spec
+
+        if data is not None:
+            raise ValueError("--lane-width-m renders the split's roads at that width; it cannot apply to --data")
+        lo, hi = spec(RoadConfig, "lane_width_m").lo, spec(RoadConfig, "lane_width_m").hi
+        if not lo <= lane_width_m <= hi:
+            raise ValueError(f"--lane-width-m must be within [{lo}, {hi}] m (a road's bounds), got {lane_width_m}")
     det = None if predictions else create(detector, **(detector_args or {}))
     if det is not None and "predicted" in sources:
         check_pose_source(det, "predicted", detector)
     n = frame_count(split, frames, data)
     if backend == "ray" and det is not None:
-        gt_records, preds, errors = _detect_on_ray(detector, detector_args or {}, split, n, seed, data, sources)
+        gt_records, preds, errors = _detect_on_ray(detector, detector_args or {}, split, n, seed, data, sources,
+                                                   lane_width_m=lane_width_m)
     else:
-        gt_records, preds, errors = detect(det, load_frames(split, n, seed, data), sources, n, split)
+        gt_records, preds, errors = detect(det, load_frames(split, n, seed, data, lane_width_m=lane_width_m),
+                                           sources, n, split)
     results = {}
     if predictions:
         ext = read_records_any(predictions)
@@ -259,11 +277,13 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
         for s, recs in preds.items():
             if recs:
                 atomic_write_text(out / f"pred_{s}.json", "".join(json.dumps(r) + "\n" for r in recs))
-    return {"detector": detector, "split": split, "frames": len(gt_records), "seed": seed, "results": results}
+    return {"detector": detector, "split": split, "frames": len(gt_records), "seed": seed,
+            "lane_width_m": lane_width_m, "results": results}
 
 
 def table(summary: dict) -> str:
-    lines = [f"detector {summary['detector']}  split {summary['split']}  frames {summary['frames']}",
+    width = f"  lane width {summary['lane_width_m']:g} m" if summary.get("lane_width_m") is not None else ""
+    lines = [f"detector {summary['detector']}  split {summary['split']}  frames {summary['frames']}{width}",
              f"{'pose':<11}" + "".join(f"{n:>10}" for n, _ in COLUMNS)]
     for src, fig in summary["results"].items():
         lines.append(f"{src:<11}" + "".join(f"{fmt(fig[k], 1, 2 if k in ('f_score', 'ap', 'height_cm') else 3):>10}"
@@ -282,6 +302,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path)
     p.add_argument("--json", type=Path)
     p.add_argument("--data", type=Path, help="an Apollo-layout directory instead of rendering")
+    p.add_argument("--lane-width-m", type=float,
+                   help="render every road of the split with lanes this wide [m] (3.0-4.0; the same roads, poses "
+                        "and looks otherwise): how a detector's lanes and pose follow the width")
     p.add_argument("--predictions", type=Path, help="score this Apollo-format prediction file")
     p.add_argument("--detector-arg", action="append", help="key=value passed to the detector")
     p.add_argument("--backend", default="local", choices=("local", "ray"),
@@ -297,7 +320,7 @@ def main(argv=None) -> int:
             check_output_file(a.json)
             summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
                           a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions, a.backend,
-                          a.breakdown)
+                          a.breakdown, a.lane_width_m)
     except InputError as e:
         return e.status
     print(table(summary))

@@ -361,3 +361,32 @@ def test_the_agents_view_tells_a_bend_cut_from_one_run_wide():
         assert got["centre_err_8m"] == pytest.approx(0.3, abs=1e-6)
         assert got["bend_outward_8m"] == pytest.approx(want, abs=1e-6)
     assert np.isnan(agent_view([record(0.0)], [record(0.0, shift=0.3)])["bend_outward_8m"])
+
+
+def test_the_offline_benchmark_renders_the_same_roads_at_a_lane_width_asked_for(capsys):
+    """``perception.benchmark --lane-width-m W``: every rendered lane is W wide (neighbouring true
+    lines W apart), the rest of the frame's draw (the camera pose) as without it, the width in the
+    summary and the table; a width outside a road's bounds, or with ``--data``, is refused in one line."""
+    from perception import benchmark
+
+    def spacing(record):
+        xs = sorted(float(np.interp(8.0, np.asarray(l)[:, 1], np.asarray(l)[:, 0]))
+                    for l in record["laneLines"] if len(l) >= 2 and np.asarray(l)[0, 1] <= 8.0)
+        return np.diff(xs)
+
+    from clgo_env.dataset import frame_rng, sample_road
+
+    narrow = list(benchmark.load_frames("balanced", 3, lane_width_m=3.1))
+    plain = list(benchmark.load_frames("balanced", 3))
+    for a, b in zip(narrow, plain):
+        assert np.allclose(spacing(a.record()), 3.1, atol=0.02)
+        assert (a.cam_height, a.cam_pitch) == (b.cam_height, b.cam_pitch)
+    for i in range(40):  # the same road but for its width, whatever the split's own width draw consumed
+        a = sample_road(frame_rng("balanced", "test", 0, i), "balanced", (3.1, 3.1))
+        b = sample_road(frame_rng("balanced", "test", 0, i), "balanced")
+        assert a.lane_width_m == 3.1 and a.shoulder_m == b.shoulder_m and a.seed == b.seed
+    assert not np.allclose(spacing(plain[0].record()), 3.1, atol=0.02)
+    summary = benchmark.run("oracle", "balanced", 2, ("gt",), lane_width_m=3.1)
+    assert summary["lane_width_m"] == 3.1 and "lane width 3.1 m" in benchmark.table(summary)
+    assert benchmark.main(["--detector", "oracle", "--frames", "2", "--lane-width-m", "4.5"]) == 2
+    assert "--lane-width-m must be within [3.0, 4.0]" in capsys.readouterr().err

@@ -112,7 +112,8 @@ def sample_road(rng: np.random.Generator, split: str,
                 lane_width_m: tuple[float, float] | None = None) -> RoadConfig:
     """A random road of ``split``; ``lane_width_m`` (low, high), if given, draws the lane width
     uniformly from it in place of the split's own draw (training: a model that only ever sees
-    standard widths learns the width and not the lines, docs/training.md round 30)."""
+    standard widths learns the width and not the lines, docs/training.md round 30); low == high
+    gives that width to the very road the split would draw (every other draw the same)."""
     r = ROADS[check_split(split)]
     n_lanes = int(rng.integers(*r.lanes))
     curved = r.p_curve >= 1.0 or rng.random() < r.p_curve
@@ -135,12 +136,15 @@ def sample_road(rng: np.random.Generator, split: str,
         base = [Marking("double", "yellow", 0.12, wear=wear)]
         base += [Marking("dashed", "white", 0.15, wear=wear)] * (n_lanes - 1)
         markings = tuple(base + [Marking("solid", "white", 0.2, wear=wear)])
-    if lane_width_m is not None:
+    if lane_width_m is not None and lane_width_m[0] != lane_width_m[1]:
         width = float(rng.uniform(*lane_width_m))
-    elif r.normal_width:
-        width = float(np.clip(rng.normal(*r.lane_width_m), 3.0, 4.0))
-    else:
-        width = float(rng.uniform(*r.lane_width_m))
+    else:  # the split's own draw; one width asked for replaces it, the road's other draws unchanged
+        if r.normal_width:
+            width = float(np.clip(rng.normal(*r.lane_width_m), 3.0, 4.0))
+        else:
+            width = float(rng.uniform(*r.lane_width_m))
+        if lane_width_m is not None:
+            width = float(lane_width_m[0])
     return RoadConfig(pieces=pieces, n_lanes=n_lanes, lane_width_m=width,
                       shoulder_m=float(rng.uniform(*SHOULDER_M)), elevation=elev, markings=markings,
                       wear=wear, seed=int(rng.integers(2**31)))
@@ -209,7 +213,9 @@ def render_view(scene: Scene, rng: np.random.Generator, centre_lines: bool = Tru
 
 
 def render_sample(split: str, part: str, seed: int, index: int,
-                  size: tuple[int, int] = geometry.DEFAULT_SIZE) -> Frame:
-    """Frame ``index`` of ``split``/``part``: a random road, pose, appearance and traffic."""
+                  size: tuple[int, int] = geometry.DEFAULT_SIZE, lane_width_m: float | None = None) -> Frame:
+    """Frame ``index`` of ``split``/``part``: a random road, pose, appearance and traffic (every
+    lane ``lane_width_m`` wide, if given, in place of the split's draw)."""
     rng = frame_rng(split, part, seed, index)
-    return render_view(sample_scene(rng, split, size), rng)
+    widths = None if lane_width_m is None else (float(lane_width_m), float(lane_width_m))
+    return render_view(sample_scene(rng, split, size, widths), rng)
