@@ -143,10 +143,35 @@ def parse_args(argv=None) -> Args:
             p.error(f"{name} must be >= {lo}, got {v}")
     from scenarios import SUITES
 
+    hint = suite_hint(a)
+    if hint:
+        print(hint, file=sys.stderr)
     suite = SUITES[a.suite]
     a.agent = a.agent or suite.agent
     a.seeds = a.seeds or a.episodes or suite.seeds
     return a
+
+
+def suite_hint(a: Args) -> str | None:
+    """A line for a run that gives another suite's scenarios without its settings: ``--scenarios
+    hard/tight_curves`` alone is driven by the default suite's agent (pure pursuit, at the
+    scenario's speed, into bends written for curve-speed), which leaves the lane where the suite's
+    agent does not; say so, and how to get the suite's agent and seeds."""
+    from scenarios import DIR, SUITES, suite_scenarios
+
+    if a.agent or not a.scenarios or a.sweep:
+        return None
+    for name, suite in SUITES.items():
+        if name == a.suite or not suite.directory:
+            continue
+        own = set(suite_scenarios(name))
+        folder = (DIR / suite.directory).resolve()
+        if all(s in own or Path(s).resolve().parent == folder for s in a.scenarios):
+            here = SUITES[a.suite]
+            return (f"note: {', '.join(a.scenarios)} {'is' if len(a.scenarios) == 1 else 'are'} of the {name} suite, "
+                    f"written for its agent {suite.agent} ({suite.seeds} seeds); driven here by {here.agent}, the "
+                    f"{a.suite} suite's: add --suite {name} (or --agent {suite.agent}) to drive it as the suite does")
+    return None
 
 
 def main(argv=None) -> int:

@@ -390,3 +390,17 @@ def test_the_offline_benchmark_renders_the_same_roads_at_a_lane_width_asked_for(
     assert summary["lane_width_m"] == 3.1 and "lane width 3.1 m" in benchmark.table(summary)
     assert benchmark.main(["--detector", "oracle", "--frames", "2", "--lane-width-m", "4.5"]) == 2
     assert "--lane-width-m must be within [3.0, 4.0]" in capsys.readouterr().err
+
+
+def test_a_hard_scenario_run_alone_says_which_agent_drives_it(capsys):
+    """``--scenarios hard/tight_curves`` without ``--suite hard`` is driven by the default suite's
+    pure pursuit (which leaves the lane there, the test above): the run says so and names the
+    flags that give the suite's agent; with either flag, or a default-suite scenario, it is quiet."""
+    a = run_eval.parse_args(["--scenarios", "hard/tight_curves", "hard/loaded_car"])
+    err = capsys.readouterr().err
+    assert a.agent == "pure-pursuit" and "hard suite" in err and "--suite hard" in err and "curve-speed" in err
+    for argv in (["--suite", "hard", "--scenarios", "hard/tight_curves"],
+                 ["--scenarios", "hard/tight_curves", "--agent", "pure-pursuit"],
+                 ["--scenarios", "hard/tight_curves", "rough_road"], ["--scenarios", "rough_road"]):
+        run_eval.parse_args(argv)
+        assert capsys.readouterr().err == "", argv
