@@ -31,7 +31,7 @@ from .scorecard import t_interval
 
 #: episode figures an A/B can compare (lower is better except where marked in METRIC_HIGHER)
 METRICS = ("rms_offset_m", "composite", "mean_abs_offset_m", "max_abs_offset_m", "departures",
-           "lane_f_score", "pitch_rms_error_deg", "max_lat_jerk_mps3")
+           "lane_f_score", "pitch_rms_error_deg", "height_rms_error_m", "max_lat_jerk_mps3")
 METRIC_HIGHER = {"composite", "lane_f_score"}
 
 

@@ -84,3 +84,15 @@ def test_holm_correction_over_the_scenarios_and_pose_sources_of_one_run(tmp_path
     assert all(r["p_holm"] >= r["p"] for r in rows.values())
     with pytest.raises(ValueError, match="go together"):
         ab(run, run, "rms_offset_m", "predicted", None)
+
+
+def test_compares_the_pose_error_between_two_pose_sources_of_one_run(tmp_path):
+    """``--metric height_rms_error_m`` with ``--pose-a predicted --pose-b tracked``: the filter's
+    height error against the raw estimate's, paired by seed (lower is better)."""
+    eps = [_episode("bumps", s, 0.05, pose="predicted", height_rms_error_m=0.10 + 0.01 * s) for s in range(3)]
+    eps += [_episode("bumps", s, 0.05, pose="tracked", height_rms_error_m=0.06 + 0.01 * s) for s in range(3)]
+    run = _run(tmp_path, "r", eps)
+    assert main([run, run, "--pose-a", "predicted", "--pose-b", "tracked", "--metric", "height_rms_error_m"]) == 0
+    res = ab(eps, eps, "height_rms_error_m", pose_a="predicted", pose_b="tracked")
+    row = next(r for r in res["rows"] if r["scenario"] == "bumps")
+    assert not res["higher_is_better"] and row["n"] == 3 and row["diff"] == pytest.approx(-0.04)
