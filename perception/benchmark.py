@@ -9,8 +9,9 @@ Renders test frames ``0..N-1`` of the split (or reads ``--data``, an Apollo-layo
 runs the detector with each pose source — ``gt`` (the frame's true pose), ``fixed`` (the nominal
 mount calibration, 1.6 m and 5 deg, the middle of Apollo's ranges), ``predicted`` (the detector's
 own estimate) — writes the ground truth and one Apollo-format prediction file per source under
-``--out``, and prints Height [cm], Pitch [deg], F-Score, AP [%], X/Z error near/far [m], and what
-one frame tells of the closed loop (the agents' ego-centre error at 8 m [m] and the share of frames
+``--out``, and prints Height [cm], Pitch [deg] (mean absolute errors), H bias [cm], P bias [deg]
+(their signed means, estimate minus truth), F-Score, AP [%], X/Z error near/far [m], and what one
+frame tells of the closed loop (the agents' ego-centre error at 8 m [m] and the share of frames
 with a ghost line in the ego corridor [%], docs/metric.md) per source plus the "decrease" row
 (predicted - gt). ``--predictions`` scores a file made elsewhere instead. ``--breakdown`` adds,
 per source, what became of each true line and prediction at the best threshold (docs/metric.md,
@@ -37,7 +38,8 @@ from .plugins import parse_kwargs
 
 FIXED_POSE = Pose(1.6, math.radians(5.0))
 SOURCES = ("gt", "fixed", "predicted")
-COLUMNS = [("Height", "height_cm"), ("Pitch", "pitch_deg"), ("F-Score", "f_score"), ("AP", "ap"),
+COLUMNS = [("Height", "height_cm"), ("Pitch", "pitch_deg"), ("H bias", "height_bias_cm"), ("P bias", "pitch_bias_deg"),
+           ("F-Score", "f_score"), ("AP", "ap"),
            ("X near", "x_error_near"), ("X far", "x_error_far"), ("Z near", "z_error_near"), ("Z far", "z_error_far"),
            ("Ctr 8m", "centre_err_8m"), ("Bend out", "bend_outward_8m"), ("Ghost %", "ghost_pct")]
 
@@ -172,6 +174,7 @@ def _bend_sign(centre: np.ndarray) -> float:
 def figures(result: dict) -> dict:
     r, p = result["laneLines"], result["pose"]
     return {"height_cm": p["height_error_m"] * 100, "pitch_deg": p["pitch_error_deg"],
+            "height_bias_cm": p["height_bias_m"] * 100, "pitch_bias_deg": p["pitch_bias_deg"],
             **{k: r[k] * (100 if k in ("f_score", "ap") else 1) for k in
                ("f_score", "ap", "x_error_near", "x_error_far", "z_error_near", "z_error_far")},
             "recall": r["recall"] * 100, "precision": r["precision"] * 100,
@@ -286,7 +289,7 @@ def table(summary: dict) -> str:
     lines = [f"detector {summary['detector']}  split {summary['split']}  frames {summary['frames']}{width}",
              f"{'pose':<11}" + "".join(f"{n:>10}" for n, _ in COLUMNS)]
     for src, fig in summary["results"].items():
-        lines.append(f"{src:<11}" + "".join(f"{fmt(fig[k], 1, 2 if k in ('f_score', 'ap', 'height_cm') else 3):>10}"
+        lines.append(f"{src:<11}" + "".join(f"{fmt(fig[k], 1, 2 if k in ('f_score', 'ap', 'height_cm', 'height_bias_cm') else 3):>10}"
                                            for _, k in COLUMNS))
     return "\n".join(lines)
 

@@ -31,7 +31,8 @@ def table(result: dict) -> str:
                 for c in COLUMNS))
     pose = result["pose"]
     rows.append(f"frames {result['frames']}   height error {fmt(pose['height_error_m'], 100, 2)} cm   "
-                f"pitch error {fmt(pose['pitch_error_deg'], 1, 3)} deg")
+                f"pitch error {fmt(pose['pitch_error_deg'], 1, 3)} deg   "
+                f"bias {fmt(pose['height_bias_m'], 100, 2)} cm, {fmt(pose['pitch_bias_deg'], 1, 3)} deg")
     return "\n".join(rows)
 
 

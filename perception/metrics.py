@@ -327,12 +327,16 @@ def _interp_sorted(x, y, q):
 
 
 def pose_errors(gt_h, gt_phi, pred_h, pred_phi) -> dict:
-    """Mean absolute camera height error [m] and pitch error [deg]."""
+    """Mean absolute camera height error [m] and pitch error [deg] (the reference's figures), and
+    their signed means, estimate minus truth (``height_bias_m``, ``pitch_bias_deg``): a detector
+    that reads the height from the lanes' width reads it high on narrow lanes for every frame, which
+    the absolute error shows only as a larger number."""
     gh, gp, ph, pp = (np.asarray(a, float) for a in (gt_h, gt_phi, pred_h, pred_phi))
     if gh.size == 0:
-        return {"height_error_m": float("nan"), "pitch_error_deg": float("nan")}
+        return {k: float("nan") for k in ("height_error_m", "pitch_error_deg", "height_bias_m", "pitch_bias_deg")}
     return {"height_error_m": float(np.mean(np.abs(gh - ph))),
-            "pitch_error_deg": float(np.degrees(np.mean(np.abs(gp - pp))))}
+            "pitch_error_deg": float(np.degrees(np.mean(np.abs(gp - pp)))),
+            "height_bias_m": float(np.mean(ph - gh)), "pitch_bias_deg": float(np.degrees(np.mean(pp - gp)))}
 
 
 def _check_lanes(where: str, lanes, dims: tuple[int, ...], probs=None, visibility=None, vis_key: str = "") -> None:

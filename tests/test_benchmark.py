@@ -386,8 +386,14 @@ def test_the_offline_benchmark_renders_the_same_roads_at_a_lane_width_asked_for(
         b = sample_road(frame_rng("balanced", "test", 0, i), "balanced")
         assert a.lane_width_m == 3.1 and a.shoulder_m == b.shoulder_m and a.seed == b.seed
     assert not np.allclose(spacing(plain[0].record()), 3.1, atol=0.02)
-    summary = benchmark.run("oracle", "balanced", 2, ("gt",), lane_width_m=3.1)
+    summary = benchmark.run("oracle", "balanced", 2, ("gt", "fixed"), lane_width_m=3.1)
     assert summary["lane_width_m"] == 3.1 and "lane width 3.1 m" in benchmark.table(summary)
+    # the pose's signed error beside the absolute one: the fixed calibration (1.6 m, 5 deg) against
+    # the frames' true poses, estimate minus truth
+    fixed = summary["results"]["fixed"]
+    assert fixed["height_bias_cm"] == pytest.approx(100 * (1.6 - np.mean([f.cam_height for f in narrow[:2]])), abs=1e-3)
+    assert fixed["pitch_bias_deg"] == pytest.approx(5.0 - np.degrees(np.mean([f.cam_pitch for f in narrow[:2]])), abs=1e-3)
+    assert summary["results"]["gt"]["height_bias_cm"] == pytest.approx(0, abs=1e-3) and "H bias" in benchmark.table(summary)
     assert benchmark.main(["--detector", "oracle", "--frames", "2", "--lane-width-m", "4.5"]) == 2
     assert "--lane-width-m must be within [3.0, 4.0]" in capsys.readouterr().err
 

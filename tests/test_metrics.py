@@ -88,6 +88,9 @@ def test_z_error_and_pose_error():
     assert out["laneLines"]["z_error_near"] == pytest.approx(0.3)
     assert out["pose"]["height_error_m"] == pytest.approx(0.1)
     assert out["pose"]["pitch_error_deg"] == pytest.approx(1.0)
+    # the signed means: the estimate 0.1 m low and 1 deg high
+    assert out["pose"]["height_bias_m"] == pytest.approx(-0.1)
+    assert out["pose"]["pitch_bias_deg"] == pytest.approx(1.0)
 
 
 def test_ap_is_mean_interpolated_precision():
