@@ -247,7 +247,8 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
 
         if data is not None:
             raise ValueError("--lane-width-m renders the split's roads at that width; it cannot apply to --data")
-        lo, hi = spec(RoadConfig, "lane_width_m").lo, spec(RoadConfig, "lane_width_m").hi
+        bounds = spec(RoadConfig, "lane_width_m")
+        lo, hi = bounds.lo, bounds.hi
         if not lo <= lane_width_m <= hi:
             raise ValueError(f"--lane-width-m must be within [{lo}, {hi}] m (a road's bounds), got {lane_width_m}")
     det = None if predictions else create(detector, **(detector_args or {}))
