@@ -3,7 +3,7 @@
     python -m perception.benchmark --detector NAME --split balanced|rare|visual [--frames N]
                                    [--pose gt,predicted,fixed] [--seed 0] [--out DIR] [--json OUT]
                                    [--data APOLLO_DIR] [--predictions PRED.json]
-                                   [--detector-arg key=value ...] [--lane-width-m W]
+                                   [--detector-arg key=value ...] [--lane-width-m W[,W...]]
 
 Renders test frames ``0..N-1`` of the split (or reads ``--data``, an Apollo-layout directory),
 runs the detector with each pose source — ``gt`` (the frame's true pose), ``fixed`` (the nominal
@@ -11,13 +11,16 @@ mount calibration, 1.6 m and 5 deg, the middle of Apollo's ranges), ``predicted`
 own estimate) — writes the ground truth and one Apollo-format prediction file per source under
 ``--out``, and prints Height [cm], Pitch [deg] (mean absolute errors), H bias [cm], P bias [deg]
 (their signed means, estimate minus truth), F-Score, AP [%], X/Z error near/far [m], and what one
-frame tells of the closed loop (the agents' ego-centre error at 8 m [m] and the share of frames
-with a ghost line in the ego corridor [%], docs/metric.md) per source plus the "decrease" row
+frame tells of the closed loop (the agents' ego-centre error at 8 m [m], the ego lane's width as
+they read it there minus the true one [m], and the share of frames with a ghost line in the ego
+corridor [%], docs/metric.md) per source plus the "decrease" row
 (predicted - gt). ``--predictions`` scores a file made elsewhere instead. ``--breakdown`` adds,
 per source, what became of each true line and prediction at the best threshold (docs/metric.md,
 "What a split's F loses"). ``--lane-width-m W`` renders the same roads with every lane W wide:
 how a detector's lines and pose follow a width its training may not have shown it (the common
-splits' lanes are 3.6 +- 0.08 m; docs/training.md, round 30).
+splits' lanes are 3.6 +- 0.08 m; docs/training.md, round 30); several widths, comma-separated,
+run one after the other and end with a sweep table (per width and source: F, X near, the centre's
+and the ego lane's width error at 8 m as the agents read them, the pose's signed errors).
 """
 from __future__ import annotations
 
@@ -41,7 +44,8 @@ SOURCES = ("gt", "fixed", "predicted")
 COLUMNS = [("Height", "height_cm"), ("Pitch", "pitch_deg"), ("H bias", "height_bias_cm"), ("P bias", "pitch_bias_deg"),
            ("F-Score", "f_score"), ("AP", "ap"),
            ("X near", "x_error_near"), ("X far", "x_error_far"), ("Z near", "z_error_near"), ("Z far", "z_error_far"),
-           ("Ctr 8m", "centre_err_8m"), ("Bend out", "bend_outward_8m"), ("Ghost %", "ghost_pct")]
+           ("Ctr 8m", "centre_err_8m"), ("Width 8m", "width_err_8m"), ("Bend out", "bend_outward_8m"),
+           ("Ghost %", "ghost_pct")]
 
 
 def frame_count(split: str, frames: int, data: Path | None = None) -> int:
@@ -125,11 +129,12 @@ def prediction_record(raw_file: str, det) -> dict:
 def agent_view(gt_records: list[dict], pred_records: list[dict]) -> dict:
     """What one frame can tell of the closed loop (docs/metric.md): the mean |error| [m] at 8 m of
     the ego centre the agents take from the lanes of p >= 0.5 against the true one (the centre
-    line nearest the camera), and the share of frames [%] with a ghost line in the ego corridor
-    (:func:`perception.centreline.count_ghosts`)."""
-    from .centreline import centre_errors, count_ghosts, x_along
+    line nearest the camera), the ego lane's width as they read it at 8 m minus the true one [m]
+    (frames where both of its lines are seen), and the share of frames [%] with a ghost line in the
+    ego corridor (:func:`perception.centreline.count_ghosts`)."""
+    from .centreline import count_ghosts, ego_centreline, x_along
 
-    errs, outward, ghosts = [], [], []
+    errs, outward, ghosts, widths = [], [], [], []
     for g, p in zip(gt_records, pred_records):
         centres = [np.asarray(c, float) for c in g.get("centerLines", []) if len(c) >= 2]
         if not centres:
@@ -146,7 +151,10 @@ def agent_view(gt_records: list[dict], pred_records: list[dict]) -> dict:
         width = right[0] - left[-1] if left and right else 3.6
         lines = [np.asarray(l, float) for l, pr in zip(p.get("laneLines", []), p.get("laneLines_prob", []))
                  if pr >= 0.5 and len(l) >= 2]
-        e = centre_errors(lines, centre, (8.0,), width)[0]
+        c = ego_centreline(lines, width) if lines else None
+        e = c.x_at(8.0) - c8 if c is not None else math.nan
+        if c is not None and c.both and left and right:
+            widths.append(c.width - width)
         if np.isfinite(e):
             errs.append(abs(e))
             bend = _bend_sign(centre)
@@ -155,7 +163,8 @@ def agent_view(gt_records: list[dict], pred_records: list[dict]) -> dict:
         ghosts.append(count_ghosts(lines, true_lines, centre, width) > 0)
     return {"centre_err_8m": float(np.mean(errs)) if errs else math.nan,
             "bend_outward_8m": float(np.mean(outward)) if outward else math.nan,
-            "ghost_pct": 100.0 * float(np.mean(ghosts)) if ghosts else math.nan}
+            "ghost_pct": 100.0 * float(np.mean(ghosts)) if ghosts else math.nan,
+            "width_err_8m": float(np.mean(widths)) if widths else math.nan}
 
 
 def _bend_sign(centre: np.ndarray) -> float:
@@ -231,6 +240,18 @@ def _detect_on_ray(detector, detector_args, split, n, seed, data, sources, chunk
     return gt_records, preds, errors
 
 
+def check_lane_width(lane_width_m: float, data: Path | None = None) -> None:
+    """Refuses a ``--lane-width-m`` outside a road's bounds, or beside ``--data``."""
+    from clgo_env.road import RoadConfig
+    from clgo_env.spec import spec
+
+    if data is not None:
+        raise ValueError("--lane-width-m renders the split's roads at that width; it cannot apply to --data")
+    bounds = spec(RoadConfig, "lane_width_m")
+    if not bounds.lo <= lane_width_m <= bounds.hi:
+        raise ValueError(f"--lane-width-m must be within [{bounds.lo}, {bounds.hi}] m (a road's bounds), got {lane_width_m}")
+
+
 def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), seed: int = 0, out: Path | None = None,
         data: Path | None = None, detector_args: dict | None = None, predictions: Path | None = None,
         backend: str = "local", breakdown: bool = False, lane_width_m: float | None = None) -> dict:
@@ -242,15 +263,7 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
 
         check_split(split)
     if lane_width_m is not None:
-        from clgo_env.road import RoadConfig
-        from clgo_env.spec import spec
-
-        if data is not None:
-            raise ValueError("--lane-width-m renders the split's roads at that width; it cannot apply to --data")
-        bounds = spec(RoadConfig, "lane_width_m")
-        lo, hi = bounds.lo, bounds.hi
-        if not lo <= lane_width_m <= hi:
-            raise ValueError(f"--lane-width-m must be within [{lo}, {hi}] m (a road's bounds), got {lane_width_m}")
+        check_lane_width(lane_width_m, data)
     det = None if predictions else create(detector, **(detector_args or {}))
     if det is not None and "predicted" in sources:
         check_pose_source(det, "predicted", detector)
@@ -295,6 +308,36 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+SWEEP_COLUMNS = [("F-Score", "f_score"), ("X near", "x_error_near"), ("Ctr 8m", "centre_err_8m"),
+                 ("Width 8m", "width_err_8m"), ("H bias", "height_bias_cm"), ("P bias", "pitch_bias_deg")]
+
+
+def sweep_table(summaries: list[dict]) -> str:
+    """One row per lane width and pose source: how the lines' placement (the ego lane's width as
+    read, against the true one) and the pose's signed error follow the width."""
+    first = summaries[0]
+    lines = [f"lane width sweep: detector {first['detector']}  split {first['split']}  frames {first['frames']}",
+             f"{'width [m]':<10}{'pose':<11}" + "".join(f"{n:>10}" for n, _ in SWEEP_COLUMNS)]
+    for summary in summaries:
+        for src, fig in summary["results"].items():
+            if src == "decrease":
+                continue
+            lines.append(f"{summary['lane_width_m']:<10.2f}{src:<11}" + "".join(
+                f"{fmt(fig[k], 1, 2 if k in ('f_score', 'height_bias_cm') else 3):>10}" for _, k in SWEEP_COLUMNS))
+    return "\n".join(lines)
+
+
+def _widths(text: str) -> list[float]:
+    try:
+        widths = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected lane widths in metres, comma-separated (e.g. 3.25 or 3.0,3.6), "
+                                         f"got {text!r}") from None
+    if not widths:
+        raise argparse.ArgumentTypeError("expected at least one lane width [m]")
+    return widths
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.benchmark", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -306,9 +349,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path)
     p.add_argument("--json", type=Path)
     p.add_argument("--data", type=Path, help="an Apollo-layout directory instead of rendering")
-    p.add_argument("--lane-width-m", type=float,
+    p.add_argument("--lane-width-m", type=_widths,
                    help="render every road of the split with lanes this wide [m] (3.0-4.0; the same roads, poses "
-                        "and looks otherwise): how a detector's lanes and pose follow the width")
+                        "and looks otherwise): how a detector's lanes and pose follow the width; several, "
+                        "comma-separated, run one after the other with a summary table (--out DIR/width_W each)")
     p.add_argument("--predictions", type=Path, help="score this Apollo-format prediction file")
     p.add_argument("--detector-arg", action="append", help="key=value passed to the detector")
     p.add_argument("--backend", default="local", choices=("local", "ray"),
@@ -319,23 +363,34 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.frames < 1:
         p.error(f"--frames must be >= 1, got {a.frames}")
+    widths = a.lane_width_m or [None]
+    sweep = len(widths) > 1
+    summaries = []
     try:
         with input_errors(a.debug):
             check_output_file(a.json)
-            summary = run(a.detector, a.split, a.frames, tuple(s.strip() for s in a.pose.split(",") if s.strip()),
-                          a.seed, a.out, a.data, parse_kwargs(a.detector_arg), a.predictions, a.backend,
-                          a.breakdown, a.lane_width_m)
+            for w in widths:  # every width checked before the first is run
+                if w is not None:
+                    check_lane_width(w, a.data)
+            for w in widths:
+                out = a.out / f"width_{w:g}" if sweep and a.out else a.out
+                summaries.append(run(a.detector, a.split, a.frames,
+                                     tuple(s.strip() for s in a.pose.split(",") if s.strip()), a.seed, out, a.data,
+                                     parse_kwargs(a.detector_arg), a.predictions, a.backend, a.breakdown, w))
     except InputError as e:
         return e.status
-    print(table(summary))
-    if a.breakdown:
-        from .evaluate import breakdown_table
+    for i, summary in enumerate(summaries):
+        print(("\n" if i else "") + table(summary))
+        if a.breakdown:
+            from .evaluate import breakdown_table
 
-        for src, fig in summary["results"].items():
-            if "breakdown" in fig:
-                print(f"\n{src}: " + breakdown_table(fig["breakdown"]))
+            for src, fig in summary["results"].items():
+                if "breakdown" in fig:
+                    print(f"\n{src}: " + breakdown_table(fig["breakdown"]))
+    if sweep:
+        print("\n" + sweep_table(summaries))
     if a.json:
-        atomic_write_text(a.json, json.dumps(summary, indent=2))
+        atomic_write_text(a.json, json.dumps({"sweep": summaries} if sweep else summaries[0], indent=2))
     return 0
 
 

@@ -343,6 +343,26 @@ def test_the_agents_view_of_one_frame_sees_a_ghost_and_a_shifted_centre():
     assert agent_view(gts, pred(shift=0.3))["centre_err_8m"] == pytest.approx(0.3, abs=0.05)
 
 
+def test_the_agents_view_reads_the_ego_lanes_width_as_they_do():
+    """perception.benchmark's "Width 8m": the ego lane's lines placed outward (the left one 0.1 m,
+    the right one 0.2 m) read 0.3 m too wide and put the centre 0.05 m right; lanes shifted
+    together read the true width; with one of the ego lines missing no width is read."""
+    from perception.benchmark import agent_view
+
+    y = np.arange(0.0, 60.0, 1.0)
+
+    def record(left=-1.6, right=1.6):
+        lines = [[[x, v, 0.0] for v in y] for x in (left - 3.2, left, right, right + 3.2)]
+        return {"laneLines": lines, "laneLines_prob": [0.9] * 4, "centerLines": [[[0.0, v, 0.0] for v in y]]}
+
+    wide = agent_view([record()], [record(-1.7, 1.8)])
+    assert wide["width_err_8m"] == pytest.approx(0.3, abs=1e-6) and wide["centre_err_8m"] == pytest.approx(0.05, abs=1e-6)
+    assert agent_view([record()], [record(-1.4, 1.8)])["width_err_8m"] == pytest.approx(0.0, abs=1e-6)
+    right_only = record(-1.7, 1.8)
+    right_only["laneLines"], right_only["laneLines_prob"] = right_only["laneLines"][2:], [0.9, 0.9]
+    assert np.isnan(agent_view([record()], [right_only])["width_err_8m"])
+
+
 def test_the_agents_view_tells_a_bend_cut_from_one_run_wide():
     """perception.benchmark's "Bend out 8m": lanes 0.3 m to the right of the truth are 0.3 m towards
     the outside of a left bend (R = 100 m, X right: the lines curve to negative X) and 0.3 m towards
@@ -396,6 +416,27 @@ def test_the_offline_benchmark_renders_the_same_roads_at_a_lane_width_asked_for(
     assert summary["results"]["gt"]["height_bias_cm"] == pytest.approx(0, abs=1e-3) and "H bias" in benchmark.table(summary)
     assert benchmark.main(["--detector", "oracle", "--frames", "2", "--lane-width-m", "4.5"]) == 2
     assert "--lane-width-m must be within [3.0, 4.0]" in capsys.readouterr().err
+
+
+def test_a_lane_width_sweep_runs_each_width_and_ends_with_a_table(tmp_path, capsys):
+    """``--lane-width-m 3.0,3.6``: one run per width (its files under --out/width_W), a sweep table
+    with a row per width and pose source, the JSON a list of the runs; every width is checked before
+    the first runs (a bad one later in the list writes nothing)."""
+    from perception import benchmark
+
+    out, js = tmp_path / "sweep", tmp_path / "sweep.json"
+    assert benchmark.main(["--detector", "oracle", "--frames", "2", "--pose", "gt,fixed", "--lane-width-m", "3.0,3.6",
+                           "--out", str(out), "--json", str(js)]) == 0
+    text = capsys.readouterr().out
+    assert "lane width sweep" in text
+    rows = [l.split() for l in text.splitlines() if l.split()[:1] in (["3.00"], ["3.60"])]
+    assert [r[:2] for r in rows] == [["3.00", "gt"], ["3.00", "fixed"], ["3.60", "gt"], ["3.60", "fixed"]]
+    assert (out / "width_3" / "gt.json").is_file() and (out / "width_3.6" / "pred_fixed.json").is_file()
+    sweep = json.loads(js.read_text())["sweep"]
+    assert [s["lane_width_m"] for s in sweep] == [3.0, 3.6]
+    assert benchmark.main(["--detector", "oracle", "--frames", "2", "--lane-width-m", "3.0,4.5",
+                           "--out", str(tmp_path / "bad")]) == 2
+    assert "got 4.5" in capsys.readouterr().err and not (tmp_path / "bad").exists()
 
 
 def test_a_hard_scenario_run_alone_says_which_agent_drives_it(capsys):
