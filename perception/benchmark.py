@@ -369,6 +369,9 @@ def main(argv=None) -> int:
     try:
         with input_errors(a.debug):
             check_output_file(a.json)
+            if sweep and a.predictions:
+                raise ValueError("--predictions scores one file; a lane-width sweep (several --lane-width-m) runs "
+                                 "the detector at each width: give one width")
             for w in widths:  # every width checked before the first is run
                 if w is not None:
                     check_lane_width(w, a.data)

@@ -437,6 +437,8 @@ def test_a_lane_width_sweep_runs_each_width_and_ends_with_a_table(tmp_path, caps
     assert benchmark.main(["--detector", "oracle", "--frames", "2", "--lane-width-m", "3.0,4.5",
                            "--out", str(tmp_path / "bad")]) == 2
     assert "got 4.5" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    assert benchmark.main(["--frames", "2", "--lane-width-m", "3.0,3.6", "--predictions", str(out / "width_3" / "gt.json")]) == 2
+    assert "give one width" in capsys.readouterr().err
 
 
 def test_a_hard_scenario_run_alone_says_which_agent_drives_it(capsys):
