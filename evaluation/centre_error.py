@@ -28,8 +28,9 @@ line the agent takes as its left or right changes from one compared frame to the
 stays in its lane; :func:`evaluation.perception_measures.count_flips`), the width error (the ego
 lane's width as the agents read it at 8 m, on the frames with both its lines, minus the road's: a
 detector that outputs the width it was trained on rather than the one it sees reads a narrow lane
-too wide, and how it splits the excess between the lines moves the centre) and the mean over all
-frames.
+too wide, and how it splits the excess between the lines moves the centre), each of those two
+lines' signed error at 8 m (X right: a left line at -0.1 and a right one at +0.2 m read the lane
+0.3 m wide and move the centre 0.05 m right) and the mean over all frames.
 """
 from __future__ import annotations
 
@@ -112,7 +113,7 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | 
     agent.reset()
     from .perception_measures import ClosedLoopMeasures, bend_sign, count_flips, jitter_split, lookahead_m
 
-    errors, seq, outward, sides, widths, missing, k = [], [], [], [], [], 0, 0
+    errors, seq, outward, sides, widths, line_errs, missing, k = [], [], [], [], [], [], 0, 0
     tracked = lanes == "tracked"
 
     def act(obs, info):
@@ -127,6 +128,11 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | 
                 c = ego_centreline(lines) if not det.error else None
                 if c is not None and c.both:  # the ego lane's width as read at 8 m, both lines seen
                     widths.append(c.width - env.road.lane_width)
+                    # each of its lines against the true one: the centre's error at 8 m less / plus
+                    # half the width's (the true lines lie half the road's lane width either side)
+                    e8 = c.x_at(Y_EVAL) - true_centre_x(info, Y_EVAL)
+                    if np.isfinite(e8):
+                        line_errs.append((e8 - widths[-1] / 2, e8 + widths[-1] / 2))
                 if c is None:
                     missing += 1
                     seq.append(math.nan)
@@ -152,6 +158,8 @@ def scenario_errors(name: str, detector, every: int, seed: int, y_eval: float | 
             "jitter_m": _or_nan(jit["jitter"]), "jump_rate": _or_nan(jit["jump_rate"]),
             "jitter_smooth_m": _or_nan(jit["jitter_smooth"]),
             "width_err_m": float(np.mean(widths)) if widths else float("nan"),
+            "left_err_m": float(np.mean([l for l, _ in line_errs])) if line_errs else float("nan"),
+            "right_err_m": float(np.mean([r for _, r in line_errs])) if line_errs else float("nan"),
             "bend_frames": len(outward), "bend_outward_m": float(np.mean(outward)) if outward else float("nan"),
             "identity_flips": count_flips(sides), "abs_errors": e.tolist(), "signed_errors": [float(v) for v in seq]}
 
@@ -203,13 +211,13 @@ def main(argv=None) -> int:
     print(f"ego-lane centre error at {where}, detector {a.detector}, pose {a.pose}{shift}, lanes {a.lanes}\n")
     print("| scenario | frames | missing | mean abs [m] | p95 abs [m] | mean signed [m] | jitter [m] | "
           f"jumps > {JUMP_M:g} m | jitter of the rest [m] | bend frames | outward in bends [m] | identity flips | "
-          "width error [m] |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "width error [m] | left / right line at 8 m [m] |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         left = " (the oracle left the road: a shorter drive)" if r["oracle_left_road"] else ""
         print(f"| {r['scenario']}{left} | {r['frames']} | {r['missing']} | {r['mean_abs_m']:.3f} | {r['p95_abs_m']:.3f} | "
               f"{r['mean_signed_m']:+.3f} | {r['jitter_m']:.4f} | {100 * r['jump_rate']:.2f} % | {r['jitter_smooth_m']:.4f} | "
               f"{r['bend_frames']} | {r['bend_outward_m']:+.3f} | "
-              f"{r['identity_flips']} | {r['width_err_m']:+.3f} |")
+              f"{r['identity_flips']} | {r['width_err_m']:+.3f} | {r['left_err_m']:+.3f} / {r['right_err_m']:+.3f} |")
     allerr = np.concatenate([r["abs_errors"] for r in rows]) if rows else np.zeros(0)
     print(f"\nall frames: mean |error| {allerr.mean():.3f} m over {allerr.size} frames "
           f"({sum(r['missing'] for r in rows)} missing)")

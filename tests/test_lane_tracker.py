@@ -427,3 +427,6 @@ def test_the_drive_along_tool_reads_the_ego_lanes_width_as_the_agents_do():
     assert abs(exact["width_err_m"]) < 0.02
     assert wide["width_err_m"] == pytest.approx(0.30, abs=0.02)
     assert abs(wide["mean_signed_m"] - exact["mean_signed_m"]) < 0.02
+    # where the excess lies: each line 0.15 m outward (X right: the left one negative)
+    assert abs(exact["left_err_m"]) < 0.02 and abs(exact["right_err_m"]) < 0.02
+    assert wide["left_err_m"] == pytest.approx(-0.15, abs=0.02) and wide["right_err_m"] == pytest.approx(0.15, abs=0.02)
