@@ -298,13 +298,20 @@ def run(detector: str, split: str, frames: int, sources=("gt", "predicted"), see
             "lane_width_m": lane_width_m, "results": results}
 
 
+#: columns printed with 2 decimals (scores [%], heights [cm]); the others with 3 (metres, degrees)
+TWO_DECIMALS = ("f_score", "ap", "height_cm", "height_bias_cm")
+
+
+def _cell(fig: dict, key: str) -> str:
+    return f"{fmt(fig[key], 1, 2 if key in TWO_DECIMALS else 3):>10}"
+
+
 def table(summary: dict) -> str:
     width = f"  lane width {summary['lane_width_m']:g} m" if summary.get("lane_width_m") is not None else ""
     lines = [f"detector {summary['detector']}  split {summary['split']}  frames {summary['frames']}{width}",
              f"{'pose':<11}" + "".join(f"{n:>10}" for n, _ in COLUMNS)]
     for src, fig in summary["results"].items():
-        lines.append(f"{src:<11}" + "".join(f"{fmt(fig[k], 1, 2 if k in ('f_score', 'ap', 'height_cm', 'height_bias_cm') else 3):>10}"
-                                           for _, k in COLUMNS))
+        lines.append(f"{src:<11}" + "".join(_cell(fig, k) for _, k in COLUMNS))
     return "\n".join(lines)
 
 
@@ -323,7 +330,7 @@ def sweep_table(summaries: list[dict]) -> str:
             if src == "decrease":
                 continue
             lines.append(f"{summary['lane_width_m']:<10.2f}{src:<11}" + "".join(
-                f"{fmt(fig[k], 1, 2 if k in ('f_score', 'height_bias_cm') else 3):>10}" for _, k in SWEEP_COLUMNS))
+                _cell(fig, k) for _, k in SWEEP_COLUMNS))
     return "\n".join(lines)
 
 
@@ -375,11 +382,12 @@ def main(argv=None) -> int:
             for w in widths:  # every width checked before the first is run
                 if w is not None:
                     check_lane_width(w, a.data)
+            sources = tuple(s.strip() for s in a.pose.split(",") if s.strip())
+            detector_args = parse_kwargs(a.detector_arg)
             for w in widths:
                 out = a.out / f"width_{w:g}" if sweep and a.out else a.out
-                summaries.append(run(a.detector, a.split, a.frames,
-                                     tuple(s.strip() for s in a.pose.split(",") if s.strip()), a.seed, out, a.data,
-                                     parse_kwargs(a.detector_arg), a.predictions, a.backend, a.breakdown, w))
+                summaries.append(run(a.detector, a.split, a.frames, sources, a.seed, out, a.data, detector_args,
+                                     a.predictions, a.backend, a.breakdown, w))
     except InputError as e:
         return e.status
     for i, summary in enumerate(summaries):
