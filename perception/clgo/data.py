@@ -12,6 +12,7 @@ from clgo_env.dataset import Frame, render_sample, render_view, sample_scene
 from clgo_env.dataset.sampling import HEADING_STD_DEG, LANE_JITTER_M
 
 from .states import draw as draw_state
+from .tta import mirror_image
 
 #: the paper's resampling Y positions [m]
 Y_STEPS = (3.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 65.0, 80.0, 100.0)
@@ -116,11 +117,7 @@ def mirror(frame: Frame) -> Frame:
     augmentation is there to remove), every line's X negated, the camera pose kept (it has no roll
     and no yaw offset). The left-right augmentation of lane detectors: a model trained on both
     sides of every scene has no reason to lean to one side (docs/training.md, round 30)."""
-    h, w = frame.image.shape[:2]
-    cx = geometry.Intrinsics.apollo(h, w).cx
-    flip = np.array([[-1.0, 0.0, 2.0 * cx], [0.0, 1.0, 0.0]])
-    image = cv2.warpAffine(frame.image, flip, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                           borderMode=cv2.BORDER_REPLICATE)
+    image = mirror_image(frame.image)
     neg = lambda lines: [np.asarray(p, float) * np.array([-1.0, 1.0, 1.0]) for p in lines]  # noqa: E731
     return Frame(image, frame.cam_height, frame.cam_pitch, neg(frame.lane_lines),
                  [np.asarray(v).copy() for v in frame.lane_visibility], neg(frame.centre_lines),

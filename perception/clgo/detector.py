@@ -16,6 +16,7 @@ import numpy as np
 from ..types import DetectorBase, FrameInput, Lane3D, Pose
 from .lanes import lanes_from_arrays, weights_path
 from .runtime import LANE_OUTPUTS, OnnxCLGo, check_runtime, onnx_available, prepare
+from .tta import merge_mirrored, mirror_image
 
 DITHER_SEED = 20221  # the IPM dither's offsets: a function of this and the frame index
 
@@ -54,9 +55,14 @@ class TorchStages:
             arrays.update(height=out.height.numpy(), pitch=out.pitch.numpy())
         return arrays, (x, out.features)
 
-    def stage2(self, images_u8: np.ndarray, state: tuple, h, phi) -> dict:
-        x, features = state
+    def stage2(self, images_u8: np.ndarray, state: tuple | None, h, phi) -> dict:
+        """``state``: stage 1's (normalised images, features) of these frames; None makes them."""
         with self._running() as torch:
+            if state is None:
+                x = self.model.normalise(torch.from_numpy(images_u8).permute(0, 3, 1, 2))
+                features = None if self.model.cfg.ipm_on == "image" else self.model(x, run_stage2=False).features
+            else:
+                x, features = state
             lanes, _ = self.model.stage2_from(x, features, torch.tensor(np.asarray(h, np.float64), dtype=x.dtype),
                                               torch.tensor(np.asarray(phi, np.float64), dtype=x.dtype))
             return {k: getattr(lanes, k).numpy() for k in LANE_OUTPUTS}
@@ -90,14 +96,20 @@ class CLGoDetector(DetectorBase):
     (the same frame gets the same offset whatever the pose source; the same episode repeats).
     Stage 2 is not shift-equivariant: with a steady exact pose its lanes move in small steps as
     the car moves across the lane, and pure pursuit weaves on them (docs/training.md, round 5);
-    the dither spreads those steps out. Off by default."""
+    the dither spreads those steps out. Off by default.
+
+    ``mirror_tta``: also run stage 2 on the frame mirrored left-right, on the IPM of the same pose,
+    and merge the two views' lines (:mod:`perception.clgo.tta`). Cancels a checkpoint's lean to
+    one side; twice stage 2's compute. The pose is stage 1's on the frame alone: a mirrored frame's
+    pose estimate is worse (round 33: height error 6.3 cm averaged against 5.1 cm alone)."""
 
     name = "clgo"
     estimates_pose = True
 
     def __init__(self, weights: str | None = None, threads: int | None = None, min_prob: float = 0.0,
                  stage1_lanes: bool = False, layout: str = "fused-cl", runtime: str = "auto",
-                 ipm_dither_pitch_deg: float = 0.0, ipm_dither_height_m: float = 0.0):
+                 ipm_dither_pitch_deg: float = 0.0, ipm_dither_height_m: float = 0.0,
+                 mirror_tta: bool = False):
         check_runtime(runtime)
         if not (ipm_dither_pitch_deg >= 0 and ipm_dither_height_m >= 0):
             raise ValueError(f"ipm_dither_pitch_deg and ipm_dither_height_m must be >= 0, got "
@@ -117,6 +129,7 @@ class CLGoDetector(DetectorBase):
         self.runtime = "onnx" if isinstance(self.stages, OnnxStages) else "torch"
         self.min_prob = min_prob
         self.stage1_lanes = stage1_lanes
+        self.mirror_tta = bool(mirror_tta)
         self.size = tuple(self.stages.cfg["image_size"])
         self._cache = None
 
@@ -157,6 +170,13 @@ class CLGoDetector(DetectorBase):
     def _lanes(self, arrays: dict, b: int) -> list[Lane3D]:
         return lanes_from_arrays(*(arrays[k] for k in LANE_OUTPUTS), b, self.min_prob)
 
+    def _stage2(self, batch: np.ndarray, state, h: list, phi: list) -> dict:
+        out = self.stages.stage2(batch, state, h, phi)
+        if self.mirror_tta:  # the mirror images, on the IPM of the pose their frames were given
+            mirrored = np.ascontiguousarray(np.stack([mirror_image(img) for img in batch]))
+            out = merge_mirrored(out, self.stages.stage2(mirrored, None, h, phi))
+        return out
+
     def estimate_pose(self, frame: FrameInput) -> Pose:
         _, out, _ = self._stage1(frame)
         return Pose(float(out["height"][0]), float(out["pitch"][0]))
@@ -169,7 +189,7 @@ class CLGoDetector(DetectorBase):
         if any(self.dither):
             dphi, dh = np.random.default_rng([DITHER_SEED, frame.index]).standard_normal(2)
             h, phi = h + dh * self.dither[1], phi + dphi * self.dither[0]
-        return self._lanes(self.stages.stage2(batch, state, [h], [phi]), 0)
+        return self._lanes(self._stage2(batch, state, [h], [phi]), 0)
 
     def detect_batch(self, images: list[np.ndarray], poses: list[Pose] | None = None):
         """Batched: returns (lanes per frame, estimated poses). ``poses=None`` uses the estimates.
@@ -179,7 +199,7 @@ class CLGoDetector(DetectorBase):
         est = [Pose(float(h), float(p)) for h, p in zip(out["height"], out["pitch"])]
         if not self.stage1_lanes:
             use = poses if poses is not None else est
-            out = self.stages.stage2(batch, state, [p.height_m for p in use], [p.pitch_rad for p in use])
+            out = self._stage2(batch, state, [p.height_m for p in use], [p.pitch_rad for p in use])
         return [self._lanes(out, b) for b in range(len(images))], est
 
 
