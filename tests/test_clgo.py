@@ -365,6 +365,11 @@ def test_compare_reports_the_validation_figures_of_each_weights_file(tmp_path, c
     res = json.loads((tmp_path / "c.json").read_text())["weights"]
     assert set(res) == set(paths) and res[paths[0]] != res[paths[1]]  # different weights, different figures
     assert all(0 <= r["val_s2_precision"] <= 1 and 0 <= r["metric_precision_gt"] <= 100 for r in res.values())
+    assert compare.main([paths[0], "--frames", "2", "--threads", "1", "--mirror-tta", "--json", str(tmp_path / "m.json")]) == 0
+    res = json.loads((tmp_path / "m.json").read_text())["weights"]
+    assert set(res) == {paths[0], f"{paths[0]} +mirror"}  # a row with the detector's mirror TTA
+    assert res[f"{paths[0]} +mirror"]["val_s2_pts"] == res[paths[0]]["val_s2_pts"]  # the model's own figures
+    assert f"{paths[0]} +mirror" in capsys.readouterr().out
     assert compare.main([str(tmp_path / "missing.pt"), "--frames", "1"]) == 2
 
 

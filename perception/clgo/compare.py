@@ -2,7 +2,7 @@
 hills and rare splits, seed 0: ``train.VALIDATION_SHARES``): the numbers that decide whether new
 weights replace the shipped ones.
 
-    python -m perception.clgo.compare perception/clgo/weights/clgo.pt runs/new.pt [--frames 192] [--json out.json]
+    python -m perception.clgo.compare perception/clgo/weights/clgo.pt runs/new.pt [--frames 192] [--json out.json] [--mirror-tta]
 
 Columns (lower is better unless marked): stage 1's height and pitch error, stage 1's auxiliary
 lanes and stage 2's lanes (mean |dX| + |dZ| [m] of matched lanes) with the true pose and with the
@@ -119,37 +119,50 @@ def trim_at_reach(gt_records: list[dict], pred_records: list[dict]) -> list[dict
     return out
 
 
-def compare(paths: list[str], frames: int = VALIDATION_FRAMES) -> dict[str, dict[str, float]]:
-    """Validation figures of every weights file in ``paths`` (:data:`KEYS`)."""
-    from perception.benchmark import detect
+def compare(paths: list[str], frames: int = VALIDATION_FRAMES, mirror_tta: bool = False) -> dict[str, dict[str, float]]:
+    """Validation figures of every weights file in ``paths`` (:data:`KEYS`); with ``mirror_tta``
+    also a row ``"<path> +mirror"`` per file: the benchmark's figures of the detector with
+    ``mirror_tta=True`` (:mod:`perception.clgo.tta`), the model's own figures as the file's."""
     from perception.detector import create
-    from perception.metrics import evaluate_records
 
     rendered = validation_frames(frames)  # rendered once for every weights file
     val = validation_set(frames, rendered)
-    split_of = [f.raw_file.split("/")[1].rsplit("_", 1)[0] for f in rendered]
     out = {}
     for path in paths:
         model = load_model(path)
         out[path] = validate(model, SetCriterion(model.cfg.intrinsics), val)
-        gt_records, preds, _ = detect(create("clgo", weights=path), rendered, ("gt", "predicted"))
-        for src, tag in (("gt", "gt"), ("predicted", "pred")):
-            lanes = evaluate_records(gt_records, preds[src], f"{src} predictions")["laneLines"]
-            out[path][f"metric_f_{tag}"] = lanes["f_score"] * 100
-            out[path][f"metric_precision_{tag}"] = lanes["precision"] * 100
-        near_gt, near_pred = clip_records(gt_records, preds["predicted"], NEAR_RANGE_M)
-        out[path]["metric_f_pred_near"] = evaluate_records(near_gt, near_pred, "near-range predictions")["laneLines"]["f_score"] * 100
-        reach_pred = trim_at_reach(gt_records, preds["predicted"])
-        out[path]["metric_f_pred_reach"] = evaluate_records(gt_records, reach_pred, "oracle-end predictions")["laneLines"]["f_score"] * 100
-        for split, _ in VALIDATION_SHARES:
-            idx = [i for i, s in enumerate(split_of) if s == split]
-            lanes = evaluate_records([gt_records[i] for i in idx], [preds["predicted"][i] for i in idx],
-                                     f"{split} predictions")["laneLines"]
-            out[path][f"metric_f_pred_{split}"] = lanes["f_score"] * 100
-            out[path][f"pitch_deg_{split}"] = math.degrees(float(np.mean(
-                [abs(preds["predicted"][i]["cam_pitch"] - gt_records[i]["cam_pitch"]) for i in idx])))
-            out[path][f"height_m_{split}"] = float(np.mean(
-                [abs(preds["predicted"][i]["cam_height"] - gt_records[i]["cam_height"]) for i in idx]))
+        out[path].update(metric_figures(create("clgo", weights=path), rendered))
+        if mirror_tta:
+            out[f"{path} +mirror"] = {**out[path], **metric_figures(create("clgo", weights=path, mirror_tta=True), rendered)}
+    return out
+
+
+def metric_figures(detector, rendered) -> dict[str, float]:
+    """The standard metric's figures of ``detector`` on the ``rendered`` validation frames (the
+    ``metric_*``, ``pitch_deg_*`` and ``height_m_*`` keys of :data:`KEYS`)."""
+    from perception.benchmark import detect
+    from perception.metrics import evaluate_records
+
+    split_of = [f.raw_file.split("/")[1].rsplit("_", 1)[0] for f in rendered]
+    out = {}
+    gt_records, preds, _ = detect(detector, rendered, ("gt", "predicted"))
+    for src, tag in (("gt", "gt"), ("predicted", "pred")):
+        lanes = evaluate_records(gt_records, preds[src], f"{src} predictions")["laneLines"]
+        out[f"metric_f_{tag}"] = lanes["f_score"] * 100
+        out[f"metric_precision_{tag}"] = lanes["precision"] * 100
+    near_gt, near_pred = clip_records(gt_records, preds["predicted"], NEAR_RANGE_M)
+    out["metric_f_pred_near"] = evaluate_records(near_gt, near_pred, "near-range predictions")["laneLines"]["f_score"] * 100
+    reach_pred = trim_at_reach(gt_records, preds["predicted"])
+    out["metric_f_pred_reach"] = evaluate_records(gt_records, reach_pred, "oracle-end predictions")["laneLines"]["f_score"] * 100
+    for split, _ in VALIDATION_SHARES:
+        idx = [i for i, s in enumerate(split_of) if s == split]
+        lanes = evaluate_records([gt_records[i] for i in idx], [preds["predicted"][i] for i in idx],
+                                 f"{split} predictions")["laneLines"]
+        out[f"metric_f_pred_{split}"] = lanes["f_score"] * 100
+        out[f"pitch_deg_{split}"] = math.degrees(float(np.mean(
+            [abs(preds["predicted"][i]["cam_pitch"] - gt_records[i]["cam_pitch"]) for i in idx])))
+        out[f"height_m_{split}"] = float(np.mean(
+            [abs(preds["predicted"][i]["cam_height"] - gt_records[i]["cam_height"]) for i in idx]))
     return out
 
 
@@ -161,14 +174,17 @@ def main(argv=None) -> int:
                    help=f"validation frames (the trainer logs {VALIDATION_FRAMES})")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None, help="also write the figures here")
+    p.add_argument("--mirror-tta", action="store_true",
+                   help="also a row per weights file with the detector's mirror test-time augmentation "
+                        "(--detector-arg mirror_tta=true; perception/clgo/tta.py)")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     try:
-        res = compare(a.weights, a.frames)
+        res = compare(a.weights, a.frames, a.mirror_tta)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    width = max(len(w) for w in a.weights) + 2
+    width = max(len(w) for w in res) + 2
     print(f"{'weights':<{width}}" + "".join(f"{COLUMNS[k][0]:>19}" for k in KEYS))
     for path, r in res.items():
         print(f"{path:<{width}}" + "".join(f"{r[k] * COLUMNS[k][1]:>19.3f}" for k in KEYS))
