@@ -850,7 +850,29 @@ def test_soup_averages_runs_into_loadable_weights(tmp_path):
         soup.average([paths[0], tmp_path / "fc.pt"])
     with pytest.raises(ValueError, match="2 shares for 3"):
         soup.parse_shares("1,2", 3)
-    assert soup.main([str(paths[0]), "--out", str(out)]) == 2  # one input: a one-line error
+    assert soup.main([str(paths[0]), str(tmp_path / "missing.pt"), "--out", str(out)]) == 2  # a one-line error
+
+
+def test_weights_say_whether_the_detector_runs_them_with_mirror_tta(tmp_path):
+    """``soup --mirror-tta on`` (one input: a copy) marks weights to be run with the mirror TTA:
+    the detector then runs it unless told otherwise; unmarked weights run without; the mark is
+    no part of the network (marked and unmarked weights average together)."""
+    from perception.clgo import soup
+    from perception.detector import create
+
+    m = CLGo()
+    opt = torch.optim.Adam(m.parameters())
+    checkpoint.save_training(tmp_path / "a.pt", m, opt, torch.optim.lr_scheduler.MultiStepLR(opt, [1]), 0, {})
+    assert soup.main([str(tmp_path / "a.pt"), "--out", str(tmp_path / "on.pt"), "--mirror-tta", "on"]) == 0
+    assert checkpoint.load_model(tmp_path / "on.pt").cfg.mirror_tta
+    assert torch.equal(checkpoint.load_model(tmp_path / "on.pt").state_dict()["stage2.lanes.reg.4.weight"],
+                       m.state_dict()["stage2.lanes.reg.4.weight"].half().float())
+    for runtime in ("torch", "auto"):
+        assert create("clgo", weights=str(tmp_path / "on.pt"), runtime=runtime).mirror_tta
+        assert not create("clgo", weights=str(tmp_path / "on.pt"), runtime=runtime, mirror_tta=False).mirror_tta
+        assert not create("clgo", weights=str(tmp_path / "a.pt"), runtime=runtime).mirror_tta
+    both = soup.average([tmp_path / "on.pt", tmp_path / "a.pt"])
+    assert both["config"]["mirror_tta"] and not soup.average([tmp_path / "a.pt", tmp_path / "on.pt"])["config"]["mirror_tta"]
 
 
 def test_a_bend_line_ends_where_it_leaves_the_top_view_not_where_the_camera_stops_seeing_it():

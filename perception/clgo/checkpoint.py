@@ -85,11 +85,16 @@ def _reason(e: Exception) -> str:
     return f"{type(e).__name__}: {line[:160]}"
 
 
+#: config fields that say how the detector runs the weights, not what the network is: weights
+#: that differ in them load into each other and average together
+INFERENCE_FIELDS = ("mirror_tta",)
+
+
 def _check_config(state: dict, cfg: CLGoConfig, path: Path) -> None:
     # a field missing from an older checkpoint had its (paper) default then
     saved = CLGoConfig.from_dict(state["config"]).to_dict()
     mine = cfg.to_dict()
-    diff = {k: (saved.get(k), v) for k, v in mine.items() if saved.get(k) != v}
+    diff = {k: (saved.get(k), v) for k, v in mine.items() if saved.get(k) != v and k not in INFERENCE_FIELDS}
     if diff:
         detail = ", ".join(f"{k}: checkpoint {a!r} vs expected {b!r}" for k, (a, b) in diff.items())
         raise ValueError(f"{path}: checkpoint is from another CLGo config ({detail})")

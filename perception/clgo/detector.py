@@ -100,7 +100,8 @@ class CLGoDetector(DetectorBase):
 
     ``mirror_tta``: also run stage 2 on the frame mirrored left-right, on the IPM of the same pose,
     and merge the two views' lines (:mod:`perception.clgo.tta`). Cancels a checkpoint's lean to
-    one side; twice stage 2's compute. The pose is stage 1's on the frame alone: a mirrored frame's
+    one side; twice stage 2's compute. Default: the weights' config's ``mirror_tta`` (set with
+    ``perception.clgo.soup --mirror-tta on``), off for weights that lack it. The pose is stage 1's on the frame alone: a mirrored frame's
     pose estimate is worse (round 33: height error 6.3 cm averaged against 5.1 cm alone)."""
 
     name = "clgo"
@@ -109,7 +110,7 @@ class CLGoDetector(DetectorBase):
     def __init__(self, weights: str | None = None, threads: int | None = None, min_prob: float = 0.0,
                  stage1_lanes: bool = False, layout: str = "fused-cl", runtime: str = "auto",
                  ipm_dither_pitch_deg: float = 0.0, ipm_dither_height_m: float = 0.0,
-                 mirror_tta: bool = False):
+                 mirror_tta: bool | None = None):
         check_runtime(runtime)
         if not (ipm_dither_pitch_deg >= 0 and ipm_dither_height_m >= 0):
             raise ValueError(f"ipm_dither_pitch_deg and ipm_dither_height_m must be >= 0, got "
@@ -129,7 +130,7 @@ class CLGoDetector(DetectorBase):
         self.runtime = "onnx" if isinstance(self.stages, OnnxStages) else "torch"
         self.min_prob = min_prob
         self.stage1_lanes = stage1_lanes
-        self.mirror_tta = bool(mirror_tta)
+        self.mirror_tta = bool(self.stages.cfg.get("mirror_tta", False) if mirror_tta is None else mirror_tta)
         self.size = tuple(self.stages.cfg["image_size"])
         self._cache = None
 

@@ -47,6 +47,8 @@ class CLGoConfig:
     top_stride: int = 32  # stage 2's backbone stride on the top view (16: 13x7 tokens instead of 7x4)
     poly_basis: str = "monomial"  # monomial | legendre: the basis the head's outputs are in (same cubics)
     pose_rows: bool = False  # refine the pose from a row profile of stride-16 features (PoseRows)
+    # --- how the detector runs these weights by default (no part of the network) ---
+    mirror_tta: bool = False  # also run stage 2 on the mirrored frame (perception/clgo/tta.py): for mirror-trained weights
 
     @classmethod
     def paper(cls) -> "CLGoConfig":

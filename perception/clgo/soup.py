@@ -1,6 +1,11 @@
 """A weight average ("model soup") of CLGo runs fine-tuned from the same weights.
 
     python -m perception.clgo.soup runs/a/checkpoint.pt runs/b/checkpoint.pt --out runs/cand_soup.pt [--shares 1,1]
+    python -m perception.clgo.soup runs/a/checkpoint.pt --out runs/a.pt --mirror-tta on   # one file: a copy
+
+``--mirror-tta on|off`` writes into the soup's config how the ``clgo`` detector runs it by default
+(``mirror_tta``, :mod:`perception.clgo.tta`: for weights trained on mirrored views); without it
+the first input's setting is kept.
 
 Fine-tunes that start from one set of weights and differ in their seed (and, mildly, their
 objective) stay in one basin of the loss, and their parameter-wise average is usually at least as
@@ -41,11 +46,12 @@ def parse_shares(text: str, n: int) -> list[float]:
     return [s / total for s in shares]
 
 
-def average(paths: list[str | Path], shares: list[float] | None = None) -> dict:
-    """The share-weighted average of the weights files or training checkpoints ``paths``: a
-    shipped-weights dict (fp16 floats, the first input's config)."""
-    if len(paths) < 2:
-        raise ValueError(f"a soup needs at least two weights files (got {len(paths)})")
+def average(paths: list[str | Path], shares: list[float] | None = None, mirror_tta: bool | None = None) -> dict:
+    """The share-weighted average of the weights files or training checkpoints ``paths`` (one:
+    a copy): a shipped-weights dict (fp16 floats, the first input's config, with ``mirror_tta``
+    set where it is given)."""
+    if not paths:
+        raise ValueError("a soup needs at least one weights file")
     shares = shares or parse_shares("", len(paths))
     states = [_read(Path(p)) for p in paths]
     ref_cfg = CLGoConfig.from_dict(states[0]["config"])
@@ -64,26 +70,34 @@ def average(paths: list[str | Path], shares: list[float] | None = None) -> dict:
                 raise ValueError(f"{k}: shape {tuple(s['model'][k].shape)} vs {tuple(v0.shape)}; cannot average")
             acc += w * s["model"][k].double()
         out[k] = acc.half()
-    return {"format": FORMAT, "config": ref_cfg.to_dict(), "model": out, "step": int(states[0].get("step", 0)),
+    config = ref_cfg.to_dict()
+    if mirror_tta is not None:
+        config["mirror_tta"] = bool(mirror_tta)
+    return {"format": FORMAT, "config": config, "model": out, "step": int(states[0].get("step", 0)),
             "soup": {"inputs": [str(p) for p in paths], "shares": shares}}
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m perception.clgo.soup", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("weights", nargs="+", help="weights files or training checkpoints (two or more)")
+    p.add_argument("weights", nargs="+", help="weights files or training checkpoints (one: a copy)")
     p.add_argument("--out", required=True, help="the averaged weights file to write")
     p.add_argument("--shares", default="", help="comma-separated shares, one per input (default: equal)")
+    p.add_argument("--mirror-tta", choices=("on", "off"), default=None,
+                   help="how the clgo detector runs the soup by default (its config's mirror_tta); "
+                        "default: the first input's")
     p.add_argument("--debug", action="store_true", help="tracebacks instead of one-line errors")
     a = p.parse_args(argv)
 
     def run() -> int:
         with input_errors(a.debug):
-            state = average(a.weights, parse_shares(a.shares, len(a.weights)))
+            tta = None if a.mirror_tta is None else a.mirror_tta == "on"
+            state = average(a.weights, parse_shares(a.shares, len(a.weights)), tta)
             Path(a.out).parent.mkdir(parents=True, exist_ok=True)
             _atomic_save(state, Path(a.out))
         print(f"wrote {a.out}: {len(a.weights)} weights files, shares "
-              + ", ".join(f"{s:.3f}" for s in state["soup"]["shares"]))
+              + ", ".join(f"{s:.3f}" for s in state["soup"]["shares"])
+              + f"; mirror_tta {'on' if state['config'].get('mirror_tta') else 'off'}")
         return 0
 
     return main_status(run)
