@@ -40,6 +40,16 @@ def test_a_lean_to_one_side_cancels_and_a_line_one_view_alone_sees_keeps_half_it
     far = _outputs([(1.75, 0.9, (50, 90))])
     near = _outputs([(-1.75, 0.9, (3, 20))])
     assert _merged_lines(merge_mirrored(far, near)) == [(1.75, 0.45), (1.75, 0.45)]
+    # two readings that agree near and part far out are two lines, not one averaged into neither
+    straight = _outputs([(1.75, 0.9, (3, 80))])
+    bent = _outputs([(-1.75, 0.9, (3, 80))])
+    bent["x_coef"][0, 0, 2] = -3.0 / X_SCALE  # X = 1.75 + 3 (Y / 100)^2 once reflected: 1.1 m apart at 60 m, 1.9 at 80
+    merged = merge_mirrored(straight, bent)
+    assert [round(p, 3) for _, p in _merged_lines(merged)] == [0.45, 0.45]
+    bent["x_coef"][0, 0, 2] = -1.0 / X_SCALE  # 0.6 m apart at 80 m: one line, the mean of the two
+    lanes = lanes_from_arrays(*(merge_mirrored(straight, bent)[k] for k in ("logits", "x_coef", "z_coef", "bounds")), 0, 0.2)
+    assert len(lanes) == 1 and lanes[0].prob == pytest.approx(0.9, abs=1e-3)
+    assert np.interp(80.0, lanes[0].points[:, 1], lanes[0].points[:, 0]) == pytest.approx(1.75 + 0.5 * 0.64, abs=1e-3)
 
 
 def test_the_mirror_image_is_taken_about_the_principal_point():
@@ -54,7 +64,7 @@ def test_the_mirror_image_is_taken_about_the_principal_point():
 
 
 def test_with_mirror_tta_the_detector_sees_a_mirrored_frame_as_the_mirrored_scene():
-    """The shipped weights with ``mirror_tta``, on the true pose: the lanes of a frame's mirror
+    """The shipped weights with ``mirror_tta`` (their default), on the true pose: the lanes of a frame's mirror
     image are the frame's lanes with X negated (the mirror of the mirror is the frame itself but for
     its first column); the pose estimate is stage 1's on the frame alone, as without it."""
     from clgo_env.dataset import render_sample
@@ -74,7 +84,7 @@ def test_with_mirror_tta_the_detector_sees_a_mirrored_frame_as_the_mirrored_scen
     xa, xb = near(a), near(b)
     assert len(xa) >= 2 and len(xa) == len(xb)
     np.testing.assert_allclose(xa, sorted(-x for x in xb), atol=0.02)
-    plain = create("clgo", runtime="torch")
+    plain = create("clgo", runtime="torch", mirror_tta=False)
     assert len(run_detector(plain, FrameInput(f.image), given).lanes) * 2 == len(a.lanes)
     assert det.estimate_pose(FrameInput(f.image)) == plain.estimate_pose(FrameInput(f.image))
     onnx = pytest.importorskip("onnxruntime") and create("clgo", mirror_tta=True, runtime="onnx")
