@@ -90,3 +90,10 @@ def test_with_mirror_tta_the_detector_sees_a_mirrored_frame_as_the_mirrored_scen
     onnx = pytest.importorskip("onnxruntime") and create("clgo", mirror_tta=True, runtime="onnx")
     c = run_detector(onnx, FrameInput(f.image), given)
     assert sorted(x for x in near(c)) == pytest.approx(xa, abs=1e-3)
+
+
+def test_a_mirror_tta_that_is_not_true_or_false_is_refused_by_name():
+    from perception.detector import create
+
+    with pytest.raises(ValueError, match="mirror_tta='yes': expected bool or None, got str"):
+        create("clgo", mirror_tta="yes")
