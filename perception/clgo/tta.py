@@ -69,13 +69,10 @@ def merge_mirrored(arrays: dict, mirrored: dict) -> dict:
         z1, z2 = np.asarray(arrays["z_coef"][b], np.float32), np.asarray(mirrored["z_coef"][b], np.float32)
         b1, b2 = np.asarray(arrays["bounds"][b], np.float32), np.asarray(mirrored["bounds"][b], np.float32)
         pairs = _match(x1, b1, p1, x2, b2, p2)
-        m1 = {i for i, _ in pairs}
-        m2 = {j for _, j in pairs}
-        prob = np.concatenate([np.where([i in m1 for i in range(len(p1))], 0.0, p1 / 2),
-                               np.where([j in m2 for j in range(len(p2))], 0.0, p2 / 2)])
+        prob = np.concatenate([p1, p2]) / 2  # an unmatched line: the other view gives it none
         xc, zc, bd = np.concatenate([x1, x2]), np.concatenate([z1, z2]), np.concatenate([b1, b2])
-        for i, j in pairs:  # the pair lives in slot i; its partner's slot is emptied above
-            prob[i] = (p1[i] + p2[j]) / 2
+        for i, j in pairs:  # the pair lives in slot i; its partner's slot M + j is emptied
+            prob[i], prob[len(p1) + j] = (p1[i] + p2[j]) / 2, 0.0
             xc[i], zc[i], bd[i] = (x1[i] + x2[j]) / 2, (z1[i] + z2[j]) / 2, (b1[i] + b2[j]) / 2
         for k, v in (("logits", _logits(prob)), ("x_coef", xc), ("z_coef", zc), ("bounds", bd)):
             out[k].append(v)
