@@ -7,7 +7,6 @@ import cv2
 import numpy as np
 import torch
 
-from clgo_env import geometry
 from clgo_env.dataset import Frame, render_sample, render_view, sample_scene
 from clgo_env.dataset.sampling import HEADING_STD_DEG, LANE_JITTER_M
 

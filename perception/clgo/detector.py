@@ -47,9 +47,13 @@ class TorchStages:
             if torch.get_num_threads() != before:
                 torch.set_num_threads(before)
 
+    def _normalised(self, torch, images_u8: np.ndarray):
+        """The uint8 ``[B, H, W, 3]`` frames as the model's normalised ``[B, 3, H, W]`` input."""
+        return self.model.normalise(torch.from_numpy(images_u8).permute(0, 3, 1, 2))
+
     def stage1(self, images_u8: np.ndarray) -> tuple[dict, tuple]:
         with self._running() as torch:
-            x = self.model.normalise(torch.from_numpy(images_u8).permute(0, 3, 1, 2))
+            x = self._normalised(torch, images_u8)
             out = self.model(x, run_stage2=False)
             arrays = {k: getattr(out.stage1, k).numpy() for k in LANE_OUTPUTS}
             arrays.update(height=out.height.numpy(), pitch=out.pitch.numpy())
@@ -59,7 +63,7 @@ class TorchStages:
         """``state``: stage 1's (normalised images, features) of these frames; None makes them."""
         with self._running() as torch:
             if state is None:
-                x = self.model.normalise(torch.from_numpy(images_u8).permute(0, 3, 1, 2))
+                x = self._normalised(torch, images_u8)
                 features = None if self.model.cfg.ipm_on == "image" else self.model(x, run_stage2=False).features
             else:
                 x, features = state
@@ -101,8 +105,9 @@ class CLGoDetector(DetectorBase):
     ``mirror_tta``: also run stage 2 on the frame mirrored left-right, on the IPM of the same pose,
     and merge the two views' lines (:mod:`perception.clgo.tta`). Cancels a checkpoint's lean to
     one side; twice stage 2's compute. Default: the weights' config's ``mirror_tta`` (set with
-    ``perception.clgo.soup --mirror-tta on``), off for weights that lack it. The pose is stage 1's on the frame alone: a mirrored frame's
-    pose estimate is worse (round 33: height error 6.3 cm averaged against 5.1 cm alone)."""
+    ``perception.clgo.soup --mirror-tta on``), off for weights that lack it. The pose is stage 1's
+    on the frame alone: a mirrored frame's pose estimate is worse (round 33: height error 6.3 cm
+    averaged against 5.1 cm alone)."""
 
     name = "clgo"
     estimates_pose = True
