@@ -11,7 +11,11 @@ class PurePursuitAgent(LaneAgent):
     """Steers the rear axle along a circle through the centreline point one look-ahead distance
     ``clip(gain * v, min, max)`` [m] ahead: ``delta = atan(2 L x / l^2)``, plus the understeer
     the bend asks for (``K_us v^2 kappa``, kappa from a quadratic fit of the centreline's first
-    20 m: the steady offset a kinematic law leaves in a bend), minus ``offset_gain`` [rad/m] times
+    20 m: the steady offset a kinematic law leaves in a bend), with the chord taken along the rear
+    axle's velocity rather than the body's heading (``slip_ff``: in a steady bend the rear tyres
+    run at the slip angle ``alpha_r = m l_f / (L C_r) v^2 kappa`` that carries the rear axle's share
+    of the lateral force, so the rear axle moves ``alpha_r`` outwards of the heading; a law that
+    ignores it sits about ``lookahead x alpha_r`` outside the lane centre), minus ``offset_gain`` [rad/m] times
     the centreline's offset at the front axle, scheduled as ``(offset_speed / v)^2`` above
     ``offset_speed``: an undamped offset term that helps at town speeds makes the loop ring at
     motorway speeds behind a real steering actuator's lag."""
@@ -20,10 +24,14 @@ class PurePursuitAgent(LaneAgent):
 
     def __init__(self, scenario=None, dt: float = 0.05, lookahead_gain: float = 0.6, min_lookahead: float = 8.0,
                  max_lookahead: float = 25.0, offset_gain: float = 0.04, offset_speed_mps: float = 10.0,
-                 understeer_ff: bool = True, **kw):
+                 understeer_ff: bool = True, slip_ff: bool = True, **kw):
         self.gain, self.lmin, self.lmax, self.k_off = lookahead_gain, min_lookahead, max_lookahead, offset_gain
-        self.offset_speed, self.understeer_ff = offset_speed_mps, understeer_ff
+        self.offset_speed, self.understeer_ff, self.slip_ff = offset_speed_mps, understeer_ff, slip_ff
         super().__init__(scenario, dt, **kw)
+        v = self.vehicle
+        #: the rear axle's steady slip angle per lateral acceleration [rad per m/s^2]: its share of
+        #: the lateral force (m l_f / L) over the axle's cornering stiffness
+        self.rear_slip_rad_per_mps2 = v.mass_kg * v.l_front_m / (v.wheelbase_m * 2 * v.cornering_stiffness_npr)
 
     def speed_schedule(self, speed: float) -> float:
         """The share of the offset terms kept at ``speed``: 1 up to ``offset_speed``, then
@@ -43,11 +51,15 @@ class PurePursuitAgent(LaneAgent):
         if not math.isfinite(x):
             y, x = float(c.y[-1]), float(c.x[-1])
         yr = y + self.camera_to_rear_axle_m
+        kappa = self.near_curvature(c) if (self.understeer_ff or self.slip_ff) else 0.0
+        if self.slip_ff:
+            # the target in the frame of the rear axle's velocity, turned alpha_r outwards
+            x -= yr * self.rear_slip_rad_per_mps2 * speed * speed * kappa
         l2 = x * x + yr * yr
         delta = math.atan(2.0 * self.wheelbase_m * (-x) / l2)
         # the rear axle slips outwards in a curve; a small term on the near offset removes the bias
         near = (c.y <= c.y[0] + 10.0)
         x0 = line_at(c.y[near], c.x[near], self.front_axle_y) if near.sum() >= 2 else float(c.x[0])
         if self.understeer_ff:
-            delta += self.understeer_rad_per_mps2 * speed * speed * self.near_curvature(c)
+            delta += self.understeer_rad_per_mps2 * speed * speed * kappa
         return delta - self.k_off * self.speed_schedule(speed) * x0

@@ -118,3 +118,22 @@ def test_closed_form_line_fit_is_numpys_least_squares():
         x = rng.normal(0.0, 0.5, n)
         assert line_at(y, x, 1.2) == pytest.approx(float(np.polyval(np.polyfit(y, x, 1), 1.2)), abs=1e-9)
     assert line_at(np.full(3, 5.0), np.array([0.1, 0.2, 0.3]), 1.2) == pytest.approx(0.2)
+
+
+def _bend_offsets(agent_args):
+    """Mean lateral offset [m, right positive] of pure pursuit on perfect lanes in
+    highway_curves' left and right bends (lateral acceleration beyond 1 m/s^2)."""
+    r = run_eval.run_episode(run_eval.Job("highway_curves", "oracle", "gt", 0, 0, agent_args=agent_args),
+                             image_size=(48, 64))
+    off, lat = np.asarray(r["trace"]["offset"]), np.asarray(r["trace"]["lat_accel"])
+    return off[lat > 1.0].mean(), off[lat < -1.0].mean()
+
+
+def test_pure_pursuit_holds_the_lane_centre_through_a_motorway_bend():
+    # the rear tyres' slip carries a kinematic chord outwards of every bend by about lookahead x
+    # alpha_r (7-9 cm at 22 m/s on 300-400 m radii); steering along the rear axle's velocity
+    # (slip_ff) removes it
+    left, right = _bend_offsets((("slip_ff", False),))
+    assert left > 0.04 and right < -0.04  # outwards: right in a left bend, left in a right one
+    left, right = _bend_offsets(())
+    assert abs(left) < 0.02 and abs(right) < 0.03
