@@ -38,6 +38,11 @@ class PurePursuitAgent(LaneAgent):
         falling as ``(offset_speed / v)^2``."""
         return min(1.0, (self.offset_speed / max(speed, 1e-3)) ** 2)
 
+    def lateral_accel(self, speed: float) -> float:
+        """The lateral acceleration [m/s^2, positive: turning left] of the steady turn at the
+        road-wheel angle the commands reached (:meth:`LaneAgent.move_road`'s model)."""
+        return speed * speed * math.tan(self.wheel_angle) / (self.wheelbase_m + self.understeer_rad_per_mps2 * speed * speed)
+
     @staticmethod
     def near_curvature(c) -> float:
         """Curvature [1/m, positive: bending left] of the centreline's first 20 m."""
@@ -51,15 +56,18 @@ class PurePursuitAgent(LaneAgent):
         if not math.isfinite(x):
             y, x = float(c.y[-1]), float(c.x[-1])
         yr = y + self.camera_to_rear_axle_m
-        kappa = self.near_curvature(c) if (self.understeer_ff or self.slip_ff) else 0.0
         if self.slip_ff:
-            # the target in the frame of the rear axle's velocity, turned alpha_r outwards
-            x -= yr * self.rear_slip_rad_per_mps2 * speed * speed * kappa
+            # the target in the frame of the rear axle's velocity, turned alpha_r outwards; alpha_r
+            # from the lateral acceleration of the turn the car is making (the road-wheel angle the
+            # commands reached, through the steady-state bicycle: the agent's own model, as the
+            # road model's motion), not from the detected road's curvature, whose errors it would
+            # turn into steering
+            x -= yr * self.rear_slip_rad_per_mps2 * self.lateral_accel(speed)
         l2 = x * x + yr * yr
         delta = math.atan(2.0 * self.wheelbase_m * (-x) / l2)
         # the rear axle slips outwards in a curve; a small term on the near offset removes the bias
         near = (c.y <= c.y[0] + 10.0)
         x0 = line_at(c.y[near], c.x[near], self.front_axle_y) if near.sum() >= 2 else float(c.x[0])
         if self.understeer_ff:
-            delta += self.understeer_rad_per_mps2 * speed * speed * kappa
+            delta += self.understeer_rad_per_mps2 * speed * speed * self.near_curvature(c)
         return delta - self.k_off * self.speed_schedule(speed) * x0
