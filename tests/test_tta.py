@@ -52,6 +52,23 @@ def test_a_lean_to_one_side_cancels_and_a_line_one_view_alone_sees_keeps_half_it
     assert np.interp(80.0, lanes[0].points[:, 1], lanes[0].points[:, 0]) == pytest.approx(1.75 + 0.5 * 0.64, abs=1e-3)
 
 
+def test_a_line_one_view_split_in_two_is_taken_from_the_other_view_whole():
+    # the frame reads the right line (truth +1.25 m) as two, 0.6 m inside and outside it, as CLGo
+    # does at times in tight bends; its mirror image sees it once. Averaged with either half, the
+    # line would sit 0.3 m off; the split view's pair is dropped and the whole line kept
+    frame = _outputs([(-1.75, 0.9, (3, 60)), (0.65, 0.85, (5, 45)), (1.85, 0.9, (5, 50))])
+    mirrored = _outputs([(-1.25, 0.95, (5, 48)), (1.75, 0.9, (3, 60))])  # reflected: +1.25, -1.75
+    assert _merged_lines(merge_mirrored(frame, mirrored)) == [(-1.75, 0.9), (1.25, 0.95)]
+    # the same from the mirror's side
+    assert _merged_lines(merge_mirrored(mirrored, frame)) == [(-1.25, 0.95), (1.75, 0.9)]
+    # two lines 2.4 m apart are two lanes' lines, not a split: each matches or keeps half
+    wide = _outputs([(-1.75, 0.9, (3, 60)), (0.05, 0.9, (5, 45)), (2.45, 0.9, (5, 50))])
+    assert (1.25, 0.95) not in _merged_lines(merge_mirrored(wide, mirrored))
+    # when the other view is as unsure (it too has two lines there), nothing is split
+    unsure = _outputs([(-1.25, 0.95, (5, 48)), (-2.2, 0.9, (5, 48)), (1.75, 0.9, (3, 60))])
+    assert (1.25, 0.95) not in _merged_lines(merge_mirrored(frame, unsure))
+
+
 def test_the_mirror_image_is_taken_about_the_principal_point():
     from clgo_env import geometry
 

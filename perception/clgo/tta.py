@@ -31,6 +31,17 @@ MATCH_MAX_M = 1.0
 MATCH_FAR_M = 1.5
 #: queries below this probability in both views are not matched (they are no-lane slots)
 MATCH_MIN_PROB = 0.05
+#: [m] two lines of one view nearer each other than this (mean |dX| over the near Y both cover)
+#: cannot both be lane lines: no lane is that narrow...
+SPLIT_SPACING_M = 2.0
+#: [m] ... and when both lie within this of one line of the other view, that view saw one line and
+#: this view split it in two, one either side or both to one side of it
+SPLIT_NEAR_M = 1.5
+#: [m] ... unless one of the two lies within this of it: then that one is the line (the other a
+#: ghost beside it) and matching handles them
+SPLIT_AGREE_M = 0.25
+#: the split lines' probability must be at least this (likely lines), or nothing is split
+SPLIT_MIN_PROB = 0.3
 
 
 def mirror_image(image: np.ndarray) -> np.ndarray:
@@ -54,13 +65,19 @@ def merge_mirrored(arrays: dict, mirrored: dict) -> dict:
     """One set of lane outputs from a frame's (``arrays``) and its mirror image's (``mirrored``),
     both ``{logits, x_coef, z_coef, bounds}`` of shape ``[B, M, ...]``; returns ``[B, 2M, ...]``.
 
-    The mirrored view's lines are reflected back (``X -> -X``), then matched one to one with the
-    frame's (Hungarian assignment on the mean ``|dX|`` over the first :data:`MATCH_NEAR_M` of the
-    Y both lines cover; a pair is one line if that is below :data:`MATCH_MAX_M` and the two are
-    nowhere :data:`MATCH_FAR_M` apart). A matched pair becomes one line with the mean polynomial,
-    bounds and probability; an unmatched line keeps its polynomial at half its probability (the
-    other view gives it none). Without the far-apart test, pairs that agree near and part far out
-    cost the metric's F 2-4 points (round 33); with it, F rises above either view's alone."""
+    The mirrored view's lines are reflected back (``X -> -X``). First, splits: where one view has
+    two likely lines nearer each other than :data:`SPLIT_SPACING_M` (no lane is that narrow) and
+    both within :data:`SPLIT_NEAR_M` of one line of the other view, that view split the line in
+    two (unless one of them agrees with it within :data:`SPLIT_AGREE_M`: a line and a ghost); the
+    other view's line is kept at its own probability and the two split ones are dropped (averaged
+    with either, it would land between the truth and a wrong line). Then the remaining
+    lines are matched one to one (Hungarian assignment on the mean ``|dX|`` over the first
+    :data:`MATCH_NEAR_M` of the Y both lines cover; a pair is one line if that is below
+    :data:`MATCH_MAX_M` and the two are nowhere :data:`MATCH_FAR_M` apart). A matched pair
+    becomes one line with the mean polynomial, bounds and probability; an unmatched line keeps its
+    polynomial at half its probability (the other view gives it none). Without the far-apart test,
+    pairs that agree near and part far out cost the metric's F 2-4 points (round 33); with it, F
+    rises above either view's alone."""
     out = {k: [] for k in ("logits", "x_coef", "z_coef", "bounds")}
     for b in range(arrays["logits"].shape[0]):
         p1 = lane_probabilities(np.asarray(arrays["logits"][b], np.float32))
@@ -68,15 +85,73 @@ def merge_mirrored(arrays: dict, mirrored: dict) -> dict:
         x1, x2 = np.asarray(arrays["x_coef"][b], np.float32), -np.asarray(mirrored["x_coef"][b], np.float32)
         z1, z2 = np.asarray(arrays["z_coef"][b], np.float32), np.asarray(mirrored["z_coef"][b], np.float32)
         b1, b2 = np.asarray(arrays["bounds"][b], np.float32), np.asarray(mirrored["bounds"][b], np.float32)
-        pairs = _match(x1, b1, p1, x2, b2, p2)
         prob = np.concatenate([p1, p2]) / 2  # an unmatched line: the other view gives it none
+        m = len(p1)
+        kept1, kept2, drop1, drop2 = _splits(x1, b1, p1, x2, b2, p2)
+        for j in kept2:
+            prob[m + j] = p2[j]
+        for i in kept1:
+            prob[i] = p1[i]
+        prob[list(drop1)] = 0.0
+        prob[[m + j for j in drop2]] = 0.0
+        free1, free2 = p1.copy(), p2.copy()
+        free1[list(kept1 | drop1)] = 0.0
+        free2[list(kept2 | drop2)] = 0.0
+        pairs = _match(x1, b1, free1, x2, b2, free2)
         xc, zc, bd = np.concatenate([x1, x2]), np.concatenate([z1, z2]), np.concatenate([b1, b2])
         for i, j in pairs:  # the pair lives in slot i; its partner's slot M + j is emptied
-            prob[i], prob[len(p1) + j] = (p1[i] + p2[j]) / 2, 0.0
+            prob[i], prob[m + j] = (p1[i] + p2[j]) / 2, 0.0
             xc[i], zc[i], bd[i] = (x1[i] + x2[j]) / 2, (z1[i] + z2[j]) / 2, (b1[i] + b2[j]) / 2
         for k, v in (("logits", _logits(prob)), ("x_coef", xc), ("z_coef", zc), ("bounds", bd)):
             out[k].append(v)
     return {k: np.stack(v) for k, v in out.items()}
+
+
+def _distances(xa, ba, xb, bb) -> tuple[np.ndarray, np.ndarray]:
+    """For every line of ``a`` against every line of ``b`` (coefficients and bounds, normalised):
+    the mean ``|dX|`` [m] over the first :data:`MATCH_NEAR_M` of the Y both cover (inf where they
+    share none) and the largest ``|dX|`` over all of it; both ``[A, B]``."""
+    lo = np.maximum(ba[:, :1], bb[:, :1].T) * Y_SCALE  # [A, B]: the Y both lines cover
+    hi = np.minimum(ba[:, 1:], bb[:, 1:].T) * Y_SCALE
+    y = lo[..., None] + np.arange(0.0, 150.0, 5.0)  # [A, B, K]
+    inside = y <= hi[..., None]
+    powers = (y / Y_SCALE)[..., None] ** np.arange(xa.shape[-1])  # [A, B, K, R]
+    XA = (powers * xa[:, None, None]).sum(-1) * X_SCALE
+    XB = (powers * xb[None, :, None]).sum(-1) * X_SCALE
+    d = np.abs(XA - XB)
+    near = inside & (y - lo[..., None] <= MATCH_NEAR_M)
+    n = near.sum(-1)
+    mean = np.where(n > 0, (d * near).sum(-1) / np.maximum(n, 1), np.inf)
+    return mean, np.where(inside, d, 0.0).max(-1)
+
+
+def _split_by(xs, bs, ps, xo, bo, po) -> tuple[set, set]:
+    """Lines of the other view (``o``) that view ``s`` split in two, and those split lines of ``s``."""
+    s_idx, o_idx = np.flatnonzero(ps >= SPLIT_MIN_PROB), np.flatnonzero(po >= SPLIT_MIN_PROB)
+    kept, dropped = set(), set()
+    if len(s_idx) < 2 or not len(o_idx):
+        return kept, dropped
+    spacing, _ = _distances(xs[s_idx], bs[s_idx], xs[s_idx], bs[s_idx])
+    own, _ = _distances(xo[o_idx], bo[o_idx], xo[o_idx], bo[o_idx])
+    np.fill_diagonal(own, np.inf)
+    near, _ = _distances(xs[s_idx], bs[s_idx], xo[o_idx], bo[o_idx])  # [S, O]
+    for c in range(len(o_idx)):
+        if own[c].min() < SPLIT_SPACING_M:  # the other view is not sure of its one line either
+            continue
+        close = np.flatnonzero(near[:, c] < SPLIT_NEAR_M)
+        for a_, b_ in ((a, b) for a in close for b in close if a < b):
+            if spacing[a_, b_] < SPLIT_SPACING_M and min(near[a_, c], near[b_, c]) >= SPLIT_AGREE_M:
+                kept.add(int(o_idx[c]))
+                dropped.update((int(s_idx[a_]), int(s_idx[b_])))
+    return kept, dropped
+
+
+def _splits(x1, b1, p1, x2, b2, p2) -> tuple[set, set, set, set]:
+    """(lines of view 1 kept whole, of view 2 kept whole, of view 1 dropped, of view 2 dropped)."""
+    kept2, drop1 = _split_by(x1, b1, p1, x2, b2, p2)
+    kept1, drop2 = _split_by(x2, b2, p2, x1, b1, p1)
+    clash = (kept1 & drop1) | (kept2 & drop2)  # a line both kept and dropped: leave it to matching
+    return kept1 - clash, kept2 - clash, drop1 - clash, drop2 - clash
 
 
 def _match(x1, b1, p1, x2, b2, p2) -> list[tuple[int, int]]:
@@ -84,17 +159,7 @@ def _match(x1, b1, p1, x2, b2, p2) -> list[tuple[int, int]]:
     i_idx, j_idx = np.flatnonzero(p1 >= MATCH_MIN_PROB), np.flatnonzero(p2 >= MATCH_MIN_PROB)
     if not len(i_idx) or not len(j_idx):
         return []
-    lo = np.maximum(b1[i_idx, :1], b2[j_idx, :1].T) * Y_SCALE  # [I, J]: the Y both lines cover
-    hi = np.minimum(b1[i_idx, 1:], b2[j_idx, 1:].T) * Y_SCALE
-    y = lo[..., None] + np.arange(0.0, 150.0, 5.0)  # [I, J, K]
-    inside = y <= hi[..., None]
-    powers = (y / Y_SCALE)[..., None] ** np.arange(x1.shape[-1])  # [I, J, K, R]
-    X1 = (powers * x1[i_idx][:, None, None]).sum(-1) * X_SCALE
-    X2 = (powers * x2[j_idx][None, :, None]).sum(-1) * X_SCALE
-    d = np.abs(X1 - X2)
-    near = inside & (y - lo[..., None] <= MATCH_NEAR_M)
-    n = near.sum(-1)
-    cost = np.where(n > 0, (d * near).sum(-1) / np.maximum(n, 1), np.inf)
-    cost[np.where(inside, d, 0.0).max(-1) >= MATCH_FAR_M] = np.inf  # one line near, two apart far out
+    cost, far = _distances(x1[i_idx], b1[i_idx], x2[j_idx], b2[j_idx])
+    cost[far >= MATCH_FAR_M] = np.inf  # one line near, two apart far out
     rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
     return [(int(i_idx[r]), int(j_idx[c])) for r, c in zip(rows, cols) if cost[r, c] < MATCH_MAX_M]
