@@ -12,10 +12,11 @@ class PurePursuitAgent(LaneAgent):
     ``clip(gain * v, min, max)`` [m] ahead: ``delta = atan(2 L x / l^2)``, plus the understeer
     the bend asks for (``K_us v^2 kappa``, kappa from a quadratic fit of the centreline's first
     20 m: the steady offset a kinematic law leaves in a bend), with the chord taken along the rear
-    axle's velocity rather than the body's heading (``slip_ff``: in a steady bend the rear tyres
-    run at the slip angle ``alpha_r = m l_f / (L C_r) v^2 kappa`` that carries the rear axle's share
-    of the lateral force, so the rear axle moves ``alpha_r`` outwards of the heading; a law that
-    ignores it sits about ``lookahead x alpha_r`` outside the lane centre), minus ``offset_gain`` [rad/m] times
+    axle's velocity rather than the body's heading (``slip_ff``: in a steady turn the rear tyres
+    run at the slip angle ``alpha_r = m l_f a_y / (L C_r)`` that carries the rear axle's share of
+    the lateral force, ``a_y`` that of the turn the commands made, so the rear axle moves
+    ``alpha_r`` outwards of the heading; a law that ignores it sits about ``lookahead x alpha_r``
+    outside the lane centre), minus ``offset_gain`` [rad/m] times
     the centreline's offset at the front axle, scheduled as ``(offset_speed / v)^2`` above
     ``offset_speed``: an undamped offset term that helps at town speeds makes the loop ring at
     motorway speeds behind a real steering actuator's lag."""
