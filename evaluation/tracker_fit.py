@@ -30,16 +30,21 @@ from .loop import drive
 def simulate(names, detector, every: int):
     from clgo_env.env import LaneKeepingEnv, hold_lane
     from perception.detector import FrameInput
+    from perception.pipeline import truth_from_info
 
     traces, errors = [], []
     for name in tqdm(names, desc="simulate"):
         env = LaneKeepingEnv(name)
         rows, k = [], 0
+        if detector is not None and hasattr(detector, "reset"):
+            detector.reset()  # each drive is an episode of its own (a correlated noise starts afresh)
 
         def act(obs, info):
             nonlocal k
             if detector is not None and k % every == 0:
-                est = detector.estimate_pose(FrameInput(obs["image"]))
+                # the truth only for a detector that declares it reads it (the oracles), as the pipeline does
+                truth = truth_from_info(info) if getattr(detector, "reads_truth", False) else None
+                est = detector.estimate_pose(FrameInput(obs["image"], truth, k))
                 errors.append((est.height_m - info["cam_height"], est.pitch_rad - info["cam_pitch"]))
             rows.append((info["cam_height"] - info["mount_height"], info["cam_pitch"] - info["mount_pitch"],
                          info["accel"]))

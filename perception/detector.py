@@ -64,6 +64,10 @@ def create(name: str, **kwargs) -> Detector:
     for attr in ("detect", "reset"):
         if not callable(getattr(det, attr, None)):
             raise TypeError(f"detector {name!r} lacks a {attr}() method required by the Detector protocol")
+    try:  # what it was created with: the pose tracker's fit is keyed by it (perception.tracker.detector_key)
+        det.create_args = dict(kwargs)
+    except AttributeError:  # a plug-in with __slots__ or a frozen class: keyed by its files alone
+        pass
     return det
 
 

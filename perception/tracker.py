@@ -95,9 +95,14 @@ class TrackerParams:
 
 
 def detector_key(det) -> tuple[str, str]:
-    """``(name, sha256)`` of a detector for the tracker's fit: its name and the contents of its
-    weights and data files (:data:`KEY_SUFFIXES` among its ``files()``)."""
+    """``(name, sha256)`` of a detector for the tracker's fit: its name, the contents of its
+    weights and data files (:data:`KEY_SUFFIXES` among its ``files()``) and the arguments it was
+    created with (:func:`perception.detector.create` records them), but those naming a file,
+    whose contents count instead of their path: oracle-2d with 0.1 deg of pose noise is not
+    the detector a fit at 0.4 deg was made for. A detector created without arguments keys as
+    before arguments counted."""
     import hashlib
+    import json
 
     from .detector import detector_files, traits
 
@@ -106,6 +111,10 @@ def detector_key(det) -> tuple[str, str]:
         path = Path(f)
         if path.suffix in KEY_SUFFIXES and path.is_file():
             h.update(path.name.encode() + b"\0" + hashlib.sha256(path.read_bytes()).digest())
+    args = {k: v for k, v in sorted(getattr(det, "create_args", {}).items())
+            if not (isinstance(v, str) and Path(v).is_file())}
+    if args:
+        h.update(b"args\0" + json.dumps(args, sort_keys=True, default=repr).encode())
     return traits(det).name, h.hexdigest()
 
 
@@ -132,6 +141,7 @@ def params_for(det) -> TrackerParams:
     warning that says how to fit one (the error of a detector is measured best against the truth:
     an online estimate cannot tell a detector's slowly varying error from the pitch itself)."""
     import dataclasses
+    import json
     import warnings
 
     own = matching_params(det)
@@ -140,9 +150,11 @@ def params_for(det) -> TrackerParams:
     name, sha = detector_key(det)
     p = TrackerParams.load()
     fitted = f"{p.detector} ({p.files_sha256[:12]})" if p.detector else "another detector"
+    args = "".join(f" --detector-arg {k}={json.dumps(v) if not isinstance(v, str) else v}"
+                   for k, v in sorted(getattr(det, "create_args", {}).items()))
     warnings.warn(f"the pose tracker's parameters were fitted to {fitted}, not to detector {name} ({sha[:12]}): "
                   f"it learns this detector's noise online; fit them with `python -m evaluation.tracker_fit "
-                  f"--detector {name}`", stacklevel=2)
+                  f"--detector {name}{args}`", stacklevel=2)
     return dataclasses.replace(p, noise="online")
 
 

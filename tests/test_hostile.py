@@ -119,6 +119,21 @@ def test_bad_seed_and_out_answer_before_any_work(tmp_path, capsys):
         ro.chmod(0o755)
 
 
+@pytest.mark.parametrize("detector, arg, says", [
+    ("oracle", "lane_noise_m=NaN", "oracle lane_noise_m must be a finite number in [0, 10], got nan"),
+    ("oracle-2d", "pose_noise_pitch_deg=Infinity", "oracle-2d pose_noise_pitch_deg must be a finite number in [0, 10], got inf"),
+    ("oracle-2d", "seed=-5", "detector 'oracle-2d' (seed=-5) could not be created"),
+])
+def test_a_bad_detector_argument_answers_in_one_line_before_any_episode(tmp_path, capsys, detector, arg, says):
+    """JSON's NaN and Infinity parse as numbers and a negative seed as an int: each used to run every
+    episode into the same error and exit 0; now exit 2, one line naming the argument, nothing written."""
+    out = tmp_path / "o"
+    argv = ["--scenarios", "flat_straight", "--detector", detector, "--detector-arg", arg, "--pose", "predicted",
+            "--max-steps", "3", "--out", str(out)]
+    assert says in run_cli(run_eval.main, argv, capsys)
+    assert not out.exists() or not any(out.rglob("*.json"))
+
+
 def test_a_second_run_on_the_same_out_is_refused(tmp_path, capsys):
     out = tmp_path / "o"
     out.mkdir()
@@ -169,6 +184,11 @@ def test_a_corrupt_episode_file_is_set_aside_and_rerun(tmp_path, capsys, content
         content = json.dumps({**good, "key": "flat_straight__someone_else"})
     ep.write_text(content)
     capsys.readouterr()
+    # the report alone cannot rerun an episode: it names the file and says how to recover, exit 2
+    from evaluation import report
+
+    line = run_cli(report.main, [str(out)], capsys)
+    assert str(ep) in line and ("unreadable episode file" in line or "not the episode" in line)
     assert run_eval.main(args) == 0
     err = capsys.readouterr().err
     assert str(ep) in err and "corrupt" in err

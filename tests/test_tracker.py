@@ -86,6 +86,53 @@ def test_the_fit_is_keyed_by_the_detector_and_a_mismatch_warns(tmp_path, monkeyp
         assert tracker.params_for(oracle).R == own["R"]
 
 
+def test_tracker_fit_recovers_a_detectors_known_pose_noise_and_its_file_is_used(tmp_path, monkeypatch):
+    """``python -m evaluation.tracker_fit --detector NAME`` on a detector whose pose noise is known
+    (oracle-2d: white, 0.3 deg pitch and 3 cm height, plus a 2 cm height bias): the fitted R is that
+    noise within 10 %, the bias is reported and not counted as noise, and the file written under
+    the detector's key is the one the tracker then picks for it, without a warning."""
+    import json
+    import warnings
+
+    from evaluation import tracker_fit
+    from perception import tracker
+    from perception.detector import create
+    from perception.plugins import parse_kwargs
+
+    monkeypatch.setattr(tracker, "PARAMS_DIR", tmp_path)
+    args = ["pose_noise_pitch_deg=0.3", "pose_noise_h_m=0.03", "pose_bias_h_m=0.02"]
+    argv = ["--detector", "oracle-2d", "--scenarios", "flat_straight", "--every", "1"]
+    for a in args:
+        argv += ["--detector-arg", a]
+    assert tracker_fit.main(argv) == 0
+    oracle = create("oracle-2d", **parse_kwargs(args))
+    path = tracker.params_path(*tracker.detector_key(oracle))
+    fitted = json.loads(path.read_text())
+    R = np.array(fitted["R"])
+    assert math.degrees(math.sqrt(R[1, 1])) == pytest.approx(0.3, rel=0.10)
+    assert math.sqrt(R[0, 0]) == pytest.approx(0.03, rel=0.10)
+    assert "measurement bias (h m, phi rad) = (0.02" in fitted["source"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert tracker.params_for(oracle).R == fitted["R"]
+    # the fit is keyed by the noise it was made for: the same detector with other noise learns its own
+    quieter = create("oracle-2d", **parse_kwargs(["pose_noise_pitch_deg=0.1"]))
+    assert tracker.matching_params(quieter) is None
+    assert tracker.detector_key(create("clgo"))[1] == tracker.TrackerParams.load().files_sha256  # shipped fit kept
+
+
+def test_a_missing_fit_is_an_error_not_a_silent_fallback(tmp_path):
+    """An install without ``tracker_params.json`` must not run ``tracked`` on parameters nobody fitted."""
+    from perception.tracker import TrackerParams
+
+    with pytest.raises(FileNotFoundError, match=r"missing\.json: the pose tracker's fitted parameters are missing; "
+                                                r"fit them with `python -m evaluation\.tracker_fit`"):
+        TrackerParams.load(tmp_path / "missing.json")
+    (tmp_path / "bad.json").write_text('{"dt": 0.05}')
+    with pytest.raises(ValueError, match="bad.json: not a tracker parameter file"):
+        TrackerParams.load(tmp_path / "bad.json")
+
+
 def test_nis_consistency_accepts_a_right_noise_model_and_flags_a_wrong_one():
     """The chi-square check of a filter's innovations: NIS drawn from chi2(2) is consistent; the
     same scaled by 2 (noise twice the model's variance) or correlated from frame to frame is not."""
