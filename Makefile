@@ -15,14 +15,14 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# ends by comparing the run against the shipped reference scorecard (reference/default.json), row by
+# ends by comparing the run against the shipped reference scorecard (evaluation/references/default.json), row by
 # row within the seed-to-seed tolerance: whether this machine reproduces the README's table
 eval: $(STAMP)
 	$(PY) run_eval.py --out results/default --workers 2
 	-$(PY) -m evaluation.reference results/default
 
 # the hard suite (7 scenarios x 6 pose sources x 3 seeds, about 20 minutes on 2 cores), compared the
-# same way against reference/hard.json
+# same way against evaluation/references/hard.json
 eval-hard: $(STAMP)
 	$(PY) run_eval.py --suite hard --out results/hard --workers 2
 	-$(PY) -m evaluation.reference results/hard

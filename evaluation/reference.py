@@ -1,8 +1,8 @@
 """Does this machine reproduce the shipped results? A run's scorecard against the reference
-scorecard shipped in ``reference/``, row by row.
+scorecard shipped in ``evaluation/references/`` (inside the package: an installed copy has them too), row by row.
 
-    python -m evaluation.reference results/default                      # against reference/default.json
-    python -m evaluation.reference results/headroom reference/headroom.json
+    python -m evaluation.reference results/default                      # against evaluation/references/default.json
+    python -m evaluation.reference results/headroom evaluation/references/headroom.json
 
 Bit identity holds only per CPU and library versions: ONNX Runtime's and torch's kernels differ in
 the last bits between instruction sets (AVX2, AVX-512), and a closed loop amplifies a last-bit
@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-REFERENCE_DIR = Path(__file__).resolve().parent.parent / "reference"
+REFERENCE_DIR = Path(__file__).resolve().parent / "references"
 MIN_TOL_POINTS = 2.0
 
 
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.reference", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run", type=Path, help="a run_eval.py --out directory (its scorecard.json)")
-    p.add_argument("reference", type=Path, nargs="?", help="a reference scorecard (default: reference/<run's name>.json)")
+    p.add_argument("reference", type=Path, nargs="?", help="a reference scorecard (default: evaluation/references/<run's name>.json)")
     a = p.parse_args(argv)
     ref_path = a.reference or REFERENCE_DIR / f"{a.run.name}.json"
     try:

@@ -33,12 +33,13 @@ def test_the_wheel_holds_the_commands_and_every_data_file(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in ("run_eval.py", "perception/tracker_params.json", "perception/clgo/weights/clgo.pt",
               "scenarios/flat_straight.toml", "scenarios/hard/brake_into_curve.toml",
-              "evaluation/templates/index.html.j2"):
+              "evaluation/templates/index.html.j2", "evaluation/references/default.json",
+              "evaluation/references/hard.json", "evaluation/references/headroom.json"):
         assert f in names, f
     entry = next(n for n in names if n.endswith("entry_points.txt"))
     scripts = zipfile.ZipFile(wheel).read(entry).decode()
     for cmd in ("clgo-eval = run_eval:main", "clgo-benchmark", "clgo-evaluate", "clgo-report", "clgo-ab",
-                "clgo-tracker-fit", "clgo-train"):
+                "clgo-tracker-fit", "clgo-train", "clgo-reference = evaluation.reference:main", "clgo-tracker-replay"):
         assert cmd in scripts, cmd
 
 
@@ -65,3 +66,10 @@ def test_the_installed_package_runs_an_episode_from_another_directory(wheel, tmp
     assert res.returncode == 0, res.stderr[-2000:]
     doc = json.loads((run / "out" / "results.json").read_text())
     assert len(doc["episodes"]) == 2 and not doc.get("failed")
+    # the shipped references come with the package: an installed user can tell whether their machine
+    # reproduces them (here a run that is not the default suite: every reference row is missing, exit 1)
+    res = subprocess.run([str(venv / "bin" / "clgo-reference"), "out",
+                          subprocess.check_output([str(py), "-c", "from evaluation.reference import REFERENCE_DIR as d; "
+                                                   "print(d / 'default.json')"], cwd=run, text=True).strip()],
+                         cwd=run, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1 and "rows agree with the reference" in res.stdout, res.stdout + res.stderr
