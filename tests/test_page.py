@@ -65,3 +65,19 @@ def test_the_browser_check_sees_a_missing_image(run, tmp_path):
                           "--dump-dom", (copy / "index.html").as_uri()], capture_output=True, text=True, timeout=120).stdout
     report_ = json.loads(re.search(r'<pre id="page-selftest"[^>]*>(.*?)</pre>', dom, re.S).group(1).replace("&quot;", '"'))
     assert len(report_["broken"]) == 1
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium installed (apt-get install chromium)")
+@pytest.mark.parametrize("width", [1400, 700])
+def test_a_wide_scorecard_scrolls_inside_its_box_and_the_page_fits_the_window(run, width):
+    """At 1400 px (the width where a hard-suite scorecard once ran off the page, hiding "diff vs gt")
+    and at 700 px (narrower than the table) the page is no wider than the window: the scorecard
+    scrolls inside its box, with the header row sticky."""
+    dom = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000",
+                          f"--window-size={width},900", "--dump-dom", (run / "index.html").as_uri()],
+                         capture_output=True, text=True, timeout=120).stdout
+    r = json.loads(re.search(r'<pre id="page-selftest"[^>]*>(.*?)</pre>', dom, re.S).group(1).replace("&quot;", '"'))
+    assert r["page_width"] <= r["window_width"], r
+    assert r["scorecard_box_width"] <= r["window_width"] and r["header_position"] == "sticky", r
+    if width == 700:
+        assert r["scorecard_width"] > r["scorecard_box_width"], r  # the table is wider: it scrolls in its box
