@@ -33,11 +33,15 @@ def simulate(names, detector, every: int):
     from perception.pipeline import truth_from_info
 
     traces, errors = [], []
-    for name in tqdm(names, desc="simulate"):
+    for i, name in enumerate(tqdm(names, desc="simulate")):
         env = LaneKeepingEnv(name)
         rows, k = [], 0
-        if detector is not None and hasattr(detector, "reset"):
-            detector.reset()  # each drive is an episode of its own (a correlated noise starts afresh)
+        if detector is not None:
+            # each drive an episode of its own, as the pipeline makes one: a correlated noise starts
+            # afresh, and a seeded detector's noise is drawn anew (seed_episode), not the same draw again
+            detector.reset()
+            if callable(getattr(detector, "seed_episode", None)):
+                detector.seed_episode(i)
 
         def act(obs, info):
             nonlocal k
