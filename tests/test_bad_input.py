@@ -209,6 +209,19 @@ def test_malformed_evaluation_files(case, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_an_evaluation_file_too_large_to_be_one_is_refused_unread(tmp_path, capsys):
+    """A file of JSON lines is read whole: one beyond the size limit is refused before it is read
+    (a sparse file: it takes no disk), naming the file and the limit; a FIFO or device is no file."""
+    from clgo_env.dataset.apollo import MAX_RECORDS_BYTES
+
+    big = tmp_path / "huge.json"
+    with open(big, "wb") as f:
+        f.truncate(MAX_RECORDS_BYTES + 1)
+    line = run_cli(evaluate.main, [str(big), str(big)], capsys)
+    assert str(big) in line and f"more than the {MAX_RECORDS_BYTES} bytes" in line
+    assert "/dev/zero: not a regular file" in run_cli(evaluate.main, ["/dev/zero", str(big)], capsys)
+
+
 def test_missing_ground_truth_file(tmp_path, capsys):
     line = run_cli(evaluate.main, [str(tmp_path / "none.json"), str(tmp_path / "p.json")], capsys)
     assert "none.json" in line

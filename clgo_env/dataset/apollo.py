@@ -12,14 +12,26 @@ from .. import geometry
 from ..truth import Frame
 
 
+#: the largest annotation or prediction file read (whole, into memory): Apollo's test sets' files are
+#: tens of MB; a file far beyond that is not one, and reading it would take the machine's memory
+MAX_RECORDS_BYTES = 2 << 30
+
+
 def read_records(json_path: Path, required: tuple[str, ...] = ("raw_file", "laneLines"),
                  kind: str = "annotation") -> list[dict]:
     """JSON lines of objects (Apollo format); a clear error naming the file and line for a missing
     file, a binary file, a malformed line, a line that is not an object or lacks a ``required``
     field. The one reader of such files, for the dataset and the metric alike."""
     json_path = Path(json_path)
+    if json_path.exists() and not json_path.is_file():
+        raise ValueError(f"{json_path}: not a regular file (a directory, device, FIFO or socket), expected an "
+                         f"{kind} file of JSON lines")
     if not json_path.is_file():
         raise FileNotFoundError(f"no such {kind} file: {json_path}")
+    size = json_path.stat().st_size
+    if size > MAX_RECORDS_BYTES:
+        raise ValueError(f"{json_path}: {size} bytes, more than the {MAX_RECORDS_BYTES} bytes an {kind} file of "
+                         f"JSON lines may have here (it is read whole); split it")
     try:
         text = json_path.read_bytes().decode("utf-8")
     except UnicodeDecodeError:
