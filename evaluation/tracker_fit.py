@@ -29,25 +29,24 @@ from .loop import drive
 
 def simulate(names, detector, every: int):
     from clgo_env.env import LaneKeepingEnv, hold_lane
-    from perception.detector import FrameInput
+    from perception.detector import FrameInput, start_episode, traits
     from perception.pipeline import truth_from_info
 
+    # the truth only for a detector that declares it reads it (the oracles), as the pipeline does
+    reads_truth = detector is not None and traits(detector).reads_truth
     traces, errors = [], []
     for i, name in enumerate(tqdm(names, desc="simulate")):
         env = LaneKeepingEnv(name)
         rows, k = [], 0
         if detector is not None:
             # each drive an episode of its own, as the pipeline makes one: a correlated noise starts
-            # afresh, and a seeded detector's noise is drawn anew (seed_episode), not the same draw again
-            detector.reset()
-            if callable(getattr(detector, "seed_episode", None)):
-                detector.seed_episode(i)
+            # afresh, and a seeded detector's noise is drawn anew, not the same draw again
+            start_episode(detector, i)
 
         def act(obs, info):
             nonlocal k
             if detector is not None and k % every == 0:
-                # the truth only for a detector that declares it reads it (the oracles), as the pipeline does
-                truth = truth_from_info(info) if getattr(detector, "reads_truth", False) else None
+                truth = truth_from_info(info) if reads_truth else None
                 est = detector.estimate_pose(FrameInput(obs["image"], truth, k))
                 errors.append((est.height_m - info["cam_height"], est.pitch_rad - info["cam_pitch"]))
             rows.append((info["cam_height"] - info["mount_height"], info["cam_pitch"] - info["mount_pitch"],

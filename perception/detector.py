@@ -166,6 +166,14 @@ def check_lanes(lanes) -> tuple[list[Lane3D], list[str]]:
     return clean, notes
 
 
+def start_episode(det, seed: int | None = None) -> None:
+    """``det`` before an episode: ``reset()``, then ``seed_episode(seed)`` where the detector draws
+    its own errors per episode (e.g. oracle-2d's pose noise) and a seed is given."""
+    det.reset()
+    if seed is not None and callable(getattr(det, "seed_episode", None)):
+        det.seed_episode(seed)
+
+
 def run_detector(det: Detector, frame: FrameInput, pose: Pose | None) -> Detection:
     """Run one frame through ``det`` with the given pose (``None``: the detector's own estimate).
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from collections import deque
 
-from .detector import check_pose, check_pose_source, run_detector, traits
+from .detector import check_pose, check_pose_source, run_detector, start_episode, traits
 from .types import LANE_MODES, Detection, Detector, FrameInput, GroundTruth, Pose
 
 POSE_SOURCES = ("gt", "fixed", "predicted", "tracked", "tracked-imu", "tracked-rh")
@@ -82,9 +82,7 @@ class PerceptionPipeline:
     def reset(self, seed: int | None = None) -> None:
         """Before an episode; ``seed`` (the episode's) reaches a detector that draws its own errors
         per episode (``seed_episode(seed)``, e.g. oracle-2d's pose noise)."""
-        self.detector.reset()
-        if seed is not None and callable(getattr(self.detector, "seed_episode", None)):
-            self.detector.seed_episode(seed)
+        start_episode(self.detector, seed)
         if self.tracker is not None:
             self.tracker.reset()
         if self.lane_tracker is not None:
