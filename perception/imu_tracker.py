@@ -67,38 +67,43 @@ from filterpy.kalman import KalmanFilter
 from clgo_env import geometry
 from clgo_env.imu import G
 
-from .tracker import CHI2_2DOF_999
+from .tracker import BUMP, CHI2_2DOF_999, JUMP, ROUGH
 from .types import Pose
 
 
 @dataclass(frozen=True)
 class ImuTrackerParams:
     q_bias_rad_s: float = math.radians(0.02)  # the bias' random walk per sqrt(s)
-    # the road plane's pitch rate: crests, dips and axles over bumps, in three modes mixed as an
-    # interacting multiple model: a smooth road (q_road_rate), a rough one where the road plane
-    # under the car pitches fast and the camera's pitch relative to it moves directly
-    # (rough_road_rate, rough_pitch per sqrt(s)), and a step (a load put in, a mount that shifts:
-    # jump_pitch, jump_height per frame, the level moving with the pitch). Chosen on replays of
-    # recorded episodes of both suites (evaluation.tracker_replay) with oracle-2d at 0.1-0.4 deg
-    # of white pitch noise
+    # the road plane's pitch rate: crests, dips and axles over bumps, in four modes mixed as an
+    # interacting multiple model (perception.tracker.make_imm): a smooth road (q_road_rate), a rough
+    # one held for seconds where the road plane under the car pitches fast and the camera's pitch
+    # relative to it moves directly (rough_road_rate, rough_pitch per sqrt(s)), a step (a load put
+    # in, a mount that shifts: jump_pitch, jump_height per frame, the level moving with the pitch)
+    # and a bump held for a few frames (bump_road_rate, bump_pitch). Chosen on replays of recorded
+    # episodes of both suites (evaluation.tracker_replay) with oracle-2d at 0.1-0.4 deg of white
+    # pitch noise and with CLGo; with the bump as the only rough mode (round 14 to 35) a rough road
+    # was lagged, as the vision tracker's was (perception.tracker.Modes)
     q_road_rate: float = 0.015  # [rad/s per sqrt(s)], on a smooth road
     tau_road_s: float = 0.5
-    rough_road_rate: float = 0.2  # [rad/s per sqrt(s)]
-    rough_pitch: float = math.radians(2.0)  # [rad per sqrt(s)]
+    rough_road_rate: float = 0.2 / 3  # [rad/s per sqrt(s)]
+    rough_pitch: float = math.radians(2.0) / 3  # [rad per sqrt(s)]
+    bump_road_rate: float = 0.2  # [rad/s per sqrt(s)]
+    bump_pitch: float = math.radians(2.0)  # [rad per sqrt(s)]
     jump_pitch: float = math.radians(0.5)  # [rad per frame]
     jump_height: float = 0.03  # [m per frame]
-    stay: tuple = (0.99, 0.8, 0.8)  # each mode's probability of holding for another frame
+    stay: tuple = (0.99, 0.98, 0.8, 0.7)  # smooth, rough, step, bump: each mode's probability of holding
     q_height_m: float = 0.01  # [m per sqrt(s)]
     tau_height_s: float = 5.0
     q_level_rad: float = math.radians(0.01)  # the level's random walk [rad per frame]
     # the suspension model's pitch rate, how far it is trusted: its error's variance is the fitted
-    # deviation's process noise times smooth_dev (smooth and step modes) or rough_dev (rough mode),
+    # deviation's process noise times smooth_dev (smooth and step modes), rough_dev or bump_dev,
     # per frame, plus (accel_noise * beta * a)^2, (jerk_noise_s * beta * a')^2 and
     # bump_gain * m * (1 + m / bump_knee), m the mean square of the gyro rate's change from frame to
     # frame (over excite_tau_s): the model knows the tyres' force, not the road's bumps, and a bump
     # shows first in the gyro. Chosen on replays of tuning drives (seed 100, not the seeds reported)
     smooth_dev: float = 0.1
-    rough_dev: float = 30.0
+    rough_dev: float = 1.0
+    bump_dev: float = 30.0
     accel_noise: float = 3.0
     jerk_noise_s: float = 3.0
     bump_gain: float = 10.0
@@ -112,12 +117,15 @@ class ImuTrackerParams:
     # the accelerometer's road-rate row a_z / v = rho + c / v (module docstring): its white noise
     # (the heave the row ignores, with the sensor's own, at the frame rate), the gain on the recent
     # mean square of a_z's change from frame to frame (over excite_tau_s: a rough road's heave), the
-    # factor on its variance in the rough mode, the speed below which it is not used (v small: a_z / v
-    # is noise), and the bias c's random walk. Chosen on replays of the hard and default suites'
-    # recorded episodes (oracle-2d at 0.1-0.4 deg, CLGo) with evaluation.tracker_replay
+    # speed below which it is not used (v small: a_z / v is noise), and the bias c's random walk.
+    # Chosen on replays of the hard and default suites' recorded episodes (oracle-2d at 0.1-0.4
+    # deg, CLGo) with evaluation.tracker_replay. The row's noise is the same in every mode: it
+    # measures the road rate, whichever way the road moves; a rough mode that widened it (x100,
+    # round 16 to 35) paid half the log of that factor in likelihood on every frame the row said
+    # little, so the filter stayed smooth on a rough road (oracle-2d at 0.1 deg: rough_road
+    # 1.15 x raw, with the row alike 0.93 x)
     vert_noise_mps2: float = 0.05
     vert_rough_gain: float = 1.0
-    vert_rough_factor: float = 100.0
     vert_min_speed_mps: float = 5.0
     q_vert_bias_mps2: float = 1e-4  # [m/s^2 per sqrt(s)]
 
@@ -175,7 +183,7 @@ class ImuPoseTracker:
         from .tracker import make_imm
 
         filters = []
-        for _ in range(3):
+        for _ in range(4):
             kf = KalmanFilter(dim_x=N_STATES, dim_z=4, dim_u=2)
             kf.x = np.zeros((N_STATES, 1))
             kf.P = np.diag(P_INIT)
@@ -252,10 +260,11 @@ class ImuPoseTracker:
                         p.q_height_m ** 2 * dt, p.q_level_rad ** 2, p.q_vert_bias_mps2 ** 2 * dt])
         for mode, kf in enumerate(self.imm.filters):
             q = base.copy()
-            if mode == 1:
-                q[PHI, PHI] += p.rough_pitch ** 2 * dt
-                q[ROAD, ROAD] = p.rough_road_rate ** 2 * dt
-            elif mode == 2:  # a step moves the pitch and its level together
+            if mode in (ROUGH, BUMP):
+                fast_pitch, fast_rate = (p.rough_pitch, p.rough_road_rate) if mode == ROUGH else (p.bump_pitch, p.bump_road_rate)
+                q[PHI, PHI] += fast_pitch ** 2 * dt
+                q[ROAD, ROAD] = fast_rate ** 2 * dt
+            elif mode == JUMP:  # a step moves the pitch and its level together
                 v = np.zeros((N_STATES, 1))
                 v[PHI, 0] = v[LEVEL, 0] = 1.0
                 q += p.jump_pitch ** 2 * (v @ v.T)
@@ -296,18 +305,18 @@ class ImuPoseTracker:
         p = self.p
         r_vert = (p.vert_noise_mps2 ** 2 + p.vert_rough_gain * self._a_z_change) / v ** 2
         for mode, kf in enumerate(self.imm.filters):
-            dev = p.rough_dev if mode == 1 else p.smooth_dev
+            dev = {ROUGH: p.rough_dev, BUMP: p.bump_dev}.get(mode, p.smooth_dev)
             R = np.zeros((4, 4))
             R[:2, :2] = self.R_pose
             R[2, 2] = dev * self.dev_rate_var + excite
-            R[3, 3] = r_vert * (p.vert_rough_factor if mode == 1 else 1.0)
+            R[3, 3] = r_vert  # alike in every mode (ImuTrackerParams)
             kf.H, kf.R, kf.dim_z = H, R[np.ix_(rows, rows)], len(rows)  # the rows this frame has
         if not measured:
             self.imm.update(z)
             return self.estimate()
         from .tracker import fuse
 
-        nis, fused = fuse(self.imm, z, self.imm.filters[0].R, self.gate, gated=2)
+        nis, fused = fuse(self.imm, z, self.imm.filters[0].R, self.gate, widest=BUMP, gated=2)
         self.nis.append(nis)
         if fused:
             self.rejects = 0

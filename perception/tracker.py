@@ -14,7 +14,7 @@ The models and the deviation's process noise are fitted from simulated runs by
 files). :func:`params_for` picks the file that matches the detector at hand and warns, naming the
 command to fit one, when none does.
 
-The filter mixes three motion modes (smooth road, rough road, a step in the level: :class:`Modes`)
+The filter mixes four motion modes (smooth road, rough road, a step in the level, a bump: :class:`Modes`)
 as an interacting multiple model, so it smooths a smooth road without smoothing a bump away. Its
 measurement noise is the detector's fitted ``R`` where the fit is the detector's own; for any
 other detector it is learnt online from the measurements (:mod:`perception.noise_estimate`), so a
@@ -160,22 +160,29 @@ def params_for(det) -> TrackerParams:
 
 @dataclass(frozen=True)
 class Modes:
-    """The three motion modes the tracker mixes (an IMM): how the camera pose may move in a frame.
+    """The four motion modes the tracker mixes (an IMM): how the camera pose may move in a frame.
 
     * ``smooth``: the fitted suspension model with ``smooth_dev`` of its fitted process noise and a
       slow level (``level_step``: per frame, height m and pitch rad), what a smooth road does;
-    * ``rough``: the same with ``rough_dev`` times the noise on the deviation: bumps, potholes and
-      rough surface pitch the camera faster than the fitted model predicts;
-    * ``jump``: the level may step by ``level_jump`` in a frame (a load put in, a mount that shifts).
+    * ``rough``: ``rough_dev`` times the noise on the deviation, held for seconds: a rough surface
+      that keeps the camera pitching a little faster than the fitted model predicts;
+    * ``jump``: the level may step by ``level_jump`` in a frame (a load put in, a mount that shifts);
+    * ``bump``: ``bump_dev`` times the noise on the deviation, held for a few frames: a speed bump
+      or a pothole.
 
     The fitted noise is one Gaussian over every road, which is too loose for a smooth road and too
     tight for a bump; the modes let the innovations choose. ``stay`` is each mode's probability of
-    holding for another frame (a smooth road leaves to rough twice as often as to a jump).
+    holding for another frame (:func:`make_imm` says where a mode goes when it leaves). With only a
+    bump-wide rough mode (30 x, round 20 to 35), a rough road that pitches the camera by about twice
+    the detector's noise a frame was too fast for the smooth mode and too slow for the bump mode,
+    and the mix of the two lagged it: oracle-2d at 0.1 deg on rough_road was 1.15 x its raw
+    estimate (worse than no filter); with the sustained 3 x mode 0.92 x, what a random walk tuned
+    to that road's own pitch reaches (0.91; the oracle-model bound is 0.88).
     Chosen on replays of recorded episodes of both suites (evaluation.tracker_replay) with
-    oracle-2d at 0.1, 0.25 and 0.4 deg of white pitch noise and at 0.25 deg correlated over 1 s.
+    oracle-2d at 0.1, 0.25 and 0.4 deg of white pitch noise and with CLGo.
     """
     smooth_dev: float = 0.1
-    rough_dev: float = 30.0
+    rough_dev: float = 3.0
     #: the deviation's process noise grows with the acceleration, as ``(accel_noise * b * u)^2`` a
     #: frame on top of the mode's: the fitted gain ``b`` is one car's at one load, and a loaded car
     #: or a harder stop pitches otherwise (replays: loaded_car 0.74 -> 0.70 of raw at 0.1 deg,
@@ -186,16 +193,33 @@ class Modes:
     accel_noise_order2: float = 2.0
     level_step: tuple = (0.0005, math.radians(0.01))
     level_jump: tuple = (0.03, math.radians(0.5))
-    stay: tuple = (0.99, 0.8, 0.8)
+    bump_dev: float = 30.0
+    stay: tuple = (0.99, 0.98, 0.8, 0.7)  # smooth, rough, jump, bump
+
+    def __post_init__(self):
+        if len(self.stay) != 4:
+            raise ValueError(f"Modes.stay holds one probability per mode (smooth, rough, jump, bump), got {self.stay!r}")
+
+
+#: the index of each mode's filter in the pose trackers' IMMs (:func:`make_imm`)
+SMOOTH, ROUGH, JUMP, BUMP = range(4)
 
 
 def make_imm(filters: list, stay):
-    """filterpy's IMM over the (smooth, rough, step) filters, starting mostly smooth; ``stay`` is
-    each mode's probability to hold for another frame: a smooth road leaves to rough twice as often
-    as to a step, and both return to smooth."""
+    """filterpy's IMM over the (smooth, rough, step[, bump]) filters, starting mostly smooth;
+    ``stay`` is each mode's probability to hold for another frame. Three modes: a smooth road
+    leaves to rough twice as often as to a step, and both return to smooth. Four (the vision
+    tracker's :class:`Modes`): a smooth road leaves to a rough road, a step and a bump as 5 : 2 :
+    3; a rough road to smooth or a bump as 7 : 3; a bump ends on a smooth or a rough road alike."""
     from filterpy.kalman import IMMEstimator
 
     s = stay
+    if len(filters) == 4:
+        M = np.array([[s[0], (1 - s[0]) * 0.5, (1 - s[0]) * 0.2, (1 - s[0]) * 0.3],
+                      [(1 - s[1]) * 0.7, s[1], 0.0, (1 - s[1]) * 0.3],
+                      [1 - s[2], 0.0, s[2], 0.0],
+                      [(1 - s[3]) * 0.5, (1 - s[3]) * 0.5, 0.0, s[3]]])
+        return IMMEstimator(filters, [0.85, 0.05, 0.05, 0.05], M)
     M = np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
     return IMMEstimator(filters, [0.9, 0.05, 0.05], M)
 
@@ -203,7 +227,8 @@ def make_imm(filters: list, stay):
 def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float, widest: int = 1, gated: int | None = None) -> tuple[float, bool]:
     """One measurement ``z`` into a predicted :func:`make_imm` (every mode's ``H`` alike): the
     normalised innovation squared against the mixed prior, and whether ``z`` was fused; one that
-    even the widest mode (filter ``widest``: the rough one of the pose trackers) cannot explain
+    even the widest mode (filter ``widest``: ``tracked``'s and ``tracked-imu``'s bump mode,
+    ``tracked-rh``'s rough one) cannot explain
     (beyond ``4 * gate``) is not. ``gated``: only the first rows of ``z`` are the detector's (the
     NIS and the gate are theirs; the rest, an inertial sensor's, is fused with them)."""
     g = len(z) if gated is None else gated
@@ -226,10 +251,10 @@ class PoseTracker:
     """``update(pose_or_None, accel) -> Pose`` once per frame; ``std()`` gives the 1-sigma uncertainty.
 
     An interacting-multiple-model filter (filterpy's ``IMMEstimator``) over the fitted suspension
-    model in three :class:`Modes`. The measurement noise is the fitted ``R`` (its variances) when
+    model in four :class:`Modes`. The measurement noise is the fitted ``R`` (its variances) when
     the parameters were fitted to the detector at hand (``params.noise == "fitted"``), else learnt
     online from the measurements (:class:`perception.noise_estimate.MeasurementNoise`, the fitted
-    ``R`` as its prior), so one fit serves detectors of any accuracy. A measurement that even the rough mode
+    ``R`` as its prior), so one fit serves detectors of any accuracy. A measurement that even the bump mode
     cannot explain (``gate``, chi-square of 2 dof, times 4) is not fused; after ``max_rejects`` in a
     row the state's uncertainty is widened (not reset)."""
 
@@ -281,12 +306,12 @@ class PoseTracker:
         if n == 6:
             p0[[d + 1 for d in dev]] = p0[dev]
         filters = []
-        for mode in range(3):
+        for mode in (SMOOTH, ROUGH, JUMP, BUMP):
             kf = KalmanFilter(dim_x=n, dim_z=2, dim_u=2)
             kf.F, kf.B, kf.H = F.copy(), B.copy(), H.copy()
             q = Q.copy()
-            if mode < 2:
-                scale = m.smooth_dev if mode == 0 else m.rough_dev
+            if mode != JUMP:
+                scale = {SMOOTH: m.smooth_dev, ROUGH: m.rough_dev, BUMP: m.bump_dev}[mode]
                 q[dev, dev] *= scale
                 q[level, level] = np.array(m.level_step) ** 2
             else:
@@ -344,7 +369,7 @@ class PoseTracker:
             f.Q = q + excite
         imm.predict(u=u)
         if measured:
-            nis, fused = fuse(imm, z, R, self.gate)
+            nis, fused = fuse(imm, z, R, self.gate, widest=BUMP)
             self.nis.append(nis)
             if fused:
                 self.rejects = 0

@@ -223,6 +223,24 @@ def test_a_rough_road_is_not_smoothed_into_a_worse_estimate():
     assert np.sqrt(np.mean((est[40:] - truth[40:]) ** 2)) <= 1.05 * np.sqrt(np.mean((meas[40:] - truth[40:]) ** 2))
 
 
+def test_on_the_rough_road_scenario_both_trackers_beat_their_input():
+    """The rough_road scenario's pitch (0.24 deg, a third of it gone within a frame, oscillating
+    over about eight) under oracle-2d's 0.1 deg of white noise, replayed through today's filters:
+    both must beat the raw estimate. With one bump-wide rough mode beside the smooth one, the
+    vision filter's mix lagged it (1.15 x raw over the default suite's three seeds), and
+    ``tracked-imu``'s rough mode, which also widened the accelerometer's row, lost every frame's
+    likelihood to the smooth mode (1.15 x)."""
+    from evaluation.episode import run_episode
+    from evaluation.jobs import Job
+    from evaluation.tracker_replay import calibration, noise_models, replay
+
+    res = run_episode(Job("rough_road", "oracle-2d", "predicted", 0, 0,
+                          detector_args=(("pose_noise_h_m", 0.01), ("pose_noise_pitch_deg", 0.1)), max_steps=300),
+                      image_size=(48, 64))
+    r = replay(res, calibration(res), noise_models(res))
+    assert r["tracked"] < 0.97 * r["raw"] and r["tracked-imu"] < 0.97 * r["raw"], r
+
+
 def test_a_static_load_step_is_absorbed_within_two_seconds():
     """A load put in at 10 s lifts the nose by 0.8 deg for good: the jump mode takes the new level
     within 2 s; a level that only random-walked lagged such steps (round 8's runs at 0.1 deg:
@@ -339,11 +357,11 @@ def test_a_replay_takes_the_imu_filters_parameters_from_the_command_line(capsys)
     a non-number or a tuple of the wrong length is refused in one line, exit 2."""
     from evaluation.tracker_replay import imu_params_from, main
 
-    p = imu_params_from(["q_road_rate=0.03", "stay=0.98,0.8,0.8", "max_rejects=7"])
-    assert (p.q_road_rate, p.stay, p.max_rejects) == (0.03, (0.98, 0.8, 0.8), 7)
+    p = imu_params_from(["q_road_rate=0.03", "stay=0.98,0.9,0.8,0.7", "max_rejects=7"])
+    assert (p.q_road_rate, p.stay, p.max_rejects) == (0.03, (0.98, 0.9, 0.8, 0.7), 7)
     assert imu_params_from([]) is None
     for bad, says in (("nope=1", "NAME one of"), ("q_road_rate=fast", "must be a number"),
-                      ("stay=0.9", "tuple of 3"), ("q_road_rate=nan", "finite")):
+                      ("stay=0.9,0.8,0.8", "tuple of 4"), ("q_road_rate=nan", "finite")):
         with pytest.raises(SystemExit) as e:
             main(["results/none", "--imu-param", bad])
         assert e.value.code == 2 and says in capsys.readouterr().err
@@ -357,13 +375,13 @@ def test_a_replay_takes_the_vision_filters_modes_from_the_command_line(capsys):
     from evaluation.jobs import Job
     from evaluation.tracker_replay import calibration, main, modes_from, noise_models, replay
 
-    m = modes_from(["smooth_dev=0.03", "stay=0.98,0.8,0.8"])
-    assert (m.smooth_dev, m.stay, m.rough_dev) == (0.03, (0.98, 0.8, 0.8), 30.0) and modes_from([]) is None
+    m = modes_from(["smooth_dev=0.03", "stay=0.98,0.9,0.8,0.7"])
+    assert (m.smooth_dev, m.stay, m.rough_dev) == (0.03, (0.98, 0.9, 0.8, 0.7), 3.0) and modes_from([]) is None
     res = run_episode(Job("flat_straight", "oracle-2d", "predicted", 0, 0, detector_args=(("pose_noise_pitch_deg", 0.2),),
                           max_steps=120), image_size=(48, 64))
     models = noise_models(res)
     plain = replay(res, calibration(res), models)
-    loose = replay(res, calibration(res), models, modes=modes_from(["smooth_dev=30", "stay=0.5,0.5,0.5"]))
+    loose = replay(res, calibration(res), models, modes=modes_from(["smooth_dev=30", "stay=0.5,0.5,0.5,0.5"]))
     assert abs(loose["tracked"] - loose["raw"]) < abs(plain["tracked"] - plain["raw"])
     assert loose["tracked-imu"] == plain["tracked-imu"]
     for bad, says in (("nope=1", "NAME one of"), ("smooth_dev=inf", "finite")):
