@@ -9,8 +9,10 @@
 2. Fits, per axis, ``dev_{k+1} = a dev_k + b u_{k+1}`` (``dev`` = pose minus mount, ``u_{k+1}`` the
    acceleration achieved over the step from k to k+1, which the frame k+1 reports) by least squares;
    the process noise of ``dev`` = variance of the residuals (see :func:`fit` for the level state).
-3. Runs the detector's pose estimate on every ``--every``-th frame; ``R`` = covariance of its
-   errors (after removing their mean, which a filter cannot fix).
+3. Runs the detector's pose estimate on every ``--every``-th frame and checks whether its errors
+   (after removing their mean, which a filter cannot fix) are white (:func:`fit_error`): if so,
+   ``R`` = their covariance; if not (CLGo reads the road's slope as pitch for seconds), the slow
+   part is written as an AR(1) state of the tracker (``error_ar1``) and ``R`` is the white rest.
 """
 from __future__ import annotations
 
@@ -37,7 +39,8 @@ def simulate(names, detector, every: int):
     traces, errors = [], []
     for i, name in enumerate(tqdm(names, desc="simulate")):
         env = LaneKeepingEnv(name)
-        rows, k = [], 0
+        rows, k, errs = [], 0, []
+        errors.append(errs)
         if detector is not None:
             # each drive an episode of its own, as the pipeline makes one: a correlated noise starts
             # afresh, and a seeded detector's noise is drawn anew, not the same draw again
@@ -48,7 +51,7 @@ def simulate(names, detector, every: int):
             if detector is not None and k % every == 0:
                 truth = truth_from_info(info) if reads_truth else None
                 est = detector.estimate_pose(FrameInput(obs["image"], truth, k))
-                errors.append((est.height_m - info["cam_height"], est.pitch_rad - info["cam_pitch"]))
+                errs.append((est.height_m - info["cam_height"], est.pitch_rad - info["cam_pitch"]))
             rows.append((info["cam_height"] - info["mount_height"], info["cam_pitch"] - info["mount_pitch"],
                          info["accel"]))
             k += 1
@@ -56,7 +59,7 @@ def simulate(names, detector, every: int):
 
         drive(env, 0, act)
         traces.append((np.array(rows), env.dt))
-    return traces, np.array(errors)
+    return traces, [np.array(e, float).reshape(-1, 2) for e in errors]
 
 
 def regression_rows(traces, axis: int, order: int) -> tuple[np.ndarray, np.ndarray]:
@@ -116,6 +119,47 @@ def fit_order2(traces) -> dict:
     return {"a": a, "b": b, "q": q}
 
 
+#: lag-1 autocorrelation (one ``--every`` step) above which a detector's error is not white
+WHITE_MAX_AUTOCORR = 0.3
+
+
+def fit_error(errors, every: int, floor=(0.002, math.radians(0.02))) -> tuple[np.ndarray, dict | None, dict]:
+    """The detector's measurement noise from its errors, one ``(n, 2)`` array (height m, pitch
+    rad) per drive, sampled every ``every`` frames: ``(R, error_ar1, whiteness)``.
+
+    Whiteness first: the lag-1 autocorrelation of the errors (their mean removed, pooled over the
+    drives, never across two) per axis. Where it is at most :data:`WHITE_MAX_AUTOCORR` the error is
+    white: ``R`` is its variance and that axis has no slow part. Where it is above, the error is
+    modelled as a slow AR(1) plus white noise, ``e = s + w``: for ``k >= 1`` samples the
+    autocovariance is ``var_s rho^(every k)``, so ``rho`` per frame = ``(c2 / c1)^(1 / every)``
+    (lags of one and two samples), ``var_s = c1 / rho^every`` and the white part ``var - var_s``
+    (at least ``floor``^2). ``error_ar1`` (:attr:`perception.tracker.TrackerParams.error_ar1`) is
+    None when both axes are white. ``whiteness`` holds each axis' autocorrelation and the verdict."""
+    errors = [e for e in errors if len(e) >= 3]
+    allerr = np.vstack(errors)
+    mean = allerr.mean(0)
+    c = np.zeros((3, 2))
+    n = np.zeros(3)
+    for e in errors:
+        d = e - mean
+        for lag in range(3):
+            c[lag] += (d[lag:] * d[:len(d) - lag]).sum(0)
+            n[lag] += len(d) - lag
+    c /= n[:, None]
+    r1 = c[1] / c[0]
+    white, slow, rho = c[0].copy(), np.zeros(2), np.zeros(2)
+    for ax in (0, 1):
+        if r1[ax] > WHITE_MAX_AUTOCORR and c[2, ax] > 0:
+            rho[ax] = min((c[2, ax] / c[1, ax]) ** (1.0 / every), 0.999)
+            slow[ax] = min(c[1, ax] / rho[ax] ** every, c[0, ax])
+            white[ax] = c[0, ax] - slow[ax]
+    white = np.maximum(white, np.asarray(floor, float) ** 2)
+    ar1 = ({"slow": slow.tolist(), "rho": rho.tolist(), "white": white.tolist()} if np.any(slow > 0) else None)
+    R = np.diag(white) if ar1 is not None else np.cov((allerr - mean).T)
+    verdict = {"autocorr1": r1.tolist(), "white": [bool(x <= WHITE_MAX_AUTOCORR) for x in r1], "every": every}
+    return R, ar1, verdict
+
+
 def main(argv=None) -> int:
     import scenarios
 
@@ -140,19 +184,25 @@ def main(argv=None) -> int:
     names = a.scenarios or [*scenarios.list_scenarios(), *scenarios.suite_scenarios("hard")]
     traces, errors = simulate(names, det, a.every)
     dt, F, B, Q = fit(traces)
-    if len(errors):
-        R = np.cov((errors - errors.mean(0)).T)
-        bias = errors.mean(0)
+    n_est = sum(len(e) for e in errors)
+    if n_est:
+        R, ar1, verdict = fit_error(errors, a.every)
+        bias = np.vstack(errors).mean(0)
     else:
-        R, bias = np.diag([0.03 ** 2, math.radians(0.5) ** 2]), np.zeros(2)
+        R, ar1, verdict, bias = np.diag([0.03 ** 2, math.radians(0.5) ** 2]), None, None, np.zeros(2)
     from perception.io import atomic_write_text
 
+    slow = ("white" if ar1 is None else
+            "not white: slow part (AR(1) a frame) pitch %.3f deg rho %.3f, height %.2f cm rho %.3f" % (
+                math.degrees(math.sqrt(ar1["slow"][1])), ar1["rho"][1], 100 * math.sqrt(ar1["slow"][0]), ar1["rho"][0]))
     out = {"dt": dt, "F": F.tolist(), "B": B.tolist(), "Q": Q.tolist(), "R": R.tolist(),
-           "order2": fit_order2(traces), "detector": key[0], "files_sha256": key[1],
+           "order2": fit_order2(traces), "error_ar1": ar1, "detector": key[0], "files_sha256": key[1],
            "source": f"perception.tracker_fit: {len(traces)} episodes, {sum(len(t[0]) for t in traces)} steps, "
-                     f"{len(errors)} {a.detector} estimates; measurement bias (h m, phi rad) = "
-                     f"({bias[0]:.4f}, {bias[1]:.5f}); pitch noise {math.degrees(math.sqrt(R[1, 1])):.3f} deg, "
-                     f"height noise {math.sqrt(R[0, 0]) * 100:.2f} cm"}
+                     f"{n_est} {a.detector} estimates; measurement bias (h m, phi rad) = "
+                     f"({bias[0]:.4f}, {bias[1]:.5f}); {'white ' if ar1 else ''}pitch noise "
+                     f"{math.degrees(math.sqrt(R[1, 1])):.3f} deg, height noise {math.sqrt(R[0, 0]) * 100:.2f} cm; "
+                     f"errors {slow} (lag-1 autocorrelation, {a.every} frames: "
+                     f"{', '.join(f'{x:.2f}' for x in verdict['autocorr1']) if verdict else '-'})"}
     atomic_write_text(a.out, json.dumps(out, indent=2))
     print(out["source"])
     print(f"wrote {a.out}")

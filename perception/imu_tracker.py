@@ -131,11 +131,13 @@ class ImuTrackerParams:
 
 
 def fitted_noise(det) -> tuple[float, float] | None:
-    """The (pitch, height) error variances of detector ``det`` from a tracker fit to it, if any."""
+    """The (pitch, height) error variances of detector ``det`` from a tracker fit to it, if any:
+    the whole error's, its slow part included (this filter and ``tracked-rh`` learn its structure
+    themselves)."""
     from .tracker import matching_params
 
     p = matching_params(det)
-    return None if p is None else (float(p.R[1][1]), float(p.R[0][0]))
+    return None if p is None else p.error_variance()[::-1]
 
 
 #: the initial covariance of (pitch, gyro bias, road rate, height, level, accelerometer bias)

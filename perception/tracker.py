@@ -66,6 +66,14 @@ class TrackerParams:
     #: seconds. When set, ``tracked`` uses it; None: the first-order ``F``, ``B``, ``Q`` (which
     #: ``tracked-imu``'s suspension row uses either way)
     order2: dict | None = None
+    #: the detector's error as a slow part and a white one, per axis (height, pitch):
+    #: ``{"slow": [var_h, var_phi], "rho": [rho_h, rho_phi], "white": [var_h, var_phi]}``, the slow
+    #: part an AR(1) of coefficient ``rho`` a frame. When set, the slow part is a state of its own
+    #: (``e_{k+1} = rho e_k + w``) and ``R`` is the white part: a detector that reads the road's
+    #: slope as pitch errs by the same amount for seconds, which a white ``R`` of the error's whole
+    #: variance neither smooths nor describes (the innovations come out far below their chi-square
+    #: mean). None: the error is white, of variance ``R``
+    error_ar1: dict | None = None
 
     @classmethod
     def load(cls, path: Path = PARAMS_FILE) -> "TrackerParams":
@@ -77,6 +85,11 @@ class TrackerParams:
                                     f"`python -m evaluation.tracker_fit` (or reinstall the package)")
         try:
             params = cls(**json.loads(path.read_text()))
+            e = params.error_ar1
+            if e is not None and not (all(np.shape(e.get(k)) == (2,) for k in ("slow", "rho", "white"))
+                                      and np.all(np.isfinite([*e["slow"], *e["rho"], *e["white"]]))
+                                      and min(e["slow"]) >= 0 and all(0 <= r < 1 for r in e["rho"])):
+                raise ValueError('"error_ar1" must hold "slow" >= 0, "rho" in [0, 1) and "white" of 2 finite numbers each')
             o = params.order2
             if o is not None and not (np.shape(o["a"]) == np.shape(o["b"]) == (2, 2) and np.shape(o["q"]) == (2,)
                                       and np.all(np.isfinite([*np.ravel(o["a"]), *np.ravel(o["b"]), *o["q"]]))):
@@ -84,6 +97,12 @@ class TrackerParams:
             return params
         except (ValueError, TypeError, KeyError) as e:
             raise ValueError(f"{path}: not a tracker parameter file ({e}); refit with `python -m evaluation.tracker_fit`") from None
+
+    def error_variance(self) -> tuple[float, float]:
+        """The detector's whole error variance (height m^2, pitch rad^2): ``R``'s, plus the slow
+        part's where the fit found one (what a filter that takes the error as white should use)."""
+        slow = self.error_ar1["slow"] if self.error_ar1 else (0.0, 0.0)
+        return float(self.R[0][0] + slow[0]), float(self.R[1][1] + slow[1])
 
     @classmethod
     def default(cls, dt: float = 0.05) -> "TrackerParams":
@@ -155,7 +174,7 @@ def params_for(det) -> TrackerParams:
     warnings.warn(f"the pose tracker's parameters were fitted to {fitted}, not to detector {name} ({sha[:12]}): "
                   f"it learns this detector's noise online; fit them with `python -m evaluation.tracker_fit "
                   f"--detector {name}{args}`", stacklevel=2)
-    return dataclasses.replace(p, noise="online")
+    return dataclasses.replace(p, noise="online", error_ar1=None)  # another detector's slow error is not this one's
 
 
 @dataclass(frozen=True)
@@ -293,8 +312,16 @@ class PoseTracker:
                 B[di] = o["b"][axis]
                 Q[di, di] = o["q"][axis]
                 Q[li, li] = np.array(p.Q, float)[2 * axis, 2 * axis]
+        e = p.error_ar1
+        if e is not None:  # the detector's slow error, one AR(1) state per axis, after the rest
+            n = len(F)
+            F, B, Q = (np.pad(F, ((0, 2), (0, 2))), np.pad(B, ((0, 2), (0, 0))), np.pad(Q, ((0, 2), (0, 2))))
+            F[n, n], F[n + 1, n + 1] = e["rho"]
+            Q[n, n], Q[n + 1, n + 1] = np.asarray(e["slow"], float) * (1 - np.asarray(e["rho"], float) ** 2)
         H = np.zeros((2, len(F)))
         H[0, [level[0], dev[0]]] = H[1, [level[1], dev[1]]] = 1.0
+        if e is not None:
+            H[0, -2] = H[1, -1] = 1.0
         return F, B, Q, H, level, dev
 
     def reset(self) -> None:
@@ -303,8 +330,10 @@ class PoseTracker:
         n = len(F)
         p0 = np.zeros(n)
         p0[level], p0[dev] = (P0[0], P0[2]), (P0[1], P0[3])
-        if n == 6:
+        if self.params.order2 is not None:
             p0[[d + 1 for d in dev]] = p0[dev]
+        if self.params.error_ar1 is not None:
+            p0[-2:] = self.params.error_ar1["slow"]
         filters = []
         for mode in (SMOOTH, ROUGH, JUMP, BUMP):
             kf = KalmanFilter(dim_x=n, dim_z=2, dim_u=2)
@@ -323,6 +352,9 @@ class PoseTracker:
             filters.append(kf)
         self.imm = make_imm(filters, m.stay)
         self._level, self._dev, self._p0 = level, dev, p0
+        self._H_pose = H.copy()  # the pose itself: the level and the deviation, not the detector's slow error
+        if self.params.error_ar1 is not None:
+            self._H_pose[:, -2:] = 0.0
         self._mode_q = [f.Q.copy() for f in filters]  # each mode's process noise without the acceleration's part
         self._b_dev = B[dev]  # per axis, the gains of this frame's and the last frame's acceleration
         self._gain_noise = m.accel_noise if self.params.order2 is None else m.accel_noise_order2
@@ -384,12 +416,12 @@ class PoseTracker:
         return self.estimate()
 
     def estimate(self) -> Pose:
-        h, phi = (self.imm.filters[0].H @ self.imm.x)[:, 0]
+        h, phi = (self._H_pose @ self.imm.x)[:, 0]
         return Pose(float(h + self.params.mount_height_m), float(phi + self.params.mount_pitch_rad))
 
     def std(self) -> tuple[float, float]:
         """1-sigma uncertainty of (height [m], pitch [rad])."""
-        H = self.imm.filters[0].H
+        H = self._H_pose
         P = H @ self.imm.P @ H.T
         return float(math.sqrt(P[0, 0])), float(math.sqrt(P[1, 1]))
 

@@ -107,16 +107,17 @@ def test_a_crest_is_followed_not_rejected():
 
 
 def test_a_detector_with_its_own_fit_gives_its_measured_noise_and_others_learn_it():
-    """CLGo's tracker fit measured its errors against the truth: tracked-imu uses those variances
-    (an online estimate reads CLGo's slowly varying error as pitch); oracle-2d has no fit, so its
-    noise is learnt."""
+    """CLGo's tracker fit measured its errors against the truth: tracked-imu uses their whole
+    variances, the slow part included (an online estimate reads CLGo's slowly varying error as
+    pitch); oracle-2d has no fit, so its noise is learnt."""
     from perception.detector import create
     from perception.imu_tracker import fitted_noise
     from perception.pipeline import PerceptionPipeline
     from perception.tracker import TrackerParams
 
-    R = TrackerParams.load().R
-    assert fitted_noise(create("clgo")) == pytest.approx((R[1][1], R[0][0]))
+    p = TrackerParams.load()
+    slow = p.error_ar1["slow"]
+    assert fitted_noise(create("clgo")) == pytest.approx((p.R[1][1] + slow[1], p.R[0][0] + slow[0]))
     assert fitted_noise(create("oracle-2d")) is None
     pipe = PerceptionPipeline(create("clgo"), "tracked-imu")
     assert pipe.tracker.fitted_noise is not None

@@ -11,12 +11,15 @@ from perception.tracker import PoseTracker, TrackerParams
 MOUNT_H, MOUNT_P = 1.55, math.radians(2.0)
 
 
-def run(signal_deg, noise_deg, seed=0, outliers=(), noise="fitted"):
-    """``noise="online"``: the tracker as another detector than the fitted one gets it (params_for)."""
+def run(signal_deg, noise_deg, seed=0, outliers=(), noise="fitted", params=None):
+    """``noise="online"``: the tracker as another detector than the fitted one gets it (params_for);
+    ``params``: the fit (default: the shipped CLGo's)."""
     import dataclasses
 
     rng = np.random.default_rng(seed)
-    tr = PoseTracker(dataclasses.replace(TrackerParams.load(), noise=noise))
+    p = params or TrackerParams.load()
+    p = dataclasses.replace(p, noise=noise, error_ar1=p.error_ar1 if noise == "fitted" else None)
+    tr = PoseTracker(p)
     tr.set_mount(MOUNT_H, MOUNT_P)
     tr.reset()
     est, meas = [], []
@@ -320,13 +323,22 @@ def test_the_oracle_model_filter_matches_the_theory_for_an_ar1_pitch():
 def test_a_crest_is_followed_not_rejected():
     """Over a crest the camera's pitch relative to the road ahead swings by 1.5 deg within a couple
     of seconds: pitch the road causes, which the filter must follow, never gate as an outlier
-    and start again from."""
+    and start again from: with a fit of the detector at hand (white noise of 0.1 deg) and with the
+    noise learnt online. With CLGo's fit, whose error lasts (a slow part of 0.33 deg, tau 0.7 s),
+    the filter gives a fast swing less weight, but rejects none of it either."""
+    import dataclasses
+
     t = np.arange(400) * 0.05
     truth = 2.0 + 1.5 * np.exp(-(((t - 10) / 1.0) ** 2))
+    white = dataclasses.replace(TrackerParams.load(), R=np.diag([0.01 ** 2, math.radians(0.1) ** 2]).tolist(),
+                                error_ar1=None)
     for noise in ("fitted", "online"):
-        est, _, tr = run(truth, 0.1, seed=9, noise=noise)
+        est, _, tr = run(truth, 0.1, seed=9, noise=noise, params=white)
         assert tr.rejected_total == 0, noise
         assert np.max(np.abs(est[40:] - truth[40:])) < 0.5, noise
+    assert TrackerParams.load().error_ar1 is not None
+    _, _, tr = run(truth, 0.1, seed=9)
+    assert tr.rejected_total == 0
 
 
 def test_replay_of_a_run_without_the_trackers_inputs_is_one_line_and_exit_2(tmp_path, capsys):
@@ -468,3 +480,62 @@ def test_a_tracker_fit_with_a_malformed_second_order_model_is_refused_naming_the
         path.write_text(json.dumps({**doc, "order2": bad}))
         with pytest.raises(ValueError, match=f"{path}.*order2|{path}.*'b'"):
             TrackerParams.load(path)
+
+
+def test_tracker_fit_tells_a_slow_detector_error_from_a_white_one():
+    """The fit's whiteness check: white errors keep a white ``R``; an error that lasts (AR(1) of
+    rho 0.95 a frame, 0.3 deg, under 0.1 deg of white noise, sampled every second frame as the fit
+    does) is split into its slow part, recovered within 10 %, and the white rest."""
+    from evaluation.tracker_fit import fit_error
+
+    rng = np.random.default_rng(11)
+    white = [rng.normal(0, [0.02, math.radians(0.3)], (400, 2)) for _ in range(6)]
+    R, ar1, verdict = fit_error(white, every=2)
+    assert ar1 is None and verdict["white"] == [True, True]
+    assert math.degrees(math.sqrt(R[1, 1])) == pytest.approx(0.3, rel=0.05)
+
+    rho, s, w = 0.95, math.radians(0.3), math.radians(0.1)
+    drives = []
+    for _ in range(12):
+        e = np.zeros(800)
+        e[0] = rng.normal(0, s)
+        for k in range(1, len(e)):
+            e[k] = rho * e[k - 1] + rng.normal(0, s * math.sqrt(1 - rho ** 2))
+        pitch = (e + rng.normal(0, w, len(e)))[::2]
+        drives.append(np.column_stack([rng.normal(0, 0.02, len(pitch)), pitch]))
+    R, ar1, verdict = fit_error(drives, every=2)
+    assert verdict["white"] == [True, False] and ar1 is not None
+    assert ar1["rho"][1] == pytest.approx(rho, abs=0.01)
+    assert math.sqrt(ar1["slow"][1]) == pytest.approx(s, rel=0.1)
+    assert math.sqrt(R[1, 1]) == pytest.approx(w, rel=0.25)
+
+
+def test_a_slow_detector_error_carried_as_a_state_beats_taking_it_as_white():
+    """A level road, a detector whose pitch error lasts about a second (AR(1), tau 1 s, 0.3 deg;
+    oracle-2d's ``pose_noise_tau_s=1``): taken as white noise of its whole variance, no filter can
+    smooth it (0.97-1.00 x the raw error on both suites, round 36); carried as a state of its own
+    with the fitted slow part, the tracker averages over the seconds the error varies in and its
+    normalised innovations come near their chi-square mean of 2."""
+    import dataclasses
+
+    rng = np.random.default_rng(12)
+    rho, s = math.exp(-0.05 / 1.0), math.radians(0.3)
+    n = 1200
+    e = np.zeros(n)
+    for k in range(1, n):
+        e[k] = rho * e[k - 1] + rng.normal(0, s * math.sqrt(1 - rho ** 2))
+    base = TrackerParams.load()
+    floor = math.radians(0.02) ** 2
+    white = dataclasses.replace(base, R=np.diag([0.01 ** 2, s ** 2]).tolist(), error_ar1=None)
+    slow = dataclasses.replace(base, R=np.diag([0.01 ** 2, floor]).tolist(),
+                               error_ar1={"slow": [0.0, s ** 2], "rho": [0.0, rho], "white": [0.01 ** 2, floor]})
+    out = {}
+    for name, params in (("white", white), ("slow", slow)):
+        tr = PoseTracker(params)
+        tr.set_mount(MOUNT_H, MOUNT_P)
+        h = MOUNT_H + np.random.default_rng(13).normal(0, 0.01, n)  # white height noise, as R says
+        est = np.array([tr.update(Pose(h[k], MOUNT_P + e[k]), 0.0).pitch_rad for k in range(n)])
+        out[name] = (np.sqrt(np.mean((est[100:] - MOUNT_P) ** 2)), float(np.mean(tr.nis)))
+    raw = np.sqrt(np.mean(e[100:] ** 2))
+    assert out["slow"][0] < 0.6 * raw and out["slow"][0] < 0.7 * out["white"][0], (out, raw)
+    assert 1.0 < out["slow"][1] < 3.0, out
