@@ -35,9 +35,9 @@ kappa``, so
 is one more row: without it, the onset of a crest or a dip is pitch the model cannot explain for
 the frames the detector needs to show it. The body's heave on a rough road or over a bump is in
 ``a_z`` too: that row's noise grows with the recent frame-to-frame changes of ``a_z`` (a road's
-vertical curve changes it smoothly, a bump from one frame to the next), and the rough mode barely
-uses it. The model knows the
-tyres' force, not the road's bumps: its error's variance grows with the acceleration, its rate of
+vertical curve changes it smoothly, a bump from one frame to the next), the same in every mode
+(a mode that widened it would lose likelihood on every frame the row says little). The model knows
+the tyres' force, not the road's bumps: its error's variance grows with the acceleration, its rate of
 change and the gyro's own rate changes from frame to frame (a bump shows there first; quadratically
 above a knee, so a rough road switches the model off while a hill's single rate step does not).
 The measurement noise is the detector's own: measured by a tracker fit to that detector where
@@ -48,10 +48,11 @@ added back (``phi + integral of omega``): what is left moves only with the road 
 gyro's bias, slowly, so the structure fit is not asked to tell the detector's noise from the car's
 pitching.
 
-How fast the road may pitch under the car is not one number: a smooth road, a rough one (bumps: the
-road plane and the camera's pitch relative to it move within a frame) and a step (a load, a mount
-that shifts) are three modes of an interacting multiple model (filterpy's ``IMMEstimator``), chosen
-frame by frame by the innovations. A measurement that even the rough mode cannot explain (the
+How fast the road may pitch under the car is not one number: a smooth road, a rough one held for
+seconds, a step (a load, a mount that shifts) and a bump held for a few frames (the road plane and
+the camera's pitch relative to it move within a frame) are four modes of an interacting multiple
+model (filterpy's ``IMMEstimator``), chosen frame by frame by the innovations. A measurement that
+even the bump mode cannot explain (the
 chi-square gate, 2 dof, times 4) is not fused; after ``max_rejects`` in a row the state's uncertainty
 is widened (not reset): pitch the road itself causes is a state here, not an outlier, so a crest is
 followed, not fought.
