@@ -177,9 +177,15 @@ def main() -> None:
         print(f"detector call, onnx / fused-cl: {fps['detector', 'onnx'] / fps['detector', 'fused-cl']:.2f}")
     from perception.clgo.complexity import complexity
 
-    gflop = 2 * complexity(_load(a.weights).cfg)["macs_G"]  # per frame, both stages and the IPM
+    from perception.clgo.detector import CLGoDetector
+
+    c = complexity(_load(a.weights).cfg)
+    mirror = CLGoDetector(weights=a.weights, runtime="torch").mirror_tta  # the detector rows' own setting
+    # per frame: both stages and the IPM, and stage 2 (with its IPM) once more on the mirrored frame
+    gflop = 2 * (c["macs_G"] + (c["stage2_macs_G"] if mirror else 0.0))
     print(f"FLOP rate against a {MATMUL_N}x{MATMUL_N} float32 matmul on {a.threads} threads ({gemm:.1f} GFLOP/s, "
-          f"measured before and after the rows; CLGo {gflop:.3f} GFLOP a frame):")
+          f"measured before and after the rows; CLGo {gflop:.3f} GFLOP a frame"
+          f"{', stage 2 twice: the mirror TTA' if mirror else ''}):")
     for mode in ("onnx", "fused-cl", "fp32"):
         if ("detector", mode) in fps:
             rate = gflop * fps["detector", mode]
