@@ -214,6 +214,12 @@ class Modes:
     level_jump: tuple = (0.03, math.radians(0.5))
     bump_dev: float = 30.0
     stay: tuple = (0.99, 0.98, 0.8, 0.7)  # smooth, rough, jump, bump
+    #: where the fit found a slow part in the detector's error (``TrackerParams.error_ar1``), the
+    #: probability that the error model (slow, or white of the whole variance) holds for another
+    #: frame: the IMM runs the four motion modes under each (replays of CLGo's round-35 runs: with
+    #: the slow model alone flat_straight 0.53 x raw, with both 0.30 x as with the white fit, the
+    #: hills' and crests' gains kept)
+    error_stay: float = 0.99
 
     def __post_init__(self):
         if len(self.stay) != 4:
@@ -350,7 +356,27 @@ class PoseTracker:
             kf.x = np.zeros((n, 1))
             kf.P = np.diag(p0)
             filters.append(kf)
-        self.imm = make_imm(filters, m.stay)
+        self._two = self.params.error_ar1 is not None
+        if self._two:
+            # the fit says the detector's error is partly slow, but not on every road (CLGo's is near
+            # white on a flat straight road, slow over hills and crests): the same four modes once
+            # more with the error white, its states held at 0 and R its whole variance, and the
+            # innovations choose between the two error models as between the motion modes
+            import copy
+
+            from filterpy.kalman import IMMEstimator
+
+            for f in filters[:4]:
+                w = copy.deepcopy(f)
+                w.F[-2:, :] = 0.0
+                w.Q[-2:, :] = w.Q[:, -2:] = 0.0
+                filters.append(w)
+            motion = make_imm(filters[:4], m.stay)
+            s_e = m.error_stay
+            self.imm = IMMEstimator(filters, np.kron([0.5, 0.5], motion.mu),
+                                    np.kron([[s_e, 1 - s_e], [1 - s_e, s_e]], motion.M))
+        else:
+            self.imm = make_imm(filters, m.stay)
         self._level, self._dev, self._p0 = level, dev, p0
         self._H_pose = H.copy()  # the pose itself: the level and the deviation, not the detector's slow error
         if self.params.error_ar1 is not None:
@@ -393,6 +419,12 @@ class PoseTracker:
             R = np.diag(self.noise.add(z[:, 0])) if self.params.noise == "online" else np.diag(self.noise.prior[0])
             for f in imm.filters:
                 f.R = R
+            if self._two:  # the white error model's R: the whole variance
+                R_all = R + np.diag(self.params.error_ar1["slow"])
+                for f in imm.filters[4:]:
+                    f.R = R_all
+                w = float(np.sum(imm.mu[4:]))  # the innovations' R: the error models' mix
+                R = (1 - w) * R + w * R_all
         # the model's forced step this frame, times accel_noise: the uncertainty of the fitted gains
         excite = np.zeros(len(self._p0))
         excite[self._dev] = (self._gain_noise * (self._b_dev @ u)[:, 0]) ** 2

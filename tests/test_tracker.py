@@ -539,3 +539,35 @@ def test_a_slow_detector_error_carried_as_a_state_beats_taking_it_as_white():
     raw = np.sqrt(np.mean(e[100:] ** 2))
     assert out["slow"][0] < 0.6 * raw and out["slow"][0] < 0.7 * out["white"][0], (out, raw)
     assert 1.0 < out["slow"][1] < 3.0, out
+
+
+def test_with_a_slow_error_fit_a_white_road_is_still_smoothed_as_white():
+    """CLGo's fit finds a slow part in its error, pooled over every road, but on a flat straight
+    road its error is near white. The filter runs its motion modes under both error models (slow,
+    and white of the whole variance) and lets the innovations choose: on white noise it smooths as
+    well as a white fit would (with the slow model alone, CLGo's flat_straight was 0.53 x raw
+    against the white fit's 0.30, round 36's replays), and on noise that lasts it keeps the slow
+    model's gain."""
+    import dataclasses
+
+    rng = np.random.default_rng(14)
+    n, s, w, rho = 1200, math.radians(0.33), math.radians(0.12), 0.93
+    fit = dataclasses.replace(TrackerParams.load(), R=np.diag([0.01 ** 2, w ** 2]).tolist(),
+                              error_ar1={"slow": [0.0, s ** 2], "rho": [0.0, rho], "white": [0.01 ** 2, w ** 2]})
+    white_fit = dataclasses.replace(fit, R=np.diag([0.01 ** 2, s ** 2 + w ** 2]).tolist(), error_ar1=None)
+    slow = np.zeros(n)
+    for k in range(1, n):
+        slow[k] = rho * slow[k - 1] + rng.normal(0, s * math.sqrt(1 - rho ** 2))
+    noises = {"white": rng.normal(0, math.hypot(s, w), n), "lasting": slow + rng.normal(0, w, n)}
+    h = MOUNT_H + rng.normal(0, 0.01, n)
+    for name, e in noises.items():
+        rms = {}
+        for label, params in (("both", fit), ("white fit", white_fit)):
+            tr = PoseTracker(params)
+            tr.set_mount(MOUNT_H, MOUNT_P)
+            est = np.array([tr.update(Pose(h[k], MOUNT_P + e[k]), 0.0).pitch_rad for k in range(n)])
+            rms[label] = np.sqrt(np.mean((est[100:] - MOUNT_P) ** 2))
+        if name == "white":
+            assert rms["both"] < 1.15 * rms["white fit"], (name, rms)
+        else:
+            assert rms["both"] < 0.8 * rms["white fit"], (name, rms)
