@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from perception.tracker import PARAMS_FILE, detector_key, params_path
+from perception.tracker import PARAMS_FILE, R_FLOOR, detector_key, params_path
 
 from .loop import drive
 
@@ -123,7 +123,7 @@ def fit_order2(traces) -> dict:
 WHITE_MAX_AUTOCORR = 0.3
 
 
-def fit_error(errors, every: int, floor=(0.002, math.radians(0.02))) -> tuple[np.ndarray, dict | None, dict]:
+def fit_error(errors, every: int, floor=R_FLOOR) -> tuple[np.ndarray, dict | None, dict]:
     """The detector's measurement noise from its errors, one ``(n, 2)`` array (height m, pitch
     rad) per drive, sampled every ``every`` frames: ``(R, error_ar1, whiteness)``.
 

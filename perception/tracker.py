@@ -230,23 +230,32 @@ class Modes:
 SMOOTH, ROUGH, JUMP, BUMP = range(4)
 
 
-def make_imm(filters: list, stay):
-    """filterpy's IMM over the (smooth, rough, step[, bump]) filters, starting mostly smooth;
-    ``stay`` is each mode's probability to hold for another frame. Three modes: a smooth road
-    leaves to rough twice as often as to a step, and both return to smooth. Four (the vision
-    tracker's :class:`Modes`): a smooth road leaves to a rough road, a step and a bump as 5 : 2 :
-    3; a rough road to smooth or a bump as 7 : 3; a bump ends on a smooth or a rough road alike."""
-    from filterpy.kalman import IMMEstimator
-
+def mode_transitions(stay) -> tuple[np.ndarray, np.ndarray]:
+    """The (smooth, rough, step[, bump]) modes' starting probabilities and transition matrix, one
+    mode per entry of ``stay`` (each mode's probability to hold for another frame), starting mostly
+    smooth. Three modes: a smooth road leaves to rough twice as often as to a step, and both return
+    to smooth. Four (the pose trackers' :class:`Modes`): a smooth road leaves to a rough road, a
+    step and a bump as 5 : 2 : 3; a rough road to smooth or a bump as 7 : 3; a bump ends on a
+    smooth or a rough road alike."""
     s = stay
-    if len(filters) == 4:
+    if len(s) == 4:
         M = np.array([[s[0], (1 - s[0]) * 0.5, (1 - s[0]) * 0.2, (1 - s[0]) * 0.3],
                       [(1 - s[1]) * 0.7, s[1], 0.0, (1 - s[1]) * 0.3],
                       [1 - s[2], 0.0, s[2], 0.0],
                       [(1 - s[3]) * 0.5, (1 - s[3]) * 0.5, 0.0, s[3]]])
-        return IMMEstimator(filters, [0.85, 0.05, 0.05, 0.05], M)
+        return np.array([0.85, 0.05, 0.05, 0.05]), M
     M = np.array([[s[0], (1 - s[0]) * 0.7, (1 - s[0]) * 0.3], [1 - s[1], s[1], 0.0], [1 - s[2], 0.0, s[2]]])
-    return IMMEstimator(filters, [0.9, 0.05, 0.05], M)
+    return np.array([0.9, 0.05, 0.05]), M
+
+
+def make_imm(filters: list, stay):
+    """filterpy's IMM over the (smooth, rough, step[, bump]) filters, moving between them as
+    :func:`mode_transitions` says."""
+    from filterpy.kalman import IMMEstimator
+
+    if len(filters) != len(stay):
+        raise ValueError(f"{len(filters)} filters but {len(stay)} modes' stay probabilities")
+    return IMMEstimator(filters, *mode_transitions(stay))
 
 
 def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float, widest: int = 1, gated: int | None = None) -> tuple[float, bool]:
@@ -356,8 +365,7 @@ class PoseTracker:
             kf.x = np.zeros((n, 1))
             kf.P = np.diag(p0)
             filters.append(kf)
-        self._two = self.params.error_ar1 is not None
-        if self._two:
+        if self.params.error_ar1 is not None:
             # the fit says the detector's error is partly slow, but not on every road (CLGo's is near
             # white on a flat straight road, slow over hills and crests): the same four modes once
             # more with the error white, its states held at 0 and R its whole variance, and the
@@ -371,10 +379,9 @@ class PoseTracker:
                 w.F[-2:, :] = 0.0
                 w.Q[-2:, :] = w.Q[:, -2:] = 0.0
                 filters.append(w)
-            motion = make_imm(filters[:4], m.stay)
+            mu, M = mode_transitions(m.stay)
             s_e = m.error_stay
-            self.imm = IMMEstimator(filters, np.kron([0.5, 0.5], motion.mu),
-                                    np.kron([[s_e, 1 - s_e], [1 - s_e, s_e]], motion.M))
+            self.imm = IMMEstimator(filters, np.kron([0.5, 0.5], mu), np.kron([[s_e, 1 - s_e], [1 - s_e, s_e]], M))
         else:
             self.imm = make_imm(filters, m.stay)
         self._level, self._dev, self._p0 = level, dev, p0
@@ -419,7 +426,7 @@ class PoseTracker:
             R = np.diag(self.noise.add(z[:, 0])) if self.params.noise == "online" else np.diag(self.noise.prior[0])
             for f in imm.filters:
                 f.R = R
-            if self._two:  # the white error model's R: the whole variance
+            if self.params.error_ar1 is not None:  # the white error model's R: the whole variance
                 R_all = R + np.diag(self.params.error_ar1["slow"])
                 for f in imm.filters[4:]:
                     f.R = R_all
