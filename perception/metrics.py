@@ -46,22 +46,17 @@ THRESHOLDS = np.linspace(0.05, 0.95, 19)
 # Per lane and per frame
 # ---------------------------------------------------------------------------------------------
 def _interp_extrap(y: np.ndarray, v: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Linear interpolation of v(y) at q, extrapolating with the end segments (y sorted stably)."""
-    if len(y) >= 2 and np.all(y[1:] > y[:-1]):  # already increasing (every true lane): no sort
-        out = np.interp(q, y, v)
-        lo, hi = q < y[0], q > y[-1]
-        if lo.any():
-            out[lo] = v[0] + (v[1] - v[0]) / (y[1] - y[0]) * (q[lo] - y[0])
-        if hi.any():
-            out[hi] = v[-2] + (v[-1] - v[-2]) / (y[-1] - y[-2]) * (q[hi] - y[-2])
-        return out
-    order = np.argsort(y, kind="mergesort")
-    y, v = y[order], v[order]
+    """Linear interpolation of ``v(y)`` at ``q``, extrapolating with the end segments (``y`` sorted
+    stably where it is not increasing already, as every true lane is); ``v`` is ``[N]`` or ``[N, k]``,
+    its columns interpolated together (one search for the lane's x and z)."""
+    if not (len(y) >= 2 and np.all(y[1:] > y[:-1])):
+        order = np.argsort(y, kind="mergesort")
+        y, v = y[order], v[order]
     idx = np.clip(np.searchsorted(y, q, side="left"), 1, len(y) - 1)
-    y0, y1, v0, v1 = y[idx - 1], y[idx], v[idx - 1], v[idx]
+    y0, v0 = y[idx - 1], v[idx - 1]
     with np.errstate(divide="ignore", invalid="ignore"):
-        slope = (v1 - v0) / (y1 - y0)
-    return v0 + slope * (q - y0)
+        w = (q - y0) / (y[idx] - y0)
+        return v0 + (w if v.ndim == 1 else w[:, None]) * (v[idx] - v0)
 
 
 def resample_lane(lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -70,10 +65,10 @@ def resample_lane(lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     lane = np.asarray(lane, float)
     if lane.ndim != 2 or lane.shape[0] < 2 or lane.shape[1] not in (2, 3):
         raise ValueError(f"a lane needs >= 2 points of [x, y] or [x, y, z], got shape {lane.shape}")
-    z = lane[:, 2] if lane.shape[1] == 3 else np.zeros(len(lane))
-    x_s = _interp_extrap(lane[:, 1], lane[:, 0], Y_SAMPLES)
-    z_s = _interp_extrap(lane[:, 1], z, Y_SAMPLES)
-    vis = (x_s >= X_MIN) & (x_s <= X_MAX) & (Y_SAMPLES >= lane[:, 1].min()) & (Y_SAMPLES <= lane[:, 1].max())
+    y = lane[:, 1]
+    xz = _interp_extrap(y, lane[:, 0::2] if lane.shape[1] == 3 else lane[:, 0], Y_SAMPLES)
+    x_s, z_s = (xz[:, 0], xz[:, 1]) if xz.ndim == 2 else (xz, np.zeros(len(Y_SAMPLES)))
+    vis = (x_s >= X_MIN) & (x_s <= X_MAX) & (Y_SAMPLES >= y.min()) & (Y_SAMPLES <= y.max())
     return x_s, z_s, vis
 
 
