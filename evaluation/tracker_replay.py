@@ -116,7 +116,8 @@ def replay(episode: dict, mount: tuple[float, float], models=None, imu_params=No
     raw = np.asarray(tr["pitch_est"], float)
     params, imu_noise = models or noise_models(episode)
     vision = PoseTracker(params) if modes is None else PoseTracker(params, modes=modes)
-    imu = ImuPoseTracker(imu_params or ImuTrackerParams(), fitted_noise=imu_noise)
+    imu = ImuPoseTracker(imu_params or ImuTrackerParams(), fitted_noise=imu_noise,
+                         slow_error=params.error_ar1 if imu_noise is not None else None)
     rh = RideHeightPoseTracker(fitted_noise=imu_noise) if "rh_pitch" in tr and "rh_height" in tr else None
     for f in (vision, imu, rh):
         if f is not None:

@@ -101,11 +101,15 @@ class ImuTrackerParams:
     # per frame, plus (accel_noise * beta * a)^2, (jerk_noise_s * beta * a')^2 and
     # bump_gain * m * (1 + m / bump_knee), m the mean square of the gyro rate's change from frame to
     # frame (over excite_tau_s): the model knows the tyres' force, not the road's bumps, and a bump
-    # shows first in the gyro. Chosen on replays of tuning drives (seed 100, not the seeds reported)
+    # shows first in the gyro. Chosen on replays of tuning drives (seed 100, not the seeds reported);
+    # accel_noise 3 -> 10 with the slow error model (round 37): where the detector's error may be
+    # slow, a pitch the model misses while braking is read as that error unless the model owns up
+    # to its doubt (replays of CLGo's runs, two error models: hard_accel_brake 0.70 -> 0.61 x raw,
+    # brake_into_curve 0.57 -> 0.49; oracle-2d at 0.1 deg unchanged to 0.01)
     smooth_dev: float = 0.1
     rough_dev: float = 1.0
     bump_dev: float = 30.0
-    accel_noise: float = 3.0
+    accel_noise: float = 10.0
     jerk_noise_s: float = 3.0
     bump_gain: float = 10.0
     excite_tau_s: float = 0.5
@@ -125,6 +129,9 @@ class ImuTrackerParams:
     # round 16 to 35) paid half the log of that factor in likelihood on every frame the row said
     # little, so the filter stayed smooth on a rough road (oracle-2d at 0.1 deg: rough_road
     # 1.15 x raw, with the row alike 0.93 x)
+    # where the fit found a slow part in the detector's error, each error model's probability of
+    # holding for another frame (slow, or white of the whole variance: ImuPoseTracker's slow_error)
+    error_stay: float = 0.99
     vert_noise_mps2: float = 0.05
     vert_rough_gain: float = 1.0
     vert_min_speed_mps: float = 5.0
@@ -133,18 +140,30 @@ class ImuTrackerParams:
 
 def fitted_noise(det) -> tuple[float, float] | None:
     """The (pitch, height) error variances of detector ``det`` from a tracker fit to it, if any:
-    the whole error's, its slow part included (this filter and ``tracked-rh`` learn its structure
-    themselves)."""
+    the whole error's, its slow part included (what a filter that takes the error as white uses:
+    ``tracked-rh``, and this one's white error model)."""
     from .tracker import matching_params
 
     p = matching_params(det)
     return None if p is None else p.error_variance()[::-1]
 
 
+def fitted_slow_error(det) -> dict | None:
+    """The slow part of detector ``det``'s error from a tracker fit to it
+    (``perception.tracker.TrackerParams.error_ar1``: per axis height, pitch), or None where the
+    fit found the error white or there is no fit."""
+    from .tracker import matching_params
+
+    p = matching_params(det)
+    return None if p is None else p.error_ar1
+
+
 #: the initial covariance of (pitch, gyro bias, road rate, height, level, accelerometer bias)
 P_INIT = (math.radians(0.5) ** 2, math.radians(1.0) ** 2, 0.05 ** 2, 0.05 ** 2, math.radians(1.0) ** 2, 0.2 ** 2)
 PHI, BIAS, ROAD, HEIGHT, LEVEL, VBIAS = range(6)
 N_STATES = len(P_INIT)
+#: where the fit found a slow part in the detector's error, it follows as two more states (height, pitch)
+E_HEIGHT, E_PHI = 6, 7
 
 
 class ImuPoseTracker:
@@ -153,9 +172,13 @@ class ImuPoseTracker:
     ``tracked`` gets; ``speed``: the wheel speed [m/s], for the accelerometer's row)."""
 
     def __init__(self, params: ImuTrackerParams = ImuTrackerParams(), gate: float = CHI2_2DOF_999,
-                 fitted_noise: tuple[float, float] | None = None, suspension=None):
+                 fitted_noise: tuple[float, float] | None = None, suspension=None, slow_error: dict | None = None):
         """``fitted_noise``: the detector's (pitch, height) error variances measured by a tracker fit
         to that detector (``perception.tracker.matching_params``), used as they are; None learns them.
+        ``slow_error``: the slow part of that error as the fit found it (:func:`fitted_slow_error`,
+        ``TrackerParams.error_ar1``), with ``fitted_noise`` only: the error is then carried as a
+        state under one error model and taken as white under another, as ``tracked`` does
+        (``perception.tracker.Modes.error_stay``); None: white.
         ``suspension``: the fitted :class:`perception.tracker.TrackerParams` whose pitch deviation
         model (``dev' = alpha dev + beta u``) is the car's; None loads the shipped fit."""
         from .noise_estimate import MeasurementNoise
@@ -163,6 +186,10 @@ class ImuPoseTracker:
 
         self.p, self.gate = params, gate
         self.fitted_noise = None if fitted_noise is None else np.asarray(fitted_noise, float)
+        if slow_error is not None and fitted_noise is None:
+            raise ValueError("slow_error is a tracker fit's, and comes with that fit's fitted_noise")
+        self.slow_error = slow_error
+        self.n = N_STATES + (2 if slow_error is not None else 0)
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
         s = suspension or TrackerParams.load()
         F, B, Q = np.asarray(s.F, float), np.asarray(s.B, float), np.asarray(s.Q, float)
@@ -172,8 +199,10 @@ class ImuPoseTracker:
         # the rows a frame may have: the detector's pitch and height; the gyro and the suspension
         # model together, omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L (module docstring)
         # and the accelerometer's, a_z / v = rho + c / v (its last entry is 1 / v, set each frame)
-        self._H = np.zeros((4, N_STATES))
+        self._H = np.zeros((4, self.n))
         self._H[0, PHI] = self._H[1, HEIGHT] = 1.0
+        if slow_error is not None:  # the detector measures the pose plus its slow error
+            self._H[0, E_PHI] = self._H[1, E_HEIGHT] = 1.0
         self._H[2, [PHI, BIAS, ROAD, LEVEL]] = -self.alpha, 1.0, 1.0, self.alpha
         self._H[3, ROAD] = 1.0
         self.noise = MeasurementNoise([params.r_pitch_rad ** 2, params.r_height_m ** 2], np.array(params.r_floor) ** 2)
@@ -186,12 +215,21 @@ class ImuPoseTracker:
         from .tracker import make_imm
 
         filters = []
-        for _ in range(4):
-            kf = KalmanFilter(dim_x=N_STATES, dim_z=4, dim_u=2)
-            kf.x = np.zeros((N_STATES, 1))
-            kf.P = np.diag(P_INIT)
+        for _ in range(4 if self.slow_error is None else 8):  # the four modes (under each error model)
+            kf = KalmanFilter(dim_x=self.n, dim_z=4, dim_u=2)
+            kf.x = np.zeros((self.n, 1))
+            kf.P = np.diag(self._p_init())
             filters.append(kf)
-        self.imm = make_imm(filters, self.p.stay)
+        if self.slow_error is None:
+            self.imm = make_imm(filters, self.p.stay)
+        else:  # slow error model first, then white; the innovations choose as in perception.tracker
+            from filterpy.kalman import IMMEstimator
+
+            from .tracker import mode_transitions
+
+            mu, M = mode_transitions(self.p.stay)
+            s_e = self.p.error_stay
+            self.imm = IMMEstimator(filters, np.kron([0.5, 0.5], mu), np.kron([[s_e, 1 - s_e], [1 - s_e, s_e]], M))
         self.noise.reset()
         self.body = 0.0  # the body's pitch as the gyro integrates it [rad, nose up] since the first frame
         self._last = None  # the previous frame's (gyro rate, acceleration)
@@ -210,12 +248,16 @@ class ImuPoseTracker:
         """The measurement covariance of the detector's pose in use (pitch rad^2, height m^2)."""
         return self.R_pose
 
+    def _p_init(self) -> list:
+        e = self.slow_error
+        return list(P_INIT) + ([] if e is None else list(e["slow"]))  # E_HEIGHT, E_PHI: the fit's variances
+
     def _init(self, pose: Pose) -> None:
-        x = np.zeros((N_STATES, 1))
+        x = np.zeros((self.n, 1))
         x[PHI, 0], x[HEIGHT, 0], x[LEVEL, 0] = pose.pitch_rad, pose.height_m, pose.pitch_rad - self.mount[1]
         for kf in self.imm.filters:
             kf.x = x.copy()
-            kf.P = np.diag(P_INIT)
+            kf.P = np.diag(self._p_init())
         self.imm.x = x.copy()
         self.initialised = True
 
@@ -253,26 +295,38 @@ class ImuPoseTracker:
     def _predict(self, omega: float, dt: float) -> None:
         p = self.p
         a_r, a_h = math.exp(-dt / p.tau_road_s), math.exp(-dt / p.tau_height_s)
-        F = np.eye(N_STATES)
+        F = np.eye(self.n)
         F[PHI, BIAS] = F[PHI, ROAD] = dt
         F[ROAD, ROAD], F[HEIGHT, HEIGHT] = a_r, a_h
-        B = np.zeros((N_STATES, 2))
+        B = np.zeros((self.n, 2))
         B[PHI, 0] = -dt
         B[HEIGHT, 1] = (1 - a_h) * self.mount[0]  # the height relaxes to the mount's
         base = np.diag([(p.gyro_noise_rad_s * dt) ** 2, p.q_bias_rad_s ** 2 * dt, p.q_road_rate ** 2 * dt,
-                        p.q_height_m ** 2 * dt, p.q_level_rad ** 2, p.q_vert_bias_mps2 ** 2 * dt])
-        for mode, kf in enumerate(self.imm.filters):
+                        p.q_height_m ** 2 * dt, p.q_level_rad ** 2, p.q_vert_bias_mps2 ** 2 * dt]
+                       + [0.0] * (self.n - N_STATES))
+        e = self.slow_error
+        F_white = F
+        if e is not None:  # the slow error: an AR(1) a frame per axis (the fit's), held at 0 by the white model
+            rho, slow = np.asarray(e["rho"], float), np.asarray(e["slow"], float)
+            F_white = F.copy()
+            F[E_HEIGHT, E_HEIGHT], F[E_PHI, E_PHI] = rho
+            base[E_HEIGHT, E_HEIGHT], base[E_PHI, E_PHI] = slow * (1 - rho ** 2)
+            F_white[E_HEIGHT, E_HEIGHT] = F_white[E_PHI, E_PHI] = 0.0
+        for i, kf in enumerate(self.imm.filters):
+            mode, white = i % 4, i >= 4
             q = base.copy()
+            if white:
+                q[N_STATES:, N_STATES:] = 0.0
             if mode in (ROUGH, BUMP):
                 fast_pitch, fast_rate = (p.rough_pitch, p.rough_road_rate) if mode == ROUGH else (p.bump_pitch, p.bump_road_rate)
                 q[PHI, PHI] += fast_pitch ** 2 * dt
                 q[ROAD, ROAD] = fast_rate ** 2 * dt
             elif mode == JUMP:  # a step moves the pitch and its level together
-                v = np.zeros((N_STATES, 1))
+                v = np.zeros((self.n, 1))
                 v[PHI, 0] = v[LEVEL, 0] = 1.0
                 q += p.jump_pitch ** 2 * (v @ v.T)
                 q[HEIGHT, HEIGHT] += p.jump_height ** 2
-            kf.F, kf.B, kf.Q = F, B, q
+            kf.F, kf.B, kf.Q = (F_white if white else F), B, q
         self.imm.predict(u=np.array([[omega], [1.0]]))
 
     def update(self, pose: Pose | None, imu: dict | None, dt: float, accel: float = 0.0,
@@ -307,10 +361,14 @@ class ImuPoseTracker:
         H, z = H[rows], z[rows]
         p = self.p
         r_vert = (p.vert_noise_mps2 ** 2 + p.vert_rough_gain * self._a_z_change) / v ** 2
-        for mode, kf in enumerate(self.imm.filters):
+        R_white = self.R_pose  # the white error model's: the error's whole variance
+        if self.slow_error is not None:  # the slow model's: the fit's white part
+            R_slow = np.maximum(self.R_pose - np.diag(np.asarray(self.slow_error["slow"], float)[::-1]), 0.0)
+        for i, kf in enumerate(self.imm.filters):
+            mode = i % 4
             dev = {ROUGH: p.rough_dev, BUMP: p.bump_dev}.get(mode, p.smooth_dev)
             R = np.zeros((4, 4))
-            R[:2, :2] = self.R_pose
+            R[:2, :2] = R_white if i >= 4 or self.slow_error is None else R_slow
             R[2, 2] = dev * self.dev_rate_var + excite
             R[3, 3] = r_vert  # alike in every mode (ImuTrackerParams)
             kf.H, kf.R, kf.dim_z = H, R[np.ix_(rows, rows)], len(rows)  # the rows this frame has
@@ -319,7 +377,11 @@ class ImuPoseTracker:
             return self.estimate()
         from .tracker import fuse
 
-        nis, fused = fuse(self.imm, z, self.imm.filters[0].R, self.gate, widest=BUMP, gated=2)
+        R = self.imm.filters[0].R
+        if self.slow_error is not None:  # the innovations' R: the error models' mix
+            w = float(np.sum(self.imm.mu[4:]))
+            R = (1 - w) * R + w * self.imm.filters[4].R
+        nis, fused = fuse(self.imm, z, R, self.gate, widest=BUMP, gated=2)
         self.nis.append(nis)
         if fused:
             self.rejects = 0

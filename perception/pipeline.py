@@ -62,9 +62,9 @@ class PerceptionPipeline:
 
             tracker = PoseTracker(params_for(detector))
         if pose_source == "tracked-imu" and tracker is None:
-            from .imu_tracker import ImuPoseTracker, fitted_noise
+            from .imu_tracker import ImuPoseTracker, fitted_noise, fitted_slow_error
 
-            tracker = ImuPoseTracker(fitted_noise=fitted_noise(detector))
+            tracker = ImuPoseTracker(fitted_noise=fitted_noise(detector), slow_error=fitted_slow_error(detector))
         if pose_source == "tracked-rh" and tracker is None:
             from .imu_tracker import fitted_noise
             from .ride_height_tracker import RideHeightPoseTracker

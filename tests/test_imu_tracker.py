@@ -187,3 +187,38 @@ def test_the_accelerometer_shows_a_crest_and_a_dip_as_the_car_meets_them():
         with_accel, gyro_only = rms_over(seed, True), rms_over(seed, False)
         assert with_accel < 0.9 * gyro_only
         assert with_accel < 0.18
+
+
+def test_a_slow_detector_error_is_carried_as_a_state_and_white_noise_still_smoothed_as_white():
+    """Where the detector's fit finds a slow part in its error (CLGo's: it reads the road's slope
+    as pitch), tracked-imu carries it as a state under one error model and takes the error as
+    white under another, and the innovations choose. On noise that lasts it beats the filter that
+    takes the whole error as white (the round-36 tracked-imu: CLGo's loaded_car 0.94 x raw in
+    replays, with the two models 0.66); on white noise it smooths within 15 % of it. Without the
+    white model the slow one alone did worse on white noise (flat_straight 0.25 -> 0.52 x raw)."""
+    rng = np.random.default_rng(21)
+    n, s, w, rho = 1200, math.radians(0.33), math.radians(0.12), 0.93
+    slow_fit = {"slow": [0.0, s ** 2], "rho": [0.0, rho], "white": [0.01 ** 2, w ** 2]}
+    whole = (s ** 2 + w ** 2, 0.01 ** 2)  # (pitch, height), as imu_tracker.fitted_noise gives it
+    slow = np.zeros(n)
+    for k in range(1, n):
+        slow[k] = rho * slow[k - 1] + rng.normal(0, s * math.sqrt(1 - rho ** 2))
+    noises = {"white": rng.normal(0, math.hypot(s, w), n), "lasting": slow + rng.normal(0, w, n)}
+    gyro = rng.normal(0, math.radians(0.05), n)
+    h = H0 + rng.normal(0, 0.01, n)
+    for name, e in noises.items():
+        rms = {}
+        for label, slow_error in (("both", slow_fit), ("white", None)):
+            tr = ImuPoseTracker(fitted_noise=whole, slow_error=slow_error)
+            tr.set_mount(H0, P0)
+            est = np.array([tr.update(Pose(h[k], P0 + e[k]), {"pitch_rate": gyro[k]}, DT).pitch_rad for k in range(n)])
+            rms[label] = np.sqrt(np.mean((est[100:] - P0) ** 2))
+        if name == "white":
+            assert rms["both"] < 1.15 * rms["white"], (name, rms)
+        else:
+            assert rms["both"] < 0.8 * rms["white"], (name, rms)
+
+
+def test_a_slow_error_without_the_fits_noise_is_refused():
+    with pytest.raises(ValueError, match="fitted_noise"):
+        ImuPoseTracker(slow_error={"slow": [0.0, 1e-5], "rho": [0.0, 0.9], "white": [1e-4, 1e-5]})
