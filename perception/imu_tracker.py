@@ -43,6 +43,10 @@ above a knee, so a rough road switches the model off while a hill's single rate 
 The measurement noise is the detector's own: measured by a tracker fit to that detector where
 there is one, else learnt online from its measurements (:mod:`perception.noise_estimate`, as
 ``tracked`` does), so the filter adapts to whichever detector it serves instead of assuming one.
+Where the fit found a slow part in the detector's error (``TrackerParams.error_ar1``: CLGo reads
+the road's slope as pitch for as long as the slope lasts), that part is two more states (height,
+pitch; an AR(1) each), and every motion mode runs under two error models, slow and white (the
+error states held at 0, ``R`` the whole variance), as in ``tracked``: the innovations choose.
 The pitch's noise is learnt from the estimates with the body's pitch as the gyro integrates it
 added back (``phi + integral of omega``): what is left moves only with the road plane and the
 gyro's bias, slowly, so the structure fit is not asked to tell the detector's noise from the car's
