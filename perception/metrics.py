@@ -72,6 +72,41 @@ def resample_lane(lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return x_s, z_s, vis
 
 
+def resample_lanes(lanes) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`resample_lane` of every lane, the lanes of one shape at once (a frame's predictions
+    share their point count: one search over all of them instead of a call each); the same numbers
+    as lane by lane."""
+    arrays = [np.asarray(l, float) for l in lanes]
+    out: list = [None] * len(arrays)
+    groups: dict[tuple, list[int]] = {}
+    for i, lane in enumerate(arrays):
+        if lane.ndim != 2 or lane.shape[0] < 2 or lane.shape[1] not in (2, 3):
+            raise ValueError(f"a lane needs >= 2 points of [x, y] or [x, y, z], got shape {lane.shape}")
+        groups.setdefault(lane.shape, []).append(i)
+    for (n, cols), idx in groups.items():
+        if len(idx) == 1:
+            out[idx[0]] = resample_lane(arrays[idx[0]])
+            continue
+        stack = np.stack([arrays[i] for i in idx])  # [L, N, cols]
+        y = stack[:, :, 1]
+        order = np.argsort(y, axis=1, kind="mergesort")  # stable: the identity for increasing y
+        y = np.take_along_axis(y, order, axis=1)
+        v = np.take_along_axis(stack[:, :, 0::2] if cols == 3 else stack[:, :, :1], order[:, :, None], axis=1)
+        k = np.clip((y[:, None, :] < Y_SAMPLES[None, :, None]).sum(axis=2), 1, n - 1)  # searchsorted, left
+        y0, y1 = np.take_along_axis(y, k - 1, axis=1), np.take_along_axis(y, k, axis=1)
+        v0, v1 = np.take_along_axis(v, (k - 1)[:, :, None], axis=1), np.take_along_axis(v, k[:, :, None], axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = (Y_SAMPLES[None, :] - y0) / (y1 - y0)
+            xz = v0 + w[:, :, None] * (v1 - v0)
+        lo, hi = y[:, :1], y[:, -1:]
+        x_s = xz[:, :, 0]
+        z_s = xz[:, :, 1] if cols == 3 else np.zeros_like(x_s)
+        vis = (x_s >= X_MIN) & (x_s <= X_MAX) & (Y_SAMPLES >= lo) & (Y_SAMPLES <= hi)
+        for j, i in enumerate(idx):
+            out[i] = (x_s[j], z_s[j], vis[j])
+    return out
+
+
 def prepare_gt(lanes, visibility) -> list[np.ndarray]:
     """docs/metric.md, step 1: visible points, y-overlap with the samples, range pruning."""
     out = []
@@ -103,8 +138,7 @@ class PairStats:
 def frame_pair_stats(pred_lanes, gt_lanes, gt_visibility=None) -> PairStats:
     gts = prepare_gt(gt_lanes, gt_visibility)
     G, P = len(gts), len(pred_lanes)
-    g = [resample_lane(l) for l in gts]
-    p = [resample_lane(np.asarray(l, float)) for l in pred_lanes]
+    g, p = resample_lanes(gts), resample_lanes(pred_lanes)
     n_match = np.zeros((G, P))
     cost = np.zeros((G, P), dtype=np.int64)
     errors = np.zeros((G, P, 4))

@@ -173,3 +173,26 @@ def test_breakdown_cli(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "missed      1   50.0 %" in out and "F if every assigned pair passed the 75 % tests: 66.67" in out
     assert "assigned pairs on a bend (R <= 1000 m) 0:" in out
+
+
+def test_lanes_resampled_together_give_the_numbers_of_one_lane_at_a_time():
+    """frame_pair_stats resamples a frame's lanes of one shape together (a detector's predictions
+    share their point count); the samples and their visibility must be those of resample_lane, bit
+    for bit: increasing, reversed and unordered depths, 2-D lanes, repeated depths, lanes alone in
+    their shape."""
+    from perception.metrics import resample_lane, resample_lanes
+
+    rng = np.random.default_rng(3)
+
+    def lane(n, ys=None, cols=3):
+        y = np.linspace(3, 150, n) if ys is None else ys
+        return np.column_stack([rng.normal(0, 8) + np.cumsum(rng.normal(0, 0.05, n)), y, rng.normal(0, 0.1, n)])[:, :cols]
+
+    dup = np.array([[3.0, 5, 6], [3, 5, 7], [4, 8, 9]])
+    lanes = ([lane(50) for _ in range(6)] + [lane(50, rng.uniform(0, 160, 50)) for _ in range(3)]
+             + [lane(30)[::-1], lane(30)[::-1], lane(20, cols=2), lane(20, cols=2), lane(7), dup, dup + 1])
+    for one, together in zip((resample_lane(l) for l in lanes), resample_lanes(lanes)):
+        for a, b in zip(one, together):
+            assert np.array_equal(a, b, equal_nan=True)
+    with pytest.raises(ValueError, match="shape"):
+        resample_lanes([lane(5), np.zeros((1, 3))])
