@@ -73,38 +73,37 @@ def resample_lane(lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def resample_lanes(lanes) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """:func:`resample_lane` of every lane, the lanes of one shape at once (a frame's predictions
-    share their point count: one search over all of them instead of a call each); the same numbers
-    as lane by lane."""
+    """:func:`resample_lane` of every lane, the arithmetic of all of them at once (a frame holds a
+    dozen lines of different lengths: one search a lane, then one interpolation over the lanes
+    laid end to end); the same numbers as lane by lane."""
     arrays = [np.asarray(l, float) for l in lanes]
-    out: list = [None] * len(arrays)
-    groups: dict[tuple, list[int]] = {}
-    for i, lane in enumerate(arrays):
+    if not arrays:
+        return []
+    ys, vs, ks, start = [], [], [], 0
+    for lane in arrays:
         if lane.ndim != 2 or lane.shape[0] < 2 or lane.shape[1] not in (2, 3):
             raise ValueError(f"a lane needs >= 2 points of [x, y] or [x, y, z], got shape {lane.shape}")
-        groups.setdefault(lane.shape, []).append(i)
-    for (n, cols), idx in groups.items():
-        if len(idx) == 1:
-            out[idx[0]] = resample_lane(arrays[idx[0]])
-            continue
-        stack = np.stack([arrays[i] for i in idx])  # [L, N, cols]
-        y = stack[:, :, 1]
-        order = np.argsort(y, axis=1, kind="mergesort")  # stable: the identity for increasing y
-        y = np.take_along_axis(y, order, axis=1)
-        v = np.take_along_axis(stack[:, :, 0::2] if cols == 3 else stack[:, :, :1], order[:, :, None], axis=1)
-        k = np.clip((y[:, None, :] < Y_SAMPLES[None, :, None]).sum(axis=2), 1, n - 1)  # searchsorted, left
-        y0, y1 = np.take_along_axis(y, k - 1, axis=1), np.take_along_axis(y, k, axis=1)
-        v0, v1 = np.take_along_axis(v, (k - 1)[:, :, None], axis=1), np.take_along_axis(v, k[:, :, None], axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = (Y_SAMPLES[None, :] - y0) / (y1 - y0)
-            xz = v0 + w[:, :, None] * (v1 - v0)
-        lo, hi = y[:, :1], y[:, -1:]
-        x_s = xz[:, :, 0]
-        z_s = xz[:, :, 1] if cols == 3 else np.zeros_like(x_s)
-        vis = (x_s >= X_MIN) & (x_s <= X_MAX) & (Y_SAMPLES >= lo) & (Y_SAMPLES <= hi)
-        for j, i in enumerate(idx):
-            out[i] = (x_s[j], z_s[j], vis[j])
-    return out
+        y, v = lane[:, 1], np.zeros((len(lane), 2))
+        v[:, 0] = lane[:, 0]
+        if lane.shape[1] == 3:
+            v[:, 1] = lane[:, 2]
+        if not np.all(y[1:] > y[:-1]):
+            order = np.argsort(y, kind="mergesort")
+            y, v = y[order], v[order]
+        ks.append(np.clip(np.searchsorted(y, Y_SAMPLES, side="left"), 1, len(y) - 1) + start)
+        ys.append(y)
+        vs.append(v)
+        start += len(y)
+    y, v, k = np.concatenate(ys), np.concatenate(vs), np.stack(ks)  # k: [L, samples] into the lanes end to end
+    y0, v0 = y[k - 1], v[k - 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = (Y_SAMPLES - y0) / (y[k] - y0)
+        xz = v0 + w[:, :, None] * (v[k] - v0)
+    y_min = np.array([a.min() for a in ys])[:, None]  # NaN in a lane with a NaN depth, as lane by lane
+    y_max = np.array([a.max() for a in ys])[:, None]
+    vis = (xz[:, :, 0] >= X_MIN) & (xz[:, :, 0] <= X_MAX) & (Y_SAMPLES >= y_min) & (Y_SAMPLES <= y_max)
+    return [(xz[r, :, 0], xz[r, :, 1] if a.shape[1] == 3 else np.zeros(len(Y_SAMPLES)), vis[r])
+            for r, a in enumerate(arrays)]
 
 
 def prepare_gt(lanes, visibility) -> list[np.ndarray]:

@@ -176,10 +176,9 @@ def test_breakdown_cli(tmp_path, capsys):
 
 
 def test_lanes_resampled_together_give_the_numbers_of_one_lane_at_a_time():
-    """frame_pair_stats resamples a frame's lanes of one shape together (a detector's predictions
-    share their point count); the samples and their visibility must be those of resample_lane, bit
-    for bit: increasing, reversed and unordered depths, 2-D lanes, repeated depths, lanes alone in
-    their shape."""
+    """frame_pair_stats resamples a frame's lanes together, padded to the longest; the samples and
+    their visibility must be those of resample_lane, bit for bit: increasing, reversed and
+    unordered depths, lanes of different lengths, 2-D lanes, repeated depths, a NaN depth."""
     from perception.metrics import resample_lane, resample_lanes
 
     rng = np.random.default_rng(3)
@@ -190,7 +189,8 @@ def test_lanes_resampled_together_give_the_numbers_of_one_lane_at_a_time():
 
     dup = np.array([[3.0, 5, 6], [3, 5, 7], [4, 8, 9]])
     lanes = ([lane(50) for _ in range(6)] + [lane(50, rng.uniform(0, 160, 50)) for _ in range(3)]
-             + [lane(30)[::-1], lane(30)[::-1], lane(20, cols=2), lane(20, cols=2), lane(7), dup, dup + 1])
+             + [lane(30)[::-1], lane(31)[::-1], lane(20, cols=2), lane(23, cols=2), lane(7), lane(2), dup, dup + 1,
+                lane(5, np.array([3.0, 9, np.nan, 20, 40])), lane(60, np.linspace(-5, 260, 60))])
     for one, together in zip((resample_lane(l) for l in lanes), resample_lanes(lanes)):
         for a, b in zip(one, together):
             assert np.array_equal(a, b, equal_nan=True)
