@@ -115,10 +115,12 @@ def _distances(xa, ba, xb, bb) -> tuple[np.ndarray, np.ndarray]:
     hi = np.minimum(ba[:, 1:], bb[:, 1:].T) * Y_SCALE
     y = lo[..., None] + np.arange(0.0, 150.0, 5.0)  # [A, B, K]
     inside = y <= hi[..., None]
-    powers = (y / Y_SCALE)[..., None] ** np.arange(xa.shape[-1])  # [A, B, K, R]
-    XA = (powers * xa[:, None, None]).sum(-1) * X_SCALE
-    XB = (powers * xb[None, :, None]).sum(-1) * X_SCALE
-    d = np.abs(XA - XB)
+    t = y / Y_SCALE
+    c = np.asarray(xa, float)[:, None, :] - np.asarray(xb, float)[None, :, :]  # [A, B, R]: the difference's coefficients
+    d = c[..., -1:]
+    for r in range(c.shape[-1] - 2, -1, -1):  # Horner: no [A, B, K, R] powers
+        d = d * t + c[..., r:r + 1]
+    d = np.abs(d) * X_SCALE
     near = inside & (y - lo[..., None] <= MATCH_NEAR_M)
     n = near.sum(-1)
     mean = np.where(n > 0, (d * near).sum(-1) / np.maximum(n, 1), np.inf)
