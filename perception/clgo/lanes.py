@@ -46,18 +46,20 @@ def lanes_from_arrays(logits: np.ndarray, x_coef: np.ndarray, z_coef: np.ndarray
 
     prob = lane_probabilities(np.asarray(logits[b], np.float32))
     xc, zc = np.asarray(x_coef[b], np.float32), np.asarray(z_coef[b], np.float32)
-    lanes = []
-    for m in range(prob.shape[0]):
-        p = float(prob[m])
-        if p < min_prob:
-            continue
+    keep = [m for m in range(prob.shape[0]) if float(prob[m]) >= min_prob]
+    if not keep:
+        return []
+    ys = []
+    for m in keep:
         t1, t2 = (float(v) * Y_SCALE for v in bounds[b, m])
         t1, t2 = max(t1, 1.0), min(max(t2, t1 + 2.0), 150.0)
         y = np.arange(t1, t2 + 1e-6, SAMPLE_STEP_M, dtype=np.float32)
-        if y.size < 2:
-            y = np.array([t1, t2], np.float32)
-        powers = (y / np.float32(Y_SCALE))[:, None] ** np.arange(xc.shape[-1], dtype=np.float32)  # [K, R]
-        X = (powers * xc[m]).sum(-1) * np.float32(X_SCALE)
-        Z = (powers * zc[m]).sum(-1)
-        lanes.append(Lane3D(np.stack([X, y, Z], -1).astype(np.float64), p))
-    return lanes
+        ys.append(y if y.size >= 2 else np.array([t1, t2], np.float32))
+    # every kept query's samples at once, the same float32 arithmetic as one query at a time
+    y = np.concatenate(ys)
+    of = np.repeat(np.arange(len(keep)), [len(v) for v in ys])
+    powers = (y / np.float32(Y_SCALE))[:, None] ** np.arange(xc.shape[-1], dtype=np.float32)  # [K, R]
+    X = (powers * xc[keep][of]).sum(-1) * np.float32(X_SCALE)
+    Z = (powers * zc[keep][of]).sum(-1)
+    points = np.split(np.stack([X, y, Z], -1).astype(np.float64), np.cumsum([len(v) for v in ys])[:-1])
+    return [Lane3D(pts, float(prob[m])) for m, pts in zip(keep, points)]
