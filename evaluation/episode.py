@@ -17,7 +17,7 @@ from clgo_env.scenario import realise
 from clgo_env.scoring import VEHICLE_WIDTH_M, score_episode
 from perception.metrics import Accumulator, frame_f
 from perception.pipeline import PerceptionPipeline
-from perception.tracker import nis_consistency
+from perception.tracker import innovation_whiteness, nis_consistency
 from scenarios import load
 from scenarios.sweeps import apply_sweep
 
@@ -61,6 +61,7 @@ class Recording:
     gallery: list  # the worst moments (evaluation.gallery), JSON-ready
     perception: dict  # the closed-loop perception measures (evaluation.perception_measures)
     tracker_nis: list  # the pose tracker's normalised innovations squared, one per measured frame
+    tracker_innovations: dict | None  # perception.tracker.innovation_whiteness of its innovations
 
 
 #: per frame; ``accel`` (the achieved acceleration), ``gyro_pitch_rate`` and the accelerometer's
@@ -122,7 +123,8 @@ def record(job: Job, sc, base: LaneKeepingEnv, env, pipe: PerceptionPipeline, ag
     first, last = run.first_info, run.last_info
     return Recording(tr, errors, acc, run.steps, last["s"] - first["s"], run.terminated, last.get("termination", ""),
                      first["cam_pitch"], first["cam_height"], frames, gallery.records(base.K), measures.summary(),
-                     list(getattr(pipe.tracker, "nis", ())))
+                     list(getattr(pipe.tracker, "nis", ())),
+                     innovation_whiteness(getattr(pipe.tracker, "innovations", ()), getattr(pipe.tracker, "noise_source", None)))
 
 
 def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
@@ -151,6 +153,7 @@ def summarise(job: Job, sc, base: LaneKeepingEnv, rec: Recording) -> dict:
         "lat_accel_exceed_s": lat_accel_exceed_s(tr, base.dt), "faults": sc.faults.describe(),
         "detector_errors": len(rec.errors), "detector_error_examples": rec.errors[:5], "gallery": rec.gallery,
         "perception": rec.perception, "tracker_nis": nis_consistency(rec.tracker_nis),
+        "tracker_innovations": rec.tracker_innovations,
         "reset_pose": {"pitch": rec.pitch0, "height": rec.height0},  # the truth of the frame at reset (the trace's start after a step)
         "trace": {k: [None if isinstance(v, float) and math.isnan(v) else v for v in vals] if k == "frame_f" else vals
                   for k, vals in tr.items()},

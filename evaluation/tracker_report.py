@@ -7,7 +7,9 @@ each scenario: the pitch RMS error [deg] of ``predicted``, ``tracked``, ``tracke
 ``tracked-rh`` (the
 seeds' mean), the trackers' ratios to ``predicted``, the share of episodes whose normalised
 innovations pass the chi-square check (``tracker_nis``: the mean within its 95 % band) with the
-NIS mean and lag-1 autocorrelation, and the paired score difference of each tracker against the
+NIS mean and lag-1 autocorrelation and the pitch innovations' own lag-1 autocorrelation
+(``tracker_innovations``, ``inn``: above 0.15 the detector's error lasts longer than the filter's
+noise model says), and the paired score difference of each tracker against the
 source it must not fall below (``tracked`` vs ``predicted``, ``tracked-imu`` vs ``tracked``,
 ``tracked-rh`` vs ``tracked-imu``: each adds sensors to the one before) with
 Holm's correction over the run's scenarios (``evaluation.ab``).
@@ -45,6 +47,10 @@ def report(episodes: list[dict]) -> list[dict]:
                 row[f"{pose}_nis"] = {"consistent": sum(n["consistent"] for n in nis) / len(nis),
                                       "mean": float(np.mean([n["mean"] for n in nis])),
                                       "autocorr1": float(np.mean([n["autocorr1"] for n in nis]))}
+            inn = [e["tracker_innovations"] for e in es if e.get("tracker_innovations")]
+            if inn and pose != "predicted":  # the pitch innovations' lag-1 autocorrelation (perception.tracker.innovation_whiteness)
+                row[f"{pose}_innovations"] = {"autocorr1_pitch": float(np.mean([i["autocorr1"][1] for i in inn])),
+                                              "lasting": sum(i["lasting"] for i in inn) / len(inn)}
         for pose in SOURCES[1:]:
             row[f"{pose}_ratio"] = row[pose] / row["predicted"] if row["predicted"] > 0 else math.nan
         for (a, b), rows in tests.items():
@@ -68,17 +74,18 @@ def text(name: str, rows: list[dict]) -> str:
                f"{' **' if t['significant_holm'] else ''}"
 
     def nis(r, pose):
-        n = r.get(f"{pose}_nis")
-        return "-" if not n else f"{n['mean']:.2f}/{n['autocorr1']:+.2f}/{100 * n['consistent']:.0f}%"
+        n, i = r.get(f"{pose}_nis"), r.get(f"{pose}_innovations")
+        return "-" if not n else (f"{n['mean']:.2f}/{n['autocorr1']:+.2f}/{100 * n['consistent']:.0f}%"
+                                  + (f"/{i['autocorr1_pitch']:+.2f}" if i else ""))
 
     lines = [name, f"{'scenario':<20}{'pitch RMS [deg]: pred':>22}{'tracked':>9}{'imu':>8}{'rh':>8}{'ratio t':>9}"
-                   f"{'ratio i':>9}{'ratio r':>9}  {'NIS t mean/ac1/ok':>19}{'NIS i':>19}{'NIS r':>19}"
+                   f"{'ratio i':>9}{'ratio r':>9}  {'NIS t mean/ac1/ok/inn':>25}{'NIS i':>25}{'NIS r':>25}"
                    f"  {'score t-p':>22}  {'score i-t':>22}  {'score r-i':>22}"]
     for r in rows:
         lines.append(f"{r['scenario']:<20}{f(r['predicted']):>22}{f(r['tracked']):>9}{f(r['tracked-imu']):>8}"
                      f"{f(r['tracked-rh']):>8}{f(r['tracked_ratio'], '.2f'):>9}{f(r['tracked-imu_ratio'], '.2f'):>9}"
                      f"{f(r['tracked-rh_ratio'], '.2f'):>9}"
-                     f"  {nis(r, 'tracked'):>19}{nis(r, 'tracked-imu'):>19}{nis(r, 'tracked-rh'):>19}"
+                     f"  {nis(r, 'tracked'):>25}{nis(r, 'tracked-imu'):>25}{nis(r, 'tracked-rh'):>25}"
                      f"  {test(r, 'tracked_vs_predicted'):>22}  {test(r, 'tracked-imu_vs_tracked'):>22}"
                      f"  {test(r, 'tracked-rh_vs_tracked-imu'):>22}")
     return "\n".join(lines)

@@ -246,6 +246,12 @@ class ImuPoseTracker:
         self.initialised = False
         self.rejects = 0
         self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
+        self.innovations: list[np.ndarray] = []  # its innovation (height, pitch), each over its standard deviation
+
+    @property
+    def noise_source(self) -> str:
+        """``"fitted"`` (the detector's own fit) or ``"online"`` (learnt from the measurements)."""
+        return "online" if self.fitted_noise is None else "fitted"
 
     @property
     def R(self) -> np.ndarray:
@@ -385,8 +391,9 @@ class ImuPoseTracker:
         if self.slow_error is not None:  # the innovations' R: the error models' mix
             w = float(np.sum(self.imm.mu[4:]))
             R = (1 - w) * R + w * self.imm.filters[4].R
-        nis, fused = fuse(self.imm, z, R, self.gate, widest=BUMP, gated=2)
+        nis, fused, y = fuse(self.imm, z, R, self.gate, widest=BUMP, gated=2)
         self.nis.append(nis)
+        self.innovations.append(y[::-1])  # (height, pitch), as the other trackers give them
         if fused:
             self.rejects = 0
         else:

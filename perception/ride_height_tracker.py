@@ -78,6 +78,9 @@ class RideHeightPoseTracker:
     def set_mount(self, height_m: float, pitch_rad: float) -> None:
         self.mount = (float(height_m), float(pitch_rad))
 
+    #: the error model is learnt from the frames whatever the prior (``fitted_noise``)
+    noise_source = "online"
+
     def reset(self) -> None:
         from .tracker import make_imm
 
@@ -95,6 +98,7 @@ class RideHeightPoseTracker:
         self.noise.reset()
         self.rejects = 0
         self.nis: list[float] = []
+        self.innovations: list[np.ndarray] = []  # (height, pitch), each over its standard deviation
         self.last = Pose(*self.mount)
 
     def _predict(self, dt: float, s: np.ndarray, rho: np.ndarray) -> None:
@@ -138,8 +142,9 @@ class RideHeightPoseTracker:
             # gated on the step mode: a mount that shifts by more than the creeping mode explains
             # is what this filter is for (gated on that mode, a 1.5 deg shift seen with 0.1 deg of
             # noise was refused for frames, then taken up slowly)
-            nis, fused = fuse(self.imm, z, R, self.gate, widest=2)
+            nis, fused, y = fuse(self.imm, z, R, self.gate, widest=2)
             self.nis.append(nis)
+            self.innovations.append(y[::-1])  # (height, pitch), as the other trackers give them
             self.rejects = 0 if fused else self.rejects + 1
             if self.rejects >= self.p.max_rejects:  # lost: widen, do not forget what is known
                 for kf in self.imm.filters:

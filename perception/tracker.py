@@ -258,23 +258,28 @@ def make_imm(filters: list, stay):
     return IMMEstimator(filters, *mode_transitions(stay))
 
 
-def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float, widest: int = 1, gated: int | None = None) -> tuple[float, bool]:
+def fuse(imm, z: np.ndarray, R: np.ndarray, gate: float, widest: int = 1,
+         gated: int | None = None) -> tuple[float, bool, np.ndarray]:
     """One measurement ``z`` into a predicted :func:`make_imm` (every mode's ``H`` alike): the
     normalised innovation squared against the mixed prior, and whether ``z`` was fused; one that
     even the widest mode (filter ``widest``: ``tracked``'s and ``tracked-imu``'s bump mode,
     ``tracked-rh``'s rough one) cannot explain
     (beyond ``4 * gate``) is not. ``gated``: only the first rows of ``z`` are the detector's (the
-    NIS and the gate are theirs; the rest, an inertial sensor's, is fused with them)."""
+    NIS and the gate are theirs; the rest, an inertial sensor's, is fused with them). Also returns
+    the detector's rows' innovation, each over its own standard deviation (for
+    :func:`innovation_whiteness`)."""
     g = len(z) if gated is None else gated
     H, Rg = imm.filters[0].H[:g], R[:g, :g]
     y = z[:g] - H @ imm.x_prior
-    nis = (y.T @ np.linalg.solve(H @ imm.P_prior @ H.T + Rg, y)).item()
+    S = H @ imm.P_prior @ H.T + Rg
+    nis = (y.T @ np.linalg.solve(S, y)).item()
+    normalised = y[:, 0] / np.sqrt(np.diag(S))
     wide = imm.filters[widest]
     y1 = z[:g] - H @ wide.x
     if (y1.T @ np.linalg.solve(H @ wide.P @ H.T + Rg, y1)).item() > 4 * gate:
-        return nis, False
+        return nis, False, normalised
     imm.update(z)
-    return nis, True
+    return nis, True, normalised
 
 
 #: the floor of the online noise estimate (height m, pitch rad)
@@ -397,6 +402,13 @@ class PoseTracker:
         self.rejects = 0
         self.rejected_total = 0
         self.nis: list[float] = []  # normalised innovation squared of each measured frame (gated or not)
+        self.innovations: list[np.ndarray] = []  # its innovation (height, pitch), each over its standard deviation
+
+    @property
+    def noise_source(self) -> str:
+        """``"fitted"``: the detector's own fit gives the measurement noise; ``"online"``: learnt
+        from the measurements."""
+        return "online" if self.params.noise == "online" else "fitted"
 
     @property
     def R(self) -> np.ndarray:
@@ -440,8 +452,9 @@ class PoseTracker:
             f.Q = q + excite
         imm.predict(u=u)
         if measured:
-            nis, fused = fuse(imm, z, R, self.gate, widest=BUMP)
+            nis, fused, y = fuse(imm, z, R, self.gate, widest=BUMP)
             self.nis.append(nis)
+            self.innovations.append(y)
             if fused:
                 self.rejects = 0
             else:
@@ -486,3 +499,37 @@ def nis_consistency(nis, dof: int = 2) -> dict | None:
     return {"n": n, "dof": dof, "mean": float(d.mean()), "band95": [float(lo), float(hi)],
             "consistent": bool(lo <= d.mean() <= hi),
             "frac_above_95": float(np.mean(d > stats.chi2.ppf(0.95, dof))), "autocorr1": ac}
+
+
+#: a lag-1 autocorrelation of the innovations above this says the detector's error lasts: a filter
+#: follows part of such an error, so its innovations correlate less than the error itself (tracked-imu
+#: on a still road, errors of 1 s and 2 s: 0.29 and 0.31, where the errors' own are 0.95 and 0.98);
+#: the IMM's mixing gives a white error's innovations -0.04 to -0.11 over 1200 frames, outside the
+#: strict 95 % band
+LASTING_AUTOCORR = 0.15
+
+
+def innovation_whiteness(innovations, noise: str | None = None) -> dict | None:
+    """Are a filter's innovations white, as they are where its models are right? ``innovations``:
+    one ``(height, pitch)`` pair a measured frame, each over its own standard deviation (what
+    :func:`fuse` returns). Per axis the lag-1 sample autocorrelation ``sum y_k y_{k+1} / sum
+    y_k^2`` (not centred: a lasting offset is not white noise either) and the band ``+-1.96 /
+    sqrt(N)`` that N white values stay within with 95 % (Bar-Shalom, Li and Kirubarajan, 5.4);
+    ``white``: both axes within it; ``lasting``: an axis above :data:`LASTING_AUTOCORR`, the
+    detector's error lasting longer than the filter's noise model says. Learnt online, such an
+    error cannot be told from the pitch itself (``tracked`` follows it as pitch, and its
+    innovations stay near white; ``tracked-imu``'s gyro tells the pitch, and they do not): only a
+    fit against the truth (``python -m evaluation.tracker_fit``) can model it. ``noise``: where
+    the filter's measurement noise came from (``"fitted"``, ``"online"``), recorded beside. None
+    with fewer than 10 frames."""
+    y = np.asarray([v for v in innovations if np.all(np.isfinite(v))], float).reshape(-1, 2)
+    if len(y) < 10:
+        return None
+    num, den = np.sum(y[1:] * y[:-1], axis=0), np.sum(y * y, axis=0)
+    ac = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    band = 1.96 / math.sqrt(len(y))
+    out = {"n": len(y), "autocorr1": [float(a) for a in ac], "band95": band,
+           "white": bool(np.all(np.abs(ac) <= band)), "lasting": bool(np.any(ac > LASTING_AUTOCORR))}
+    if noise is not None:
+        out["noise"] = noise
+    return out

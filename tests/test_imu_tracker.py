@@ -222,3 +222,27 @@ def test_a_slow_detector_error_is_carried_as_a_state_and_white_noise_still_smoot
 def test_a_slow_error_without_the_fits_noise_is_refused():
     with pytest.raises(ValueError, match="fitted_noise"):
         ImuPoseTracker(slow_error={"slow": [0.0, 1e-5], "rho": [0.0, 0.9], "white": [1e-4, 1e-5]})
+
+
+def test_the_innovations_tell_a_lasting_detector_error_from_a_white_one():
+    """Each measured frame's innovation is kept (height, pitch; over its standard deviation) and
+    the episode reports their lag-1 autocorrelation: with the gyro telling the pitch, a detector
+    error that lasts seconds shows in them (learnt online, the filter takes it as white), a white
+    one does not."""
+    from perception.tracker import innovation_whiteness
+
+    rng = np.random.default_rng(5)
+    n, rho, s = 1200, math.exp(-DT / 2.0), math.radians(0.25)  # an error lasting 2 s
+    slow = np.zeros(n)
+    for k in range(1, n):
+        slow[k] = rho * slow[k - 1] + rng.normal(0, s * math.sqrt(1 - rho ** 2))
+    out = {}
+    for name, e in (("white", rng.normal(0, s, n)), ("lasting", slow + rng.normal(0, math.radians(0.05), n))):
+        tr = ImuPoseTracker()
+        tr.set_mount(H0, P0)
+        for k in range(n):
+            tr.update(Pose(H0 + rng.normal(0, 0.02), P0 + e[k]), {"pitch_rate": rng.normal(0, math.radians(0.05))}, DT)
+        out[name] = innovation_whiteness(tr.innovations, tr.noise_source)
+    assert out["white"]["noise"] == "online" and out["white"]["n"] == n - 1
+    assert not out["white"]["lasting"] and out["lasting"]["lasting"], out
+    assert out["lasting"]["autocorr1"][1] > out["white"]["autocorr1"][1] + 0.2
