@@ -14,6 +14,7 @@ each other, not with wall-clock benchmarks (``benchmarks/step_ratio.py``).
 from __future__ import annotations
 
 import argparse
+import json
 import pstats
 import subprocess
 import sys
@@ -36,7 +37,7 @@ PARTS = (("evaluation/loop.py", "drive", "the whole step"),
 
 
 def per_step_ms(path: str, steps: int) -> dict[str, float]:
-    """Each part's cumulative time per step [ms] in the profile at ``path``."""
+    """Each part's cumulative time per step [ms] in the profile at ``path`` of ``steps`` steps."""
     stats = pstats.Stats(path).stats  # {(file, line, function): (cc, nc, tottime, cumtime, callers)}
     out = {}
     for file, fn, label in PARTS:
@@ -45,13 +46,14 @@ def per_step_ms(path: str, steps: int) -> dict[str, float]:
     return out
 
 
-def profile(scenario: str, steps: int, keep: str | None) -> str:
-    path = keep or tempfile.mkstemp(suffix=".prof")[1]
+def profile(scenario: str, steps: int, path: str) -> int:
+    """Profile one episode of at most ``steps`` steps into ``path``; returns the steps it drove (an
+    episode may end before the cap)."""
     with tempfile.TemporaryDirectory() as out:
         subprocess.run([sys.executable, "-m", "cProfile", "-o", path, str(ROOT / "run_eval.py"), "--scenarios", scenario,
                         "--pose", "predicted", "--workers", "1", "--max-steps", str(steps), "--out", out],
                        check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
-    return path
+        return int(json.loads((Path(out) / "results.json").read_text())["episodes"][0]["steps"])
 
 
 def main(argv=None) -> int:
@@ -59,16 +61,24 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", default="rough_road")
     p.add_argument("--steps", type=int, default=400, help="steps per episode (default 400)")
     p.add_argument("--keep", default=None, help="keep the profile in this file")
-    p.add_argument("--compare", nargs="+", metavar="PROFILE", help="print these profiles (of --steps steps) side by side")
+    p.add_argument("--compare", nargs="+", metavar="PROFILE",
+                   help="print these profiles side by side (each of --steps steps: the episode's own count, which "
+                        "a profile run prints)")
     a = p.parse_args(argv)
     if a.steps < 1:
         p.error("--steps must be >= 1")
-    paths = a.compare or [profile(a.scenario, a.steps, a.keep)]
-    for path in paths:
-        if not Path(path).is_file():
-            p.error(f"{path}: no such profile")
-    cols = [per_step_ms(path, a.steps) for path in paths]
-    names = [Path(path).name for path in paths] if a.compare else [f"{a.scenario}, {a.steps} steps"]
+    if a.compare:
+        for path in a.compare:
+            if not Path(path).is_file():
+                p.error(f"{path}: no such profile")
+        cols = [per_step_ms(path, a.steps) for path in a.compare]
+        names = [Path(path).name for path in a.compare]
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = a.keep or str(Path(tmp) / "step.prof")
+            steps = profile(a.scenario, a.steps, path)
+            cols = [per_step_ms(path, steps)]
+        names = [f"{a.scenario}, {steps} steps"]
     print(f"{'per step [ms], under cProfile':<46}" + "".join(f"{n[:22]:>24}" for n in names))
     for _, _, label in PARTS:
         print(f"{label:<46}" + "".join(f"{c[label]:>24.2f}" for c in cols))

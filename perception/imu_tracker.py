@@ -106,10 +106,11 @@ class ImuTrackerParams:
     # bump_gain * m * (1 + m / bump_knee), m the mean square of the gyro rate's change from frame to
     # frame (over excite_tau_s): the model knows the tyres' force, not the road's bumps, and a bump
     # shows first in the gyro. Chosen on replays of tuning drives (seed 100, not the seeds reported);
-    # accel_noise 3 -> 10 with the slow error model (round 37): where the detector's error may be
-    # slow, a pitch the model misses while braking is read as that error unless the model owns up
-    # to its doubt (replays of CLGo's runs, two error models: hard_accel_brake 0.70 -> 0.61 x raw,
-    # brake_into_curve 0.57 -> 0.49; oracle-2d at 0.1 deg unchanged to 0.01)
+    # accel_noise 3 -> 10 in round 37, for every detector, with the slow error model: where the
+    # detector's error may be slow, a pitch the model misses while braking is read as that error
+    # unless the model owns up to its doubt (replays of CLGo's runs, two error models:
+    # hard_accel_brake 0.70 -> 0.61 x raw, brake_into_curve 0.57 -> 0.49; oracle-2d at 0.1 and 0.25
+    # deg, white, whose fits find no slow part, unchanged to 0.01)
     smooth_dev: float = 0.1
     rough_dev: float = 1.0
     bump_dev: float = 30.0
@@ -227,13 +228,9 @@ class ImuPoseTracker:
         if self.slow_error is None:
             self.imm = make_imm(filters, self.p.stay)
         else:  # slow error model first, then white; the innovations choose as in perception.tracker
-            from filterpy.kalman import IMMEstimator
+            from .tracker import make_error_imm
 
-            from .tracker import mode_transitions
-
-            mu, M = mode_transitions(self.p.stay)
-            s_e = self.p.error_stay
-            self.imm = IMMEstimator(filters, np.kron([0.5, 0.5], mu), np.kron([[s_e, 1 - s_e], [1 - s_e, s_e]], M))
+            self.imm = make_error_imm(filters, self.p.stay, self.p.error_stay)
         self.noise.reset()
         self.body = 0.0  # the body's pitch as the gyro integrates it [rad, nose up] since the first frame
         self._last = None  # the previous frame's (gyro rate, acceleration)
@@ -361,6 +358,7 @@ class ImuPoseTracker:
                                   if self.fitted_noise is None else self.fitted_noise)
         self._predict(omega, dt)
         if not measured and rate is None and a_z is None:
+            self.innovations.append(np.full(2, np.nan))
             return self.estimate()
         v = speed if a_z is not None else 1.0
         z = np.array([[pose.pitch_rad if measured else 0.0], [pose.height_m if measured else 0.0],
@@ -384,6 +382,7 @@ class ImuPoseTracker:
             kf.H, kf.R, kf.dim_z = H, R[np.ix_(rows, rows)], len(rows)  # the rows this frame has
         if not measured:
             self.imm.update(z)
+            self.innovations.append(np.full(2, np.nan))  # no detector rows: keeps the frames' order
             return self.estimate()
         from .tracker import fuse
 

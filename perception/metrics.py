@@ -61,7 +61,8 @@ def _interp_extrap(y: np.ndarray, v: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def resample_lane(lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``lane [N, 2|3]`` (x, y[, z]) -> x, z at :data:`Y_SAMPLES` and the sample visibility
-    (``X_MIN <= x <= X_MAX`` and within the lane's own [min y, max y])."""
+    (``X_MIN <= x <= X_MAX`` and within the lane's own [min y, max y]). One lane at a time, the
+    reference that :func:`resample_lanes` (a frame's lanes at once) equals bit for bit (tested)."""
     lane = np.asarray(lane, float)
     if lane.ndim != 2 or lane.shape[0] < 2 or lane.shape[1] not in (2, 3):
         raise ValueError(f"a lane needs >= 2 points of [x, y] or [x, y, z], got shape {lane.shape}")

@@ -125,6 +125,7 @@ class RideHeightPoseTracker:
         level = self.levelling(ride_height)
         if level is None:  # no sensors this frame: the detector's estimate, else the last output
             self.last = pose if pose is not None and pose.is_finite() else self.last
+            self.innovations.append(np.full(2, np.nan))  # keeps the frames' order
             return self.last
         measured = pose is not None and pose.is_finite()
         if measured:
@@ -150,6 +151,8 @@ class RideHeightPoseTracker:
                 for kf in self.imm.filters:
                     kf.P[:2, :2] += np.diag([self.p.jump_pitch ** 2, self.p.jump_height ** 2])
                 self.rejects = 0
+        else:
+            self.innovations.append(np.full(2, np.nan))  # keeps the frames' order
         o = self.imm.x[:, 0]
         self.last = Pose(level.height_m + float(o[1]), level.pitch_rad + float(o[0]))
         return self.last

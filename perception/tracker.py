@@ -248,6 +248,20 @@ def mode_transitions(stay) -> tuple[np.ndarray, np.ndarray]:
     return np.array([0.9, 0.05, 0.05]), M
 
 
+def make_error_imm(filters: list, stay, error_stay: float):
+    """filterpy's IMM over the four motion modes under two error models (``filters``: the four under
+    the slow one, then the four under the white one), the motion modes moving as
+    :func:`mode_transitions` says and the error model holding with ``error_stay`` a frame; both
+    error models equally likely at the start."""
+    from filterpy.kalman import IMMEstimator
+
+    if len(filters) != 2 * len(stay):
+        raise ValueError(f"{len(filters)} filters but two error models of {len(stay)} modes")
+    mu, M = mode_transitions(stay)
+    s = error_stay
+    return IMMEstimator(filters, np.kron([0.5, 0.5], mu), np.kron([[s, 1 - s], [1 - s, s]], M))
+
+
 def make_imm(filters: list, stay):
     """filterpy's IMM over the (smooth, rough, step[, bump]) filters, moving between them as
     :func:`mode_transitions` says."""
@@ -377,16 +391,12 @@ class PoseTracker:
             # innovations choose between the two error models as between the motion modes
             import copy
 
-            from filterpy.kalman import IMMEstimator
-
             for f in filters[:4]:
                 w = copy.deepcopy(f)
                 w.F[-2:, :] = 0.0
                 w.Q[-2:, :] = w.Q[:, -2:] = 0.0
                 filters.append(w)
-            mu, M = mode_transitions(m.stay)
-            s_e = m.error_stay
-            self.imm = IMMEstimator(filters, np.kron([0.5, 0.5], mu), np.kron([[s_e, 1 - s_e], [1 - s_e, s_e]], M))
+            self.imm = make_error_imm(filters, m.stay, m.error_stay)
         else:
             self.imm = make_imm(filters, m.stay)
         self._level, self._dev, self._p0 = level, dev, p0
@@ -451,6 +461,8 @@ class PoseTracker:
         for f, q in zip(imm.filters, self._mode_q):
             f.Q = q + excite
         imm.predict(u=u)
+        if not measured:
+            self.innovations.append(np.full(2, np.nan))  # keeps the frames' order for innovation_whiteness
         if measured:
             nis, fused, y = fuse(imm, z, R, self.gate, widest=BUMP)
             self.nis.append(nis)
@@ -504,16 +516,17 @@ def nis_consistency(nis, dof: int = 2) -> dict | None:
 #: a lag-1 autocorrelation of the innovations above this says the detector's error lasts: a filter
 #: follows part of such an error, so its innovations correlate less than the error itself (tracked-imu
 #: on a still road, errors of 1 s and 2 s: 0.29 and 0.31, where the errors' own are 0.95 and 0.98);
-#: the IMM's mixing gives a white error's innovations -0.04 to -0.11 over 1200 frames, outside the
-#: strict 95 % band
+#: the IMM's mixing gives a white error's innovations -0.04 to -0.11 over 1200 frames (the strict
+#: 95 % band there is +-0.057)
 LASTING_AUTOCORR = 0.15
 
 
 def innovation_whiteness(innovations, noise: str | None = None) -> dict | None:
     """Are a filter's innovations white, as they are where its models are right? ``innovations``:
-    one ``(height, pitch)`` pair a measured frame, each over its own standard deviation (what
-    :func:`fuse` returns). Per axis the lag-1 sample autocorrelation ``sum y_k y_{k+1} / sum
-    y_k^2`` (not centred: a lasting offset is not white noise either) and the band ``+-1.96 /
+    one ``(height, pitch)`` pair a frame, each over its own standard deviation (what :func:`fuse`
+    returns; NaN for a frame without a measurement). Per axis the lag-1 sample autocorrelation
+    ``sum y_k y_{k+1} / sum y_k^2`` over the pairs of consecutive measured frames (not centred: a
+    lasting offset is not white noise either) and the band ``+-1.96 /
     sqrt(N)`` that N white values stay within with 95 % (Bar-Shalom, Li and Kirubarajan, 5.4);
     ``white``: both axes within it; ``lasting``: an axis above :data:`LASTING_AUTOCORR`, the
     detector's error lasting longer than the filter's noise model says. Learnt online, such an
@@ -522,13 +535,16 @@ def innovation_whiteness(innovations, noise: str | None = None) -> dict | None:
     fit against the truth (``python -m evaluation.tracker_fit``) can model it. ``noise``: where
     the filter's measurement noise came from (``"fitted"``, ``"online"``), recorded beside. None
     with fewer than 10 frames."""
-    y = np.asarray([v for v in innovations if np.all(np.isfinite(v))], float).reshape(-1, 2)
-    if len(y) < 10:
+    y = np.asarray(list(innovations), float).reshape(-1, 2)
+    ok = np.all(np.isfinite(y), axis=1)
+    if ok.sum() < 10:
         return None
-    num, den = np.sum(y[1:] * y[:-1], axis=0), np.sum(y * y, axis=0)
+    pairs = ok[1:] & ok[:-1]  # consecutive frames, both measured
+    num = np.sum(np.where(pairs[:, None], y[1:] * y[:-1], 0.0), axis=0)
+    den = np.sum(np.where(ok[:, None], y * y, 0.0), axis=0)
     ac = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
-    band = 1.96 / math.sqrt(len(y))
-    out = {"n": len(y), "autocorr1": [float(a) for a in ac], "band95": band,
+    band = 1.96 / math.sqrt(int(ok.sum()))
+    out = {"n": int(ok.sum()), "autocorr1": [float(a) for a in ac], "band95": band,
            "white": bool(np.all(np.abs(ac) <= band)), "lasting": bool(np.any(ac > LASTING_AUTOCORR))}
     if noise is not None:
         out["noise"] = noise

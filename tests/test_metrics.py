@@ -176,7 +176,7 @@ def test_breakdown_cli(tmp_path, capsys):
 
 
 def test_lanes_resampled_together_give_the_numbers_of_one_lane_at_a_time():
-    """frame_pair_stats resamples a frame's lanes together, padded to the longest; the samples and
+    """frame_pair_stats resamples a frame's lanes together, laid end to end; the samples and
     their visibility must be those of resample_lane, bit for bit: increasing, reversed and
     unordered depths, lanes of different lengths, 2-D lanes, repeated depths, a NaN depth."""
     from perception.metrics import resample_lane, resample_lanes

@@ -46,7 +46,7 @@ def lanes_from_arrays(logits: np.ndarray, x_coef: np.ndarray, z_coef: np.ndarray
 
     prob = lane_probabilities(np.asarray(logits[b], np.float32))
     xc, zc = np.asarray(x_coef[b], np.float32), np.asarray(z_coef[b], np.float32)
-    keep = [m for m in range(prob.shape[0]) if float(prob[m]) >= min_prob]
+    keep = [m for m in range(prob.shape[0]) if not float(prob[m]) < min_prob]  # a NaN one is kept: check_lanes reports it
     if not keep:
         return []
     ys = []
