@@ -58,7 +58,7 @@ def noise_models(episode: dict):
     parameters (``perception.tracker.params_for``) and the IMU tracker's fitted noise (None: learnt)."""
     import warnings
 
-    from perception.imu_tracker import fitted_noise
+    from perception.imu_tracker import fitted_error
     from perception.tracker import params_for
 
     from .detectors import make_detector
@@ -67,7 +67,8 @@ def noise_models(episode: dict):
     det = make_detector(cfg.get("detector", episode["detector"]), tuple(sorted((cfg.get("detector_args") or {}).items())))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the run warned already; a replay only mirrors it
-        return params_for(det), fitted_noise(det)
+        params = params_for(det)  # the detector's own fit where there is one (noise "fitted"), as fitted_noise finds it
+    return params, fitted_error(params if params.noise == "fitted" else None)[0]
 
 
 def oracle_model_rms(truth: np.ndarray, raw: np.ndarray, order: int = 2) -> float:
@@ -117,7 +118,7 @@ def replay(episode: dict, mount: tuple[float, float], models=None, imu_params=No
     params, imu_noise = models or noise_models(episode)
     vision = PoseTracker(params) if modes is None else PoseTracker(params, modes=modes)
     imu = ImuPoseTracker(imu_params or ImuTrackerParams(), fitted_noise=imu_noise,
-                         slow_error=params.error_ar1 if imu_noise is not None else None)
+                         slow_error=params.error_ar1 if imu_noise is not None else None)  # as fitted_error gives it
     rh = RideHeightPoseTracker(fitted_noise=imu_noise) if "rh_pitch" in tr and "rh_height" in tr else None
     for f in (vision, imu, rh):
         if f is not None:

@@ -140,19 +140,19 @@ def check_lanes(lanes) -> tuple[list[Lane3D], list[str]]:
     """The lanes a detector returned, validated at the pipeline's boundary: a lane that is not
     ``[N >= 2, 3]`` finite points within :data:`MAX_COORD_M` is dropped; points out of order in Y are
     sorted; a probability outside [0, 1] is clipped. Each repair or drop is reported."""
-    notes, shaped = [], []  # (k, points, probability) of the lanes of the right shape
+    notes, shaped = [], []  # (k, note) a repair or drop of lane k; (k, points, probability) of the lanes of the right shape
     for k, lane in enumerate(lanes):
         try:
             pts, prob = np.asarray(lane.points, float), float(lane.prob)
         except (AttributeError, TypeError, ValueError) as e:
-            notes.append(f"lane {k} dropped: not a Lane3D ({type(e).__name__}: {e})")
+            notes.append((k, f"lane {k} dropped: not a Lane3D ({type(e).__name__}: {e})"))
             continue
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
-            notes.append(f"lane {k} dropped: shape {pts.shape}, expected [N >= 2, 3]")
+            notes.append((k, f"lane {k} dropped: shape {pts.shape}, expected [N >= 2, 3]"))
             continue
         shaped.append((k, pts, prob))
     if not shaped:
-        return [], notes
+        return [], [n for _, n in notes]
     # the checks of every lane at once, over their points laid end to end
     every = np.concatenate([pts for _, pts, _ in shaped])
     starts = np.cumsum([0] + [len(pts) for _, pts, _ in shaped[:-1]])
@@ -165,20 +165,20 @@ def check_lanes(lanes) -> tuple[list[Lane3D], list[str]]:
     clean = []
     for (k, pts, prob), ok, big, back in zip(shaped, finite, biggest, unsorted):
         if not (ok and math.isfinite(prob)):
-            notes.append(f"lane {k} dropped: contains NaN or inf")
+            notes.append((k, f"lane {k} dropped: contains NaN or inf"))
             continue
         if big > MAX_COORD_M:
-            notes.append(f"lane {k} dropped: a coordinate of {big:.3g} m (> {MAX_COORD_M:g} m)")
+            notes.append((k, f"lane {k} dropped: a coordinate of {big:.3g} m (> {MAX_COORD_M:g} m)"))
             continue
         if back:
             pts = pts[np.argsort(pts[:, 1], kind="stable")]
-            notes.append(f"lane {k} repaired: points sorted by Y")
+            notes.append((k, f"lane {k} repaired: points sorted by Y"))
         if not 0.0 <= prob <= 1.0:
-            notes.append(f"lane {k} repaired: probability {prob:g} clipped to [0, 1]")
+            notes.append((k, f"lane {k} repaired: probability {prob:g} clipped to [0, 1]"))
             prob = min(max(prob, 0.0), 1.0)
         clean.append(Lane3D(pts, prob))
-    notes.sort(key=lambda n: int(n.split()[1]))  # in lane order, as one lane at a time gave them
-    return clean, notes
+    notes.sort(key=lambda n: n[0])  # in lane order, as one lane at a time gave them (stable: a lane's own in order)
+    return clean, [n for _, n in notes]
 
 
 def start_episode(det, seed: int | None = None) -> None:

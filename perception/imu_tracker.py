@@ -143,24 +143,21 @@ class ImuTrackerParams:
     q_vert_bias_mps2: float = 1e-4  # [m/s^2 per sqrt(s)]
 
 
+def fitted_error(fit) -> tuple[tuple[float, float] | None, dict | None]:
+    """What a tracker fit to the detector (``perception.tracker.matching_params``; None: there is
+    none) tells this filter: the (pitch, height) variances of the whole error, its slow part
+    included (what a filter that takes the error as white uses: ``tracked-rh``, and this one's
+    white error model), and the slow part itself (``TrackerParams.error_ar1``, per axis height,
+    pitch; None where the fit found the error white); ``(None, None)`` without a fit."""
+    return (None, None) if fit is None else (fit.error_variance()[::-1], fit.error_ar1)
+
+
 def fitted_noise(det) -> tuple[float, float] | None:
-    """The (pitch, height) error variances of detector ``det`` from a tracker fit to it, if any:
-    the whole error's, its slow part included (what a filter that takes the error as white uses:
-    ``tracked-rh``, and this one's white error model)."""
+    """The (pitch, height) error variances of detector ``det`` from a tracker fit to it, if any
+    (:func:`fitted_error`)."""
     from .tracker import matching_params
 
-    p = matching_params(det)
-    return None if p is None else p.error_variance()[::-1]
-
-
-def fitted_slow_error(det) -> dict | None:
-    """The slow part of detector ``det``'s error from a tracker fit to it
-    (``perception.tracker.TrackerParams.error_ar1``: per axis height, pitch), or None where the
-    fit found the error white or there is no fit."""
-    from .tracker import matching_params
-
-    p = matching_params(det)
-    return None if p is None else p.error_ar1
+    return fitted_error(matching_params(det))[0]
 
 
 #: the initial covariance of (pitch, gyro bias, road rate, height, level, accelerometer bias)
@@ -180,7 +177,7 @@ class ImuPoseTracker:
                  fitted_noise: tuple[float, float] | None = None, suspension=None, slow_error: dict | None = None):
         """``fitted_noise``: the detector's (pitch, height) error variances measured by a tracker fit
         to that detector (``perception.tracker.matching_params``), used as they are; None learns them.
-        ``slow_error``: the slow part of that error as the fit found it (:func:`fitted_slow_error`,
+        ``slow_error``: the slow part of that error as the fit found it (:func:`fitted_error`,
         ``TrackerParams.error_ar1``), with ``fitted_noise`` only: the error is then carried as a
         state under one error model and taken as white under another, as ``tracked`` does
         (``perception.tracker.Modes.error_stay``); None: white.
@@ -195,6 +192,10 @@ class ImuPoseTracker:
             raise ValueError("slow_error is a tracker fit's, and comes with that fit's fitted_noise")
         self.slow_error = slow_error
         self.n = N_STATES + (2 if slow_error is not None else 0)
+        if slow_error is not None:
+            from .tracker import slow_error_dynamics
+
+            self._slow_rho, self._slow_q = slow_error_dynamics(slow_error)
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
         s = suspension or TrackerParams.load()
         F, B, Q = np.asarray(s.F, float), np.asarray(s.B, float), np.asarray(s.Q, float)
@@ -314,10 +315,9 @@ class ImuPoseTracker:
         e = self.slow_error
         F_white = F
         if e is not None:  # the slow error: an AR(1) a frame per axis (the fit's), held at 0 by the white model
-            rho, slow = np.asarray(e["rho"], float), np.asarray(e["slow"], float)
             F_white = F.copy()
-            F[E_HEIGHT, E_HEIGHT], F[E_PHI, E_PHI] = rho
-            base[E_HEIGHT, E_HEIGHT], base[E_PHI, E_PHI] = slow * (1 - rho ** 2)
+            F[E_HEIGHT, E_HEIGHT], F[E_PHI, E_PHI] = self._slow_rho
+            base[E_HEIGHT, E_HEIGHT], base[E_PHI, E_PHI] = self._slow_q
             F_white[E_HEIGHT, E_HEIGHT] = F_white[E_PHI, E_PHI] = 0.0
         for i, kf in enumerate(self.imm.filters):
             mode, white = i % 4, i >= 4
@@ -384,12 +384,11 @@ class ImuPoseTracker:
             self.imm.update(z)
             self.innovations.append(np.full(2, np.nan))  # no detector rows: keeps the frames' order
             return self.estimate()
-        from .tracker import fuse
+        from .tracker import error_models_r, fuse
 
         R = self.imm.filters[0].R
         if self.slow_error is not None:  # the innovations' R: the error models' mix
-            w = float(np.sum(self.imm.mu[4:]))
-            R = (1 - w) * R + w * self.imm.filters[4].R
+            R = error_models_r(self.imm, R, self.imm.filters[4].R)
         nis, fused, y = fuse(self.imm, z, R, self.gate, widest=BUMP, gated=2)
         self.nis.append(nis)
         self.innovations.append(y[::-1])  # (height, pitch), as the other trackers give them

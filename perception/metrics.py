@@ -45,27 +45,39 @@ THRESHOLDS = np.linspace(0.05, 0.95, 19)
 # ---------------------------------------------------------------------------------------------
 # Per lane and per frame
 # ---------------------------------------------------------------------------------------------
-def _interp_extrap(y: np.ndarray, v: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Linear interpolation of ``v(y)`` at ``q``, extrapolating with the end segments (``y`` sorted
-    stably where it is not increasing already, as every true lane is); ``v`` is ``[N]`` or ``[N, k]``,
-    its columns interpolated together (one search for the lane's x and z)."""
+def _sort_and_search(y: np.ndarray, v: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``y`` and ``v`` sorted stably by ``y`` where it is not increasing already (as every true lane
+    is), and for each of ``q`` the index of the segment ``[idx - 1, idx]`` it interpolates on (the
+    end segments outside)."""
     if not (len(y) >= 2 and np.all(y[1:] > y[:-1])):
         order = np.argsort(y, kind="mergesort")
         y, v = y[order], v[order]
-    idx = np.clip(np.searchsorted(y, q, side="left"), 1, len(y) - 1)
+    return y, v, np.clip(np.searchsorted(y, q, side="left"), 1, len(y) - 1)
+
+
+def _interp_extrap(y: np.ndarray, v: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``v(y)`` at ``q``, extrapolating with the end segments
+    (:func:`_sort_and_search`); ``v`` is ``[N]`` or ``[N, k]``, its columns interpolated together
+    (one search for the lane's x and z)."""
+    y, v, idx = _sort_and_search(y, v, q)
     y0, v0 = y[idx - 1], v[idx - 1]
     with np.errstate(divide="ignore", invalid="ignore"):
         w = (q - y0) / (y[idx] - y0)
         return v0 + (w if v.ndim == 1 else w[:, None]) * (v[idx] - v0)
 
 
+def _checked(lane) -> np.ndarray:
+    lane = np.asarray(lane, float)
+    if lane.ndim != 2 or lane.shape[0] < 2 or lane.shape[1] not in (2, 3):
+        raise ValueError(f"a lane needs >= 2 points of [x, y] or [x, y, z], got shape {lane.shape}")
+    return lane
+
+
 def resample_lane(lane: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``lane [N, 2|3]`` (x, y[, z]) -> x, z at :data:`Y_SAMPLES` and the sample visibility
     (``X_MIN <= x <= X_MAX`` and within the lane's own [min y, max y]). One lane at a time, the
     reference that :func:`resample_lanes` (a frame's lanes at once) equals bit for bit (tested)."""
-    lane = np.asarray(lane, float)
-    if lane.ndim != 2 or lane.shape[0] < 2 or lane.shape[1] not in (2, 3):
-        raise ValueError(f"a lane needs >= 2 points of [x, y] or [x, y, z], got shape {lane.shape}")
+    lane = _checked(lane)
     y = lane[:, 1]
     xz = _interp_extrap(y, lane[:, 0::2] if lane.shape[1] == 3 else lane[:, 0], Y_SAMPLES)
     x_s, z_s = (xz[:, 0], xz[:, 1]) if xz.ndim == 2 else (xz, np.zeros(len(Y_SAMPLES)))
@@ -77,21 +89,17 @@ def resample_lanes(lanes) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """:func:`resample_lane` of every lane, the arithmetic of all of them at once (a frame holds a
     dozen lines of different lengths: one search a lane, then one interpolation over the lanes
     laid end to end); the same numbers as lane by lane."""
-    arrays = [np.asarray(l, float) for l in lanes]
+    arrays = [_checked(l) for l in lanes]
     if not arrays:
         return []
     ys, vs, ks, start = [], [], [], 0
     for lane in arrays:
-        if lane.ndim != 2 or lane.shape[0] < 2 or lane.shape[1] not in (2, 3):
-            raise ValueError(f"a lane needs >= 2 points of [x, y] or [x, y, z], got shape {lane.shape}")
         y, v = lane[:, 1], np.zeros((len(lane), 2))
         v[:, 0] = lane[:, 0]
         if lane.shape[1] == 3:
             v[:, 1] = lane[:, 2]
-        if not np.all(y[1:] > y[:-1]):
-            order = np.argsort(y, kind="mergesort")
-            y, v = y[order], v[order]
-        ks.append(np.clip(np.searchsorted(y, Y_SAMPLES, side="left"), 1, len(y) - 1) + start)
+        y, v, k = _sort_and_search(y, v, Y_SAMPLES)
+        ks.append(k + start)
         ys.append(y)
         vs.append(v)
         start += len(y)

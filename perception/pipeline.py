@@ -62,9 +62,11 @@ class PerceptionPipeline:
 
             tracker = PoseTracker(params_for(detector))
         if pose_source == "tracked-imu" and tracker is None:
-            from .imu_tracker import ImuPoseTracker, fitted_noise, fitted_slow_error
+            from .imu_tracker import ImuPoseTracker, fitted_error
+            from .tracker import matching_params
 
-            tracker = ImuPoseTracker(fitted_noise=fitted_noise(detector), slow_error=fitted_slow_error(detector))
+            noise, slow = fitted_error(matching_params(detector))  # one lookup: it hashes the weights
+            tracker = ImuPoseTracker(fitted_noise=noise, slow_error=slow)
         if pose_source == "tracked-rh" and tracker is None:
             from .imu_tracker import fitted_noise
             from .ride_height_tracker import RideHeightPoseTracker

@@ -262,6 +262,20 @@ def make_error_imm(filters: list, stay, error_stay: float):
     return IMMEstimator(filters, np.kron([0.5, 0.5], mu), np.kron([[s, 1 - s], [1 - s, s]], M))
 
 
+def slow_error_dynamics(error_ar1: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per axis (height, pitch) the AR(1) coefficient a frame and the process noise of a fit's slow
+    error (``TrackerParams.error_ar1``): ``e_{k+1} = rho e_k + w``, ``var w = var_s (1 - rho^2)``."""
+    rho = np.asarray(error_ar1["rho"], float)
+    return rho, np.asarray(error_ar1["slow"], float) * (1 - rho ** 2)
+
+
+def error_models_r(imm, R_slow: np.ndarray, R_white: np.ndarray) -> np.ndarray:
+    """The innovations' measurement covariance of a :func:`make_error_imm`: the slow and the white
+    error models' mixed by their current probabilities."""
+    w = float(np.sum(imm.mu[len(imm.mu) // 2:]))
+    return (1 - w) * R_slow + w * R_white
+
+
 def make_imm(filters: list, stay):
     """filterpy's IMM over the (smooth, rough, step[, bump]) filters, moving between them as
     :func:`mode_transitions` says."""
@@ -350,8 +364,7 @@ class PoseTracker:
         if e is not None:  # the detector's slow error, one AR(1) state per axis, after the rest
             n = len(F)
             F, B, Q = (np.pad(F, ((0, 2), (0, 2))), np.pad(B, ((0, 2), (0, 0))), np.pad(Q, ((0, 2), (0, 2))))
-            F[n, n], F[n + 1, n + 1] = e["rho"]
-            Q[n, n], Q[n + 1, n + 1] = np.asarray(e["slow"], float) * (1 - np.asarray(e["rho"], float) ** 2)
+            (F[n, n], F[n + 1, n + 1]), (Q[n, n], Q[n + 1, n + 1]) = slow_error_dynamics(e)
         H = np.zeros((2, len(F)))
         H[0, [level[0], dev[0]]] = H[1, [level[1], dev[1]]] = 1.0
         if e is not None:
@@ -452,8 +465,7 @@ class PoseTracker:
                 R_all = R + np.diag(self.params.error_ar1["slow"])
                 for f in imm.filters[4:]:
                     f.R = R_all
-                w = float(np.sum(imm.mu[4:]))  # the innovations' R: the error models' mix
-                R = (1 - w) * R + w * R_all
+                R = error_models_r(imm, R, R_all)
         # the model's forced step this frame, times accel_noise: the uncertainty of the fitted gains
         excite = np.zeros(len(self._p0))
         excite[self._dev] = (self._gain_noise * (self._b_dev @ u)[:, 0]) ** 2
@@ -463,7 +475,7 @@ class PoseTracker:
         imm.predict(u=u)
         if not measured:
             self.innovations.append(np.full(2, np.nan))  # keeps the frames' order for innovation_whiteness
-        if measured:
+        else:
             nis, fused, y = fuse(imm, z, R, self.gate, widest=BUMP)
             self.nis.append(nis)
             self.innovations.append(y)
