@@ -13,9 +13,11 @@ road plane's under the car, which moves with the road's grade and with one axle 
                                       to the mount (a load, a mount that shifted)
 
 and each frame's pose estimate ``(phi, h)`` from the detector updates it. The suspension tells the
-filter how the pitch relative to the road moves when nothing but the tyres' force acts: the fitted
-model of the vision-only ``tracked`` (:mod:`perception.tracker`, ``dev' = alpha dev + beta u`` with
-``dev = phi - phi_mount - L`` and ``u`` the acceleration the tyres achieved, which the grade enters).
+filter how the pitch relative to the road moves when nothing but the tyres' force acts: it settles
+to ``k u`` a fraction of a second after the acceleration ``u`` the tyres achieved changes (the grade
+enters it), ``dev' = alpha dev + beta u`` with ``dev = phi - phi_mount - L``, ``alpha = -1 / lag``,
+``beta = k / lag`` and ``k`` the response of the vision-only ``tracked``'s fitted model
+(:mod:`perception.tracker`).
 Put together with the kinematics above it is one more measurement each frame, the gyro's rate:
 
     omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L   (+ the model's error)
@@ -111,11 +113,20 @@ class ImuTrackerParams:
     # unless the model owns up to its doubt (replays of CLGo's runs, two error models:
     # hard_accel_brake 0.70 -> 0.61 x raw, brake_into_curve 0.57 -> 0.49; oracle-2d at 0.1 and 0.25
     # deg, white, whose fits find no slow part, unchanged to 0.01)
+    # round 38: the row's suspension model is a lag, dev' = -(dev - k u) / suspension_lag_s, k the
+    # pitch a step of acceleration settles to (the fit's second order, its b0: -0.35 deg per m/s^2),
+    # not the fit's first order, whose relaxation over 2.2 s (F[3, 3]) left a braking's pitch to the
+    # road-rate and level states for seconds after it (the car's pitch answers within a few frames);
+    # so accel_noise and jerk_noise_s scale a model that is right, 10 and 3 -> 0.1 and 0.1. Replays of
+    # CLGo's runs of both suites (evaluation.tracker_replay results/r35_def results/r36c_hard): all 14
+    # scenarios lower, hard_accel_brake 0.61 -> 0.55 x raw, crest_before_curve 0.80 -> 0.67,
+    # tight_curves 0.60 -> 0.52
+    suspension_lag_s: float = 0.1
     smooth_dev: float = 0.1
     rough_dev: float = 1.0
     bump_dev: float = 30.0
-    accel_noise: float = 10.0
-    jerk_noise_s: float = 3.0
+    accel_noise: float = 0.1
+    jerk_noise_s: float = 0.1
     bump_gain: float = 10.0
     excite_tau_s: float = 0.5
     bump_knee: float = 1e-4  # [(rad/s)^2]
@@ -199,8 +210,11 @@ class ImuPoseTracker:
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
         s = suspension or TrackerParams.load()
         F, B, Q = np.asarray(s.F, float), np.asarray(s.B, float), np.asarray(s.Q, float)
-        self.alpha = (F[3, 3] - 1.0) / s.dt  # [1/s]: the deviation's relaxation (negative)
-        self.beta = B[3, 0] / s.dt  # [rad/s per m/s^2]: nose down under braking
+        # the pitch a step of acceleration settles to [rad per m/s^2]: the second-order fit's response
+        # within a frame where it has one, else the first order's steady state
+        gain = s.order2["b"][1][0] if s.order2 is not None else -B[3, 0] / (F[3, 3] - 1.0)
+        self.alpha = -1.0 / params.suspension_lag_s  # [1/s]: the deviation's relaxation (negative)
+        self.beta = gain / params.suspension_lag_s  # [rad/s per m/s^2]: nose down under braking
         self.dev_rate_var = Q[3, 3] / s.dt ** 2  # the fitted deviation's process noise as a rate variance
         # the rows a frame may have: the detector's pitch and height; the gyro and the suspension
         # model together, omega + beta u - alpha phi_mount = b + rho - alpha phi + alpha L (module docstring)

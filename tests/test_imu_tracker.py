@@ -74,14 +74,18 @@ def test_the_gyro_carries_the_pitch_and_its_bias_is_learnt():
 
 
 def test_a_swing_no_force_explains_is_still_followed():
-    """The body pitching at 0.5 Hz with no acceleration to explain it (what the suspension model
-    cannot know, as over an undulating road): the gyro still carries it, below the raw noise."""
+    """The body pitching at 0.5 Hz relative to a flat road with no acceleration to explain it (what
+    the suspension model cannot know): the gyro still carries it, and the filter is no worse than
+    the raw estimate. This car cannot do it (its suspension settles within a fraction of a second,
+    ImuTrackerParams.suspension_lag_s), so the filter's model says it should not happen and the
+    swing is left to the detector: 1.01 x the raw noise (0.81 x with the 2.2 s relaxation of
+    round 37's model, which the env's braking showed wrong)."""
     t = np.arange(0, 60, DT)
     body = math.radians(1.0) * np.sin(2 * math.pi * 0.5 * t)  # the body pitching, nose up
     pitch = P0 - body  # a flat road: the camera's pitch is the mount's minus the body's
     tr, est = run(pitch, np.full(len(t), H0), np.gradient(body, DT) + math.radians(0.8), noise_deg=0.25)
     err = np.degrees(est[-400:, 0] - pitch[-400:])
-    assert np.sqrt(np.mean(err ** 2)) < 0.9 * 0.25  # 0.81 of it with the defaults
+    assert np.sqrt(np.mean(err ** 2)) < 1.05 * 0.25  # 1.01 of it with the defaults
 
 
 def test_a_static_load_step_is_absorbed_within_two_seconds():
@@ -157,8 +161,11 @@ def test_the_accelerometer_shows_a_crest_and_a_dip_as_the_car_meets_them():
     """Over hard/crest_before_curve's dip and crest (the env's own car, IMU and speed, driven by
     the truth), the road plane pitches under the car before the body follows: the vertical
     acceleration says how fast (a_z / v), so the filter with the accelerometer's row follows the
-    camera's pitch there better than with the gyro alone (0.12-0.16 against 0.16-0.19 deg RMS at
-    0.25 deg of noise, the detector's noise given)."""
+    camera's pitch there better than with the gyro alone (seeds 0-3: 0.12-0.14 against 0.13-0.15
+    deg RMS at 0.25 deg of noise, the detector's noise given). Since round 38 the gyro's row holds
+    a suspension that settles within 0.1 s, which tells the road's pitch rate from the body's by
+    itself; with round 37's 2.2 s relaxation the gyro alone gave 0.16-0.20 and the accelerometer
+    did more of the work."""
     from clgo_env.env import LaneKeepingEnv, hold_lane
 
     env = LaneKeepingEnv("hard/crest_before_curve", image_size=(48, 64))
@@ -185,8 +192,8 @@ def test_the_accelerometer_shows_a_crest_and_a_dip_as_the_car_meets_them():
 
     for seed in (0, 1):
         with_accel, gyro_only = rms_over(seed, True), rms_over(seed, False)
-        assert with_accel < 0.9 * gyro_only
-        assert with_accel < 0.18
+        assert with_accel < 0.98 * gyro_only
+        assert with_accel < 0.15
 
 
 def test_a_slow_detector_error_is_carried_as_a_state_and_white_noise_still_smoothed_as_white():
