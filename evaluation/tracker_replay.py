@@ -3,6 +3,7 @@
     python -m evaluation.tracker_replay RUN [RUN ...] [--pose predicted] [--json out.json]
     python -m evaluation.tracker_replay RUN --imu-param q_road_rate=0.03 --imu-param bump_gain=30
     python -m evaluation.tracker_replay RUN --mode smooth_dev=0.03
+    python -m evaluation.tracker_replay RUN --suspension-fit [--scenario NAME ...]   # the car's pitch model
 
 Every episode's trace holds what the pose trackers are given each frame: the detector's raw pose
 estimate (``pitch_est``, ``height_est``), the acceleration the tyres achieved (``accel``) and the
@@ -30,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.cli import main_status
+from perception.cli import check_output_file, main_status
 from perception.types import Pose
 
 from .ab import load_episodes
@@ -69,6 +70,73 @@ def noise_models(episode: dict):
         warnings.simplefilter("ignore")  # the run warned already; a replay only mirrors it
         params = params_for(det)  # the detector's own fit where there is one (noise "fitted"), as fitted_noise finds it
     return params, fitted_error(params if params.noise == "fitted" else None)[0]
+
+
+def suspension_fit(episodes, scenarios=None) -> dict:
+    """The pitch's second-order suspension model fitted by plain least squares to recorded
+    episodes (``dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0 u_{k+1} + b1 u_k``, the form and rows of
+    :func:`evaluation.tracker_fit.regression_rows`, ``dev`` the true pitch of the frame the pose
+    was used on, ``u`` the achieved acceleration the trackers were given, and an intercept per
+    episode for the level its pitch rests at),
+    beside the shipped fit's (``TrackerParams.order2``): does the car of these runs move as the
+    trackers' model says? ``scenarios``: only these (None: all). Keys ``a``, ``b``, ``gain_deg``
+    (the static gain ``(b0 + b1) / (1 - a1 - a2)`` in deg per m/s^2), ``frames``, ``episodes``, and
+    ``shipped`` with the shipped fit's ``a``, ``b``."""
+    from perception.tracker import TrackerParams
+
+    from .tracker_fit import regression_rows
+
+    traces = []
+    for e in episodes:
+        if scenarios and e["scenario"] not in scenarios:
+            continue
+        tr = e["trace"]
+        first = (e.get("reset_pose") or {}).get("pitch", tr["pitch_true"][0])
+        pitch = lagged(np.asarray(tr["pitch_true"], float), first)
+        accel = np.asarray(tr["accel"], float)
+        if len(pitch) > 3 and np.all(np.isfinite(pitch)) and np.all(np.isfinite(accel)):
+            traces.append((np.column_stack([np.zeros(len(pitch)), pitch, accel]), 0.05))
+    if not traces:
+        raise ValueError("no episode with a finite trace of pitch_true and accel" + (f" in {', '.join(scenarios)}" if scenarios else ""))
+    blocks = [regression_rows([tr], axis=1, order=2) for tr in traces]
+    X, Y = np.vstack([x for x, _ in blocks]), np.concatenate([y for _, y in blocks])
+    # an intercept per episode: the level the pitch rests at (a load, the mount) is each episode's
+    levels = np.zeros((len(Y), len(blocks)))
+    row = 0
+    for i, (_, y) in enumerate(blocks):
+        levels[row:row + len(y), i] = 1.0
+        row += len(y)
+    c, *_ = np.linalg.lstsq(np.hstack([X, levels]), Y, rcond=None)
+    o = TrackerParams.load().order2 or {}
+
+    def gain(a, b):
+        den = 1.0 - a[0] - a[1]
+        return math.degrees((b[0] + b[1]) / den) if abs(den) > 1e-3 else math.nan
+
+    out = {"a": [float(c[0]), float(c[1])], "b": [float(c[2]), float(c[3])], "frames": len(Y), "episodes": len(traces)}
+    out["gain_deg"] = gain(out["a"], out["b"])
+    if o:
+        out["shipped"] = {"a": o["a"][1], "b": o["b"][1], "gain_deg": gain(o["a"][1], o["b"][1]),
+                          "step_deg": math.degrees(o["b"][1][0])}
+    return out
+
+
+def suspension_text(fit: dict) -> str:
+    """:func:`suspension_fit`'s result as lines."""
+    def line(name, f):
+        a1, a2 = f["a"]
+        b0, b1 = f["b"]
+        r = math.sqrt(max(-a2, 0.0))
+        osc = (f", a swing of {math.degrees(math.acos(max(-1.0, min(1.0, a1 / (2 * r))))) / 360 / 0.05:.2f} Hz "
+               f"keeping {r:.2f} of itself a frame" if a2 < 0 and abs(a1) < 2 * r else "")
+        return (f"{name:<34} a1 {a1:+.4f}  a2 {a2:+.4f}  b0 {b0:+.5f}  b1 {b1:+.5f}  "
+                f"static gain {f['gain_deg']:+.3f} deg per m/s^2{osc}")
+    lines = [f"pitch suspension, {fit['frames']} frames of {fit['episodes']} episodes:",
+             line("  least squares on these traces", fit)]
+    if "shipped" in fit:
+        lines.append(line("  the shipped fit (TrackerParams)", fit["shipped"])
+                     + f"; a step of acceleration gives {fit['shipped']['step_deg']:+.3f} deg within a frame")
+    return "\n".join(lines)
 
 
 def oracle_model_rms(truth: np.ndarray, raw: np.ndarray, order: int = 2) -> float:
@@ -271,7 +339,25 @@ def _main(argv=None) -> int:
     p.add_argument("--mode", action="append", default=[], metavar="NAME=VALUE",
                    help="replay tracked with this field of its motion modes (perception.tracker.Modes) changed "
                         "(repeatable), e.g. smooth_dev=0.03")
+    p.add_argument("--suspension-fit", action="store_true",
+                   help="instead of replaying, fit the pitch's second-order suspension model to the runs' traces by "
+                        "least squares and print it beside the shipped fit's")
+    p.add_argument("--scenario", action="append", default=[], metavar="NAME",
+                   help="with --suspension-fit: only this scenario's episodes (repeatable)")
     a = p.parse_args(argv)
+    if a.suspension_fit:
+        try:
+            if a.json:
+                check_output_file(a.json)
+            fit = suspension_fit([e for run in a.runs for e in traced_episodes(run, a.pose)], a.scenario or None)
+        except ValueError as e:
+            p.error(str(e))
+        print(suspension_text(fit))
+        if a.json:
+            from clgo_env.atomic import atomic_write_text
+
+            atomic_write_text(Path(a.json), json.dumps(fit, indent=1))
+        return 0
     try:
         imu_params = imu_params_from(a.imu_param)
         modes = modes_from(a.mode)

@@ -119,7 +119,7 @@ class ImuTrackerParams:
     # road-rate and level states for seconds after it (the car's pitch answers within a few frames);
     # so accel_noise and jerk_noise_s scale a model that is right, 10 and 3 -> 0.1 and 0.1. Replays of
     # CLGo's runs of both suites (evaluation.tracker_replay results/r35_def results/r36c_hard): all 14
-    # scenarios lower, hard_accel_brake 0.61 -> 0.55 x raw, crest_before_curve 0.80 -> 0.67,
+    # scenarios lower, hard_accel_brake 0.61 -> 0.56 x raw, crest_before_curve 0.80 -> 0.67,
     # tight_curves 0.60 -> 0.52
     suspension_lag_s: float = 0.1
     smooth_dev: float = 0.1

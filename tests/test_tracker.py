@@ -356,6 +356,45 @@ def test_replay_of_a_run_without_the_trackers_inputs_is_one_line_and_exit_2(tmp_
     assert "trackers' inputs" in capsys.readouterr().err
 
 
+def test_the_suspension_fit_of_recorded_traces_recovers_a_known_car(tmp_path, capsys):
+    """``tracker_replay --suspension-fit`` fits the pitch's second-order model to the runs' traces
+    (the frame's truth lagged as the trackers used it): on traces of a known damped spring (1.2 Hz,
+    0.85 of its swing kept a frame) it gives that spring's coefficients and static gain, beside the
+    shipped fit's; a scenario with no episode is refused in one line, exit 2."""
+    import json
+
+    from evaluation.tracker_replay import main, suspension_fit
+
+    rng = np.random.default_rng(3)
+    a1, a2, b0, b1 = 1.59, -0.72, -0.0002, -0.0006
+    eps = []
+    for i in range(3):
+        u = np.repeat(rng.uniform(-4, 3, 40), 15)  # held accelerations, 0.75 s each
+        dev = np.zeros(len(u))
+        for k in range(2, len(u)):
+            dev[k] = a1 * dev[k - 1] + a2 * dev[k - 2] + b0 * u[k] + b1 * u[k - 1]
+        pitch = math.radians(2.0) + dev
+        # the trace records the truth after each step; the frame the pose was used on is the one before
+        eps.append({"scenario": "brakes", "reset_pose": {"pitch": float(pitch[0])},
+                    "trace": {"pitch_true": pitch[1:].tolist() + [float(pitch[-1])], "accel": u.tolist()}})
+    fit = suspension_fit(eps)
+    assert fit["a"] == pytest.approx([a1, a2], abs=1e-6) and fit["b"] == pytest.approx([b0, b1], abs=1e-8)
+    assert fit["gain_deg"] == pytest.approx(math.degrees((b0 + b1) / (1 - a1 - a2)), rel=1e-6)
+    assert fit["episodes"] == 3 and "shipped" in fit
+    d = tmp_path / "run"
+    (d / "episodes").mkdir(parents=True)
+    ep = dict(eps[0], key="k", detector="oracle-2d", pose="predicted")
+    ep["trace"] = dict(ep["trace"], t=[0.05 * (k + 1) for k in range(len(ep["trace"]["accel"]))],
+                       pitch_est=[0.0] * 600, height_est=[1.5] * 600, gyro_pitch_rate=[0.0] * 600)
+    (d / "episodes" / "k.json").write_text(json.dumps(ep))
+    (d / "results.json").write_text(json.dumps({"episodes": [ep]}))
+    assert main([str(d), "--suspension-fit"]) == 0
+    assert "a1 +1.5900" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        main([str(d), "--suspension-fit", "--scenario", "nowhere"])
+    assert e.value.code == 2 and "nowhere" in capsys.readouterr().err
+
+
 def test_a_nan_acceleration_does_not_poison_the_filter():
     tr = PoseTracker(TrackerParams.load())
     tr.set_mount(MOUNT_H, MOUNT_P)
