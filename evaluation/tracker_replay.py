@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.cli import check_output_file, main_status
+from perception.cli import check_output_file, input_errors, main_status
 from perception.types import Pose
 
 from .ab import load_episodes
@@ -80,8 +80,10 @@ def suspension_fit(episodes, scenarios=None) -> dict:
     episode for the level its pitch rests at),
     beside the shipped fit's (``TrackerParams.order2``): does the car of these runs move as the
     trackers' model says? ``scenarios``: only these (None: all). Keys ``a``, ``b``, ``gain_deg``
-    (the static gain ``(b0 + b1) / (1 - a1 - a2)`` in deg per m/s^2), ``frames``, ``episodes``, and
-    ``shipped`` with the shipped fit's ``a``, ``b``."""
+    (the static gain ``(b0 + b1) / (1 - a1 - a2)`` in deg per m/s^2; None where ``a1 + a2`` is
+    within 1e-3 of 1, a model with no relaxation), ``frames``, ``episodes``, and ``shipped`` with
+    the shipped fit's ``a``, ``b``, ``gain_deg`` and ``step_deg`` (its pitch one frame after a step
+    of 1 m/s^2). A ValueError where no episode has the traces or they do not determine the model."""
     from perception.tracker import TrackerParams
 
     from .tracker_fit import regression_rows
@@ -106,12 +108,16 @@ def suspension_fit(episodes, scenarios=None) -> dict:
     for i, (_, y) in enumerate(blocks):
         levels[row:row + len(y), i] = 1.0
         row += len(y)
-    c, *_ = np.linalg.lstsq(np.hstack([X, levels]), Y, rcond=None)
+    A = np.hstack([X, levels])
+    c, _, rank, _ = np.linalg.lstsq(A, Y, rcond=None)
+    if rank < A.shape[1]:
+        raise ValueError(f"the traces do not determine the model ({len(Y)} frames of {len(blocks)} episodes, rank "
+                         f"{rank} of {A.shape[1]}): too few frames, or an acceleration that never changes")
     o = TrackerParams.load().order2 or {}
 
-    def gain(a, b):
+    def gain(a, b):  # None where the model does not relax (1 - a1 - a2 about 0: no static gain)
         den = 1.0 - a[0] - a[1]
-        return math.degrees((b[0] + b[1]) / den) if abs(den) > 1e-3 else math.nan
+        return math.degrees((b[0] + b[1]) / den) if abs(den) > 1e-3 else None
 
     out = {"a": [float(c[0]), float(c[1])], "b": [float(c[2]), float(c[3])], "frames": len(Y), "episodes": len(traces)}
     out["gain_deg"] = gain(out["a"], out["b"])
@@ -129,8 +135,9 @@ def suspension_text(fit: dict) -> str:
         r = math.sqrt(max(-a2, 0.0))
         osc = (f", a swing of {math.degrees(math.acos(max(-1.0, min(1.0, a1 / (2 * r))))) / 360 / 0.05:.2f} Hz "
                f"keeping {r:.2f} of itself a frame" if a2 < 0 and abs(a1) < 2 * r else "")
-        return (f"{name:<34} a1 {a1:+.4f}  a2 {a2:+.4f}  b0 {b0:+.5f}  b1 {b1:+.5f}  "
-                f"static gain {f['gain_deg']:+.3f} deg per m/s^2{osc}")
+        gain = ("no static gain (it does not relax)" if f["gain_deg"] is None
+                else f"static gain {f['gain_deg']:+.3f} deg per m/s^2")
+        return f"{name:<34} a1 {a1:+.4f}  a2 {a2:+.4f}  b0 {b0:+.5f}  b1 {b1:+.5f}  {gain}{osc}"
     lines = [f"pitch suspension, {fit['frames']} frames of {fit['episodes']} episodes:",
              line("  least squares on these traces", fit)]
     if "shipped" in fit:
@@ -345,13 +352,15 @@ def _main(argv=None) -> int:
     p.add_argument("--scenario", action="append", default=[], metavar="NAME",
                    help="with --suspension-fit: only this scenario's episodes (repeatable)")
     a = p.parse_args(argv)
+    if a.scenario and not a.suspension_fit:
+        p.error("--scenario goes with --suspension-fit (a replay replays every scenario of the runs)")
+    if a.suspension_fit and (a.imu_param or a.mode):
+        p.error("--suspension-fit fits the runs' traces and replays no filter: --imu-param and --mode do not apply")
     if a.suspension_fit:
-        try:
+        with input_errors():
             if a.json:
                 check_output_file(a.json)
             fit = suspension_fit([e for run in a.runs for e in traced_episodes(run, a.pose)], a.scenario or None)
-        except ValueError as e:
-            p.error(str(e))
         print(suspension_text(fit))
         if a.json:
             from clgo_env.atomic import atomic_write_text

@@ -114,7 +114,8 @@ class ImuTrackerParams:
     # hard_accel_brake 0.70 -> 0.61 x raw, brake_into_curve 0.57 -> 0.49; oracle-2d at 0.1 and 0.25
     # deg, white, whose fits find no slow part, unchanged to 0.01)
     # round 38: the row's suspension model is a lag, dev' = -(dev - k u) / suspension_lag_s, k the
-    # pitch a step of acceleration settles to (the fit's second order, its b0: -0.35 deg per m/s^2),
+    # pitch a step of acceleration settles to (settled_gain: the fit's second-order step response,
+    # -0.35 deg per m/s^2 for the shipped car),
     # not the fit's first order, whose relaxation over 2.2 s (F[3, 3]) left a braking's pitch to the
     # road-rate and level states for seconds after it (the car's pitch answers within a few frames);
     # so accel_noise and jerk_noise_s scale a model that is right, 10 and 3 -> 0.1 and 0.1. Replays of
@@ -152,6 +153,33 @@ class ImuTrackerParams:
     vert_rough_gain: float = 1.0
     vert_min_speed_mps: float = 5.0
     q_vert_bias_mps2: float = 1e-4  # [m/s^2 per sqrt(s)]
+
+    def __post_init__(self):
+        if not (math.isfinite(self.suspension_lag_s) and self.suspension_lag_s > 0):
+            raise ValueError(f"suspension_lag_s must be a time > 0 [s], got {self.suspension_lag_s}")
+
+
+def settled_gain(fit, seconds: float = 1.0) -> float:
+    """The camera pitch [rad] a step of 1 m/s^2 of achieved acceleration settles to, by the tracker
+    fit ``fit`` (:class:`perception.tracker.TrackerParams`). Where it has a second-order pitch
+    model, its step response: the first frame's where that is within 1 % of the response
+    ``seconds`` later (the shipped car's dive holds from the first frame, -0.35 deg), else the
+    later one (a damped spring's swing has died down by then). Else the first order's steady state
+    ``b / (1 - a)``; a ValueError for a first order that does not relax (``a >= 1``)."""
+    if fit.order2 is not None:
+        (a1, a2), (b0, b1) = fit.order2["a"][1], fit.order2["b"][1]
+        prev, dev, u_prev = 0.0, 0.0, 0.0
+        response = []
+        for _ in range(max(2, round(seconds / fit.dt))):  # dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0 u_{k+1} + b1 u_k
+            prev, dev, u_prev = dev, a1 * dev + a2 * prev + b0 * 1.0 + b1 * u_prev, 1.0
+            response.append(dev)
+        first, later = response[0], response[-1]
+        return float(first if abs(later - first) <= 0.01 * abs(first) else later)
+    a, b = float(np.asarray(fit.F, float)[3, 3]), float(np.asarray(fit.B, float)[3, 0])
+    if not a < 1.0:
+        raise ValueError(f"the tracker fit's first-order pitch model does not relax (F[3][3] = {a}): refit it "
+                         f"with python -m evaluation.tracker_fit")
+    return b / (1.0 - a)
 
 
 def fitted_error(fit) -> tuple[tuple[float, float] | None, dict | None]:
@@ -192,8 +220,9 @@ class ImuPoseTracker:
         ``TrackerParams.error_ar1``), with ``fitted_noise`` only: the error is then carried as a
         state under one error model and taken as white under another, as ``tracked`` does
         (``perception.tracker.Modes.error_stay``); None: white.
-        ``suspension``: the fitted :class:`perception.tracker.TrackerParams` whose pitch deviation
-        model (``dev' = alpha dev + beta u``) is the car's; None loads the shipped fit."""
+        ``suspension``: the fitted :class:`perception.tracker.TrackerParams` of the car: the pitch a
+        step of acceleration settles to (:func:`settled_gain`) and the deviation's process noise;
+        how fast it settles is ``params.suspension_lag_s``. None loads the shipped fit."""
         from .noise_estimate import MeasurementNoise
         from .tracker import TrackerParams
 
@@ -210,9 +239,7 @@ class ImuPoseTracker:
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
         s = suspension or TrackerParams.load()
         F, B, Q = np.asarray(s.F, float), np.asarray(s.B, float), np.asarray(s.Q, float)
-        # the pitch a step of acceleration settles to [rad per m/s^2]: the second-order fit's response
-        # within a frame where it has one, else the first order's steady state
-        gain = s.order2["b"][1][0] if s.order2 is not None else -B[3, 0] / (F[3, 3] - 1.0)
+        gain = settled_gain(s)  # [rad per m/s^2]: the pitch a step of acceleration settles to
         self.alpha = -1.0 / params.suspension_lag_s  # [1/s]: the deviation's relaxation (negative)
         self.beta = gain / params.suspension_lag_s  # [rad/s per m/s^2]: nose down under braking
         self.dev_rate_var = Q[3, 3] / s.dt ** 2  # the fitted deviation's process noise as a rate variance

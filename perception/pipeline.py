@@ -11,8 +11,9 @@ Pose sources:
   (a vision-only Kalman filter driven by the achieved acceleration, gating outliers);
 * ``tracked-imu`` — that estimate fused with the car's gyro by
   :class:`perception.imu_tracker.ImuPoseTracker` (the body pitch from the gyro, the road's pitch
-  under the car and the gyro's bias as states of their own, ``tracked``'s suspension model driven
-  by the same acceleration, the detector's noise estimated online);
+  under the car and the gyro's bias as states of their own, a suspension that settles to the
+  fitted dive within a fraction of a second of the same acceleration, the detector's noise fitted
+  or estimated online);
 * ``tracked-rh`` — that estimate fused with the car's ride-height sensors (headlamp levelling) by
   :class:`perception.ride_height_tracker.RideHeightPoseTracker`: the levelling's pose frame by
   frame, plus the camera's offset from it (a shifted mount, a wrong calibration) learnt from the

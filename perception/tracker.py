@@ -63,8 +63,9 @@ class TrackerParams:
     #: variance ``q``; ``{"a": [[a1, a2], [a1, a2]], "b": [[b0, b1], [b0, b1]], "q": [q_h, q_phi]}``.
     #: The car's pitch follows the achieved acceleration within a few frames (the brakes' force
     #: builds, the spring answers), which a first-order model fitted over bumpy roads lags by
-    #: seconds. When set, ``tracked`` uses it; None: the first-order ``F``, ``B``, ``Q`` (which
-    #: ``tracked-imu``'s suspension row uses either way)
+    #: seconds. When set, ``tracked`` uses it; None: the first-order ``F``, ``B``, ``Q``
+    #: (``tracked-imu``'s suspension row takes the pitch a step settles to from this model where it
+    #: is set, else from the first order, and the deviation's noise from the first-order ``Q``)
     order2: dict | None = None
     #: the detector's error as a slow part and a white one, per axis (height, pitch):
     #: ``{"slow": [var_h, var_phi], "rho": [rho_h, rho_phi], "white": [var_h, var_phi]}``, the slow

@@ -73,13 +73,16 @@ def test_the_gyro_carries_the_pitch_and_its_bias_is_learnt():
     assert tr.gyro_bias == pytest.approx(bias, abs=math.radians(0.1))
 
 
-def test_a_swing_no_force_explains_is_still_followed():
-    """The body pitching at 0.5 Hz relative to a flat road with no acceleration to explain it (what
-    the suspension model cannot know): the gyro still carries it, and the filter is no worse than
-    the raw estimate. This car cannot do it (its suspension settles within a fraction of a second,
-    ImuTrackerParams.suspension_lag_s), so the filter's model says it should not happen and the
-    swing is left to the detector: 1.01 x the raw noise (0.81 x with the 2.2 s relaxation of
-    round 37's model, which the env's braking showed wrong)."""
+def test_a_swing_no_force_explains_does_not_make_the_filter_worse_than_its_input():
+    """The body pitching at 0.5 Hz relative to a flat road with no acceleration to explain it, the
+    gyro and the suspension model at odds: the filter must not diverge from the detector. This car
+    cannot do it (its suspension settles within a fraction of a second,
+    ImuTrackerParams.suspension_lag_s), so the model reads the gyro's swing as the road pitching
+    under the car with the body following it, holds the pitch relative to the road, and leaves the
+    swing to the detector: 1.01 x the raw noise. Without the gyro the same filter smooths it to
+    0.68 x, and with round 37's 2.2 s relaxation (which the env's braking showed wrong) the gyro
+    carried it to 0.81 x: on this synthetic road the lag model costs, on the env's it gains
+    (docs/trackers.md, round 38)."""
     t = np.arange(0, 60, DT)
     body = math.radians(1.0) * np.sin(2 * math.pi * 0.5 * t)  # the body pitching, nose up
     pitch = P0 - body  # a flat road: the camera's pitch is the mount's minus the body's
@@ -253,3 +256,27 @@ def test_the_innovations_tell_a_lasting_detector_error_from_a_white_one():
     assert out["white"]["noise"] == "online" and out["white"]["n"] == n - 1
     assert not out["white"]["lasting"] and out["lasting"]["lasting"], out
     assert out["lasting"]["autocorr1"][1] > out["white"]["autocorr1"][1] + 0.2
+
+
+def test_the_suspension_row_takes_the_pitch_a_step_of_acceleration_settles_to():
+    """tracked-imu's gyro row settles to the fit's step response (settled_gain): the shipped car's
+    dive holds from the first frame (its b0); a damped spring's is read once its swing has died
+    down, near its static gain; a first-order fit that does not relax is refused, not turned into
+    an infinite gain; a lag that is not a positive time is refused."""
+    import dataclasses
+
+    from perception.imu_tracker import ImuTrackerParams, settled_gain
+    from perception.tracker import TrackerParams
+
+    fit = TrackerParams.load()
+    assert settled_gain(fit) == fit.order2["b"][1][0]
+    o = dict(fit.order2, a=[fit.order2["a"][0], [1.59, -0.72]], b=[fit.order2["b"][0], [-0.0002, -0.0006]])
+    spring = settled_gain(dataclasses.replace(fit, order2=o), seconds=3.0)
+    assert spring == pytest.approx(-0.0008 / (1 - 1.59 + 0.72), rel=0.02)
+    F = np.array(fit.F, float)
+    F[3, 3] = 1.0
+    with pytest.raises(ValueError, match="does not relax"):
+        settled_gain(dataclasses.replace(fit, order2=None, F=F.tolist()))
+    for bad in (0.0, -0.1, math.nan):
+        with pytest.raises(ValueError, match="suspension_lag_s"):
+            ImuTrackerParams(suspension_lag_s=bad)

@@ -358,9 +358,11 @@ def test_replay_of_a_run_without_the_trackers_inputs_is_one_line_and_exit_2(tmp_
 
 def test_the_suspension_fit_of_recorded_traces_recovers_a_known_car(tmp_path, capsys):
     """``tracker_replay --suspension-fit`` fits the pitch's second-order model to the runs' traces
-    (the frame's truth lagged as the trackers used it): on traces of a known damped spring (1.2 Hz,
-    0.85 of its swing kept a frame) it gives that spring's coefficients and static gain, beside the
-    shipped fit's; a scenario with no episode is refused in one line, exit 2."""
+    (the frame's truth lagged as the trackers used it, an intercept per episode): on traces of a
+    known damped spring (1.14 Hz, 0.85 of its swing kept a frame), each episode resting at another
+    level, it gives that spring's coefficients and static gain, beside the shipped fit's; a scenario
+    with no episode, --scenario without --suspension-fit and a filter's parameters with it are
+    refused in one line, exit 2."""
     import json
 
     from evaluation.tracker_replay import main, suspension_fit
@@ -373,7 +375,7 @@ def test_the_suspension_fit_of_recorded_traces_recovers_a_known_car(tmp_path, ca
         dev = np.zeros(len(u))
         for k in range(2, len(u)):
             dev[k] = a1 * dev[k - 1] + a2 * dev[k - 2] + b0 * u[k] + b1 * u[k - 1]
-        pitch = math.radians(2.0) + dev
+        pitch = math.radians(1.0 + i) + dev  # each episode at its own level (a load, a mount)
         # the trace records the truth after each step; the frame the pose was used on is the one before
         eps.append({"scenario": "brakes", "reset_pose": {"pitch": float(pitch[0])},
                     "trace": {"pitch_true": pitch[1:].tolist() + [float(pitch[-1])], "accel": u.tolist()}})
@@ -389,10 +391,15 @@ def test_the_suspension_fit_of_recorded_traces_recovers_a_known_car(tmp_path, ca
     (d / "episodes" / "k.json").write_text(json.dumps(ep))
     (d / "results.json").write_text(json.dumps({"episodes": [ep]}))
     assert main([str(d), "--suspension-fit"]) == 0
-    assert "a1 +1.5900" in capsys.readouterr().out
-    with pytest.raises(SystemExit) as e:
-        main([str(d), "--suspension-fit", "--scenario", "nowhere"])
-    assert e.value.code == 2 and "nowhere" in capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "a1 +1.5900" in out and "a swing of 1.14 Hz" in out
+    assert main([str(d), "--suspension-fit", "--scenario", "nowhere"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    for args, says in ((["--scenario", "brakes"], "goes with --suspension-fit"),
+                       (["--suspension-fit", "--imu-param", "q_road_rate=0.03"], "do not apply")):
+        with pytest.raises(SystemExit) as e:
+            main([str(d)] + args)
+        assert e.value.code == 2 and says in capsys.readouterr().err
 
 
 def test_a_nan_acceleration_does_not_poison_the_filter():
@@ -412,7 +419,8 @@ def test_a_replay_takes_the_imu_filters_parameters_from_the_command_line(capsys)
     assert (p.q_road_rate, p.stay, p.max_rejects) == (0.03, (0.98, 0.9, 0.8, 0.7), 7)
     assert imu_params_from([]) is None
     for bad, says in (("nope=1", "NAME one of"), ("q_road_rate=fast", "must be a number"),
-                      ("stay=0.9,0.8,0.8", "tuple of 4"), ("q_road_rate=nan", "finite")):
+                      ("stay=0.9,0.8,0.8", "tuple of 4"), ("q_road_rate=nan", "finite"),
+                      ("suspension_lag_s=0", "must be a time > 0")):
         with pytest.raises(SystemExit) as e:
             main(["results/none", "--imu-param", bad])
         assert e.value.code == 2 and says in capsys.readouterr().err
