@@ -103,11 +103,7 @@ def suspension_fit(episodes, scenarios=None) -> dict:
     blocks = [regression_rows([tr], axis=1, order=2) for tr in traces]
     X, Y = np.vstack([x for x, _ in blocks]), np.concatenate([y for _, y in blocks])
     # an intercept per episode: the level the pitch rests at (a load, the mount) is each episode's
-    levels = np.zeros((len(Y), len(blocks)))
-    row = 0
-    for i, (_, y) in enumerate(blocks):
-        levels[row:row + len(y), i] = 1.0
-        row += len(y)
+    levels = np.repeat(np.eye(len(blocks)), [len(y) for _, y in blocks], axis=0)
     A = np.hstack([X, levels])
     c, _, rank, _ = np.linalg.lstsq(A, Y, rcond=None)
     if rank < A.shape[1]:

@@ -168,13 +168,11 @@ def settled_gain(fit, seconds: float = 1.0) -> float:
     ``b / (1 - a)``; a ValueError for a first order that does not relax (``a >= 1``)."""
     if fit.order2 is not None:
         (a1, a2), (b0, b1) = fit.order2["a"][1], fit.order2["b"][1]
-        prev, dev, u_prev = 0.0, 0.0, 0.0
-        response = []
-        for _ in range(max(2, round(seconds / fit.dt))):  # dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0 u_{k+1} + b1 u_k
-            prev, dev, u_prev = dev, a1 * dev + a2 * prev + b0 * 1.0 + b1 * u_prev, 1.0
-            response.append(dev)
-        first, later = response[0], response[-1]
-        return float(first if abs(later - first) <= 0.01 * abs(first) else later)
+        # dev_{k+1} = a1 dev_k + a2 dev_{k-1} + b0 u_{k+1} + b1 u_k, u a unit step at the first frame
+        prev, later = 0.0, b0
+        for _ in range(max(2, round(seconds / fit.dt)) - 1):
+            prev, later = later, a1 * later + a2 * prev + b0 + b1
+        return float(b0 if abs(later - b0) <= 0.01 * abs(b0) else later)
     a, b = float(np.asarray(fit.F, float)[3, 3]), float(np.asarray(fit.B, float)[3, 0])
     if not a < 1.0:
         raise ValueError(f"the tracker fit's first-order pitch model does not relax (F[3][3] = {a}): refit it "
@@ -238,7 +236,7 @@ class ImuPoseTracker:
             self._slow_rho, self._slow_q = slow_error_dynamics(slow_error)
         self.mount = (geometry.MOUNT_HEIGHT_M, geometry.MOUNT_PITCH_RAD)
         s = suspension or TrackerParams.load()
-        F, B, Q = np.asarray(s.F, float), np.asarray(s.B, float), np.asarray(s.Q, float)
+        Q = np.asarray(s.Q, float)
         gain = settled_gain(s)  # [rad per m/s^2]: the pitch a step of acceleration settles to
         self.alpha = -1.0 / params.suspension_lag_s  # [1/s]: the deviation's relaxation (negative)
         self.beta = gain / params.suspension_lag_s  # [rad/s per m/s^2]: nose down under braking
