@@ -12,7 +12,7 @@ DT = 0.05
 H0, P0 = 1.5, math.radians(3.0)
 
 
-def run(truth_pitch, truth_height, gyro, noise_deg=0.3, noise_h=0.04, seed=0, accel=None):
+def run(truth_pitch, truth_height, gyro, noise_deg=0.3, noise_h=0.04, seed=0, accel=None, with_gyro=True):
     rng = np.random.default_rng(seed)
     tr = ImuPoseTracker()
     tr.set_mount(H0, P0)
@@ -20,7 +20,7 @@ def run(truth_pitch, truth_height, gyro, noise_deg=0.3, noise_h=0.04, seed=0, ac
     accel = np.zeros(len(gyro)) if accel is None else accel
     for phi, h, w, a in zip(truth_pitch, truth_height, gyro, accel):
         est = Pose(h + rng.normal(0, noise_h), phi + math.radians(rng.normal(0, noise_deg)))
-        out.append(tr.update(est, {"pitch_rate": w}, DT, a))
+        out.append(tr.update(est, {"pitch_rate": w} if with_gyro else {}, DT, a))
         noise.append(np.diag(tr.R))
     tr.noise_history = np.array(noise)  # the measurement variances in use, frame by frame
     return tr, np.array([[p.pitch_rad, p.height_m] for p in out])
@@ -79,16 +79,18 @@ def test_a_swing_no_force_explains_does_not_make_the_filter_worse_than_its_input
     cannot do it (its suspension settles within a fraction of a second,
     ImuTrackerParams.suspension_lag_s), so the model reads the gyro's swing as the road pitching
     under the car with the body following it, holds the pitch relative to the road, and leaves the
-    swing to the detector: 1.01 x the raw noise. Without the gyro the same filter smooths it to
-    0.68 x, and with round 37's 2.2 s relaxation (which the env's braking showed wrong) the gyro
-    carried it to 0.81 x: on this synthetic road the lag model costs, on the env's it gains
-    (docs/trackers.md, round 38)."""
+    swing to the detector: 1.01 x the raw noise. Without a gyro reading the same filter smooths it
+    to 0.68 x (it must still work when the IMU is missing), and with round 37's 2.2 s relaxation
+    (which the env's braking showed wrong) the gyro carried it to 0.81 x: on this synthetic road
+    the lag model costs, on the env's it gains (docs/trackers.md, round 38)."""
     t = np.arange(0, 60, DT)
     body = math.radians(1.0) * np.sin(2 * math.pi * 0.5 * t)  # the body pitching, nose up
     pitch = P0 - body  # a flat road: the camera's pitch is the mount's minus the body's
     tr, est = run(pitch, np.full(len(t), H0), np.gradient(body, DT) + math.radians(0.8), noise_deg=0.25)
     err = np.degrees(est[-400:, 0] - pitch[-400:])
     assert np.sqrt(np.mean(err ** 2)) < 1.05 * 0.25  # 1.01 of it with the defaults
+    _, est = run(pitch, np.full(len(t), H0), np.gradient(body, DT), noise_deg=0.25, with_gyro=False)
+    assert np.sqrt(np.mean(np.degrees(est[-400:, 0] - pitch[-400:]) ** 2)) < 0.8 * 0.25  # 0.68 of it
 
 
 def test_a_static_load_step_is_absorbed_within_two_seconds():
@@ -164,11 +166,11 @@ def test_the_accelerometer_shows_a_crest_and_a_dip_as_the_car_meets_them():
     """Over hard/crest_before_curve's dip and crest (the env's own car, IMU and speed, driven by
     the truth), the road plane pitches under the car before the body follows: the vertical
     acceleration says how fast (a_z / v), so the filter with the accelerometer's row follows the
-    camera's pitch there better than with the gyro alone (seeds 0-3: 0.12-0.14 against 0.13-0.15
-    deg RMS at 0.25 deg of noise, the detector's noise given). Since round 38 the gyro's row holds
-    a suspension that settles within 0.1 s, which tells the road's pitch rate from the body's by
-    itself; with round 37's 2.2 s relaxation the gyro alone gave 0.16-0.20 and the accelerometer
-    did more of the work."""
+    camera's pitch there better than with the gyro alone (seeds 0 and 1: 0.133 and 0.118 against
+    0.137 and 0.129 deg RMS at 0.25 deg of noise, the detector's noise given). Since round 38 the
+    gyro's row holds a suspension that settles within 0.1 s, which tells the road's pitch rate from
+    the body's by itself; with round 37's 2.2 s relaxation this docstring said 0.16-0.19 for the
+    gyro alone, and the accelerometer did more of the work."""
     from clgo_env.env import LaneKeepingEnv, hold_lane
 
     env = LaneKeepingEnv("hard/crest_before_curve", image_size=(48, 64))
